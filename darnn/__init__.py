@@ -1,0 +1,1 @@
+"""darnn: FCN and DA-RNN semantic labelling with KinectFusion mapping (Xiang & Fox, RSS 2017)."""

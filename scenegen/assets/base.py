@@ -1,0 +1,64 @@
+"""The asset-library interface: where the shapes of a scene come from.
+
+A library hands out :class:`Asset` objects by class name and model id. Meshes
+are Z-up with the origin at the centre of the bottom face of their bounding
+box, in the source's own units; the scene composer scales them to the class's
+real-world size. Train and test scenes draw from disjoint model-id pools.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+import trimesh
+
+SPLITS = ("train", "test")
+
+
+@dataclass
+class Part:
+    """One piece of an asset with a single material."""
+
+    mesh: trimesh.Trimesh
+    color: tuple[float, float, float, float] = (0.7, 0.7, 0.7, 1.0)  # linear RGBA in [0, 1]
+    metallic: float = 0.0
+    roughness: float = 0.6
+    double_sided: bool = False  # draw back faces in colour too (open or badly wound meshes)
+
+
+@dataclass
+class Asset:
+    class_name: str
+    model_id: str
+    source: str
+    parts: list[Part] = field(default_factory=list)
+
+    def mesh(self) -> trimesh.Trimesh:
+        """All parts as one mesh (for geometry: footprints, distances)."""
+        return trimesh.util.concatenate([p.mesh for p in self.parts])
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) axis-aligned bounds over all parts."""
+        b = np.array([p.mesh.bounds for p in self.parts])
+        return np.stack([b[:, 0].min(axis=0), b[:, 1].max(axis=0)])
+
+
+class AssetLibrary(Protocol):
+    """Anything that can list and load shapes per class."""
+
+    def model_ids(self, class_name: str, split: str) -> Sequence[str]:
+        """The model ids of ``class_name`` that scenes of ``split`` may use."""
+
+    def load(self, class_name: str, model_id: str) -> Asset:
+        """The asset, deterministic for a given (class_name, model_id)."""
+
+
+def normalise_origin(parts: list[Part]) -> list[Part]:
+    """Move parts so that the bottom centre of their joint bounding box is the origin."""
+    bounds = Asset("", "", "", parts).bounds
+    shift = -np.array([(bounds[0, 0] + bounds[1, 0]) / 2, (bounds[0, 1] + bounds[1, 1]) / 2, bounds[0, 2]])
+    for p in parts:
+        p.mesh.apply_translation(shift)
+    return parts

@@ -1,0 +1,77 @@
+"""The ``scenegen`` command line: render and validate ShapeNet Scene datasets."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from . import gl
+from .compose import PlacementError
+from .config import GeneratorConfig, RenderConfig
+from .dataset import DatasetError, validate
+from .errors import fail, run_app
+from .generate import OutputError, check_output, default_workers, render_dataset
+
+PROG = "scenegen"
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Synthetic RGB-D table-top scenes in the ShapeNet Scene protocol of DA-RNN.")
+
+
+@app.command()
+def render(
+    scenes: int = typer.Option(100, help="Number of scenes (first half train, second half test)."),
+    frames: int = typer.Option(100, help="Frames per scene."),
+    width: int = typer.Option(640, help="Image width; the intrinsics scale with it."),
+    height: int = typer.Option(480, help="Image height; the intrinsics scale with it."),
+    out: Path = typer.Option(Path("data/shapenet_scene"), help="Output folder (resumed if it holds the same dataset)."),
+    seed: int = typer.Option(0, help="Dataset seed; the same seed gives byte-identical files."),
+    workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
+    gl_platform: str = typer.Option("auto", "--gl", help="OpenGL platform: egl, osmesa or auto (EGL, else OSMesa)."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Render RGB, depth, class-label and instance passes along camera orbits."""
+    for name, value in (("--scenes", scenes), ("--frames", frames), ("--width", width), ("--height", height)):
+        if value <= 0:
+            fail(PROG, f"{name} must be a positive integer, got {value}")
+    if workers < 0:
+        fail(PROG, f"--workers must be >= 0, got {workers}")
+    if gl_platform not in gl.CHOICES:
+        fail(PROG, f"unknown --gl {gl_platform!r}; expected one of {', '.join(gl.CHOICES)}")
+    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height))
+    try:
+        check_output(out)
+        platform = gl.resolve(gl_platform)
+        summary = render_dataset(config, out, platform, workers or default_workers(), progress)
+    except (OutputError, gl.GLUnavailable, PlacementError) as e:
+        fail(PROG, str(e))
+    gb = summary.bytes_on_disk / 1e9
+    if summary.scenes_rendered == 0:
+        typer.echo(f"{out}: all {summary.scenes_total} scenes already rendered ({gb:.2f} GB); nothing to do")
+        return
+    skipped = f", {summary.scenes_skipped} already there" if summary.scenes_skipped else ""
+    typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
+               f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} [{platform}]")
+
+
+@app.command("validate")
+def validate_cmd(
+    root: Path = typer.Argument(..., help="Dataset folder."),
+    pixels: bool = typer.Option(True, help="Also read every image and check label/depth agreement."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Check a dataset against the format: files, sizes, dtypes, ids, and label/depth agreement."""
+    try:
+        report = validate(root, pixels=pixels, progress=progress)
+    except DatasetError as e:
+        fail(PROG, str(e))
+    for problem in report.problems[:50]:
+        typer.echo(f"problem: {problem}", err=True)
+    if len(report.problems) > 50:
+        typer.echo(f"... and {len(report.problems) - 50} more problems", err=True)
+    if report.problems:
+        typer.echo(f"{root}: INVALID, {len(report.problems)} problems in {report.scenes} scenes", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"{root}: OK, {report.scenes} scenes, {report.frames} frames")
+
+
+main = run_app(app, PROG)

@@ -1,0 +1,115 @@
+"""Generator configuration: dataclasses whose defaults are the ShapeNet Scene protocol.
+
+Every number the generator uses lives here, so that ``dataset.json`` records the
+complete recipe of a dataset and a resumed run can check it is continuing the
+same one.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Any, get_type_hints
+
+#: Protocol image size and intrinsics; other sizes scale these (see ``RenderConfig.intrinsics``).
+PROTOCOL_WIDTH, PROTOCOL_HEIGHT = 640, 480
+PROTOCOL_FX = PROTOCOL_FY = 700.0
+PROTOCOL_CX, PROTOCOL_CY = 320.0, 240.0
+
+
+@dataclass
+class PlacementConfig:
+    """How the table-top objects are chosen and placed."""
+
+    objects_per_scene: int = 5  # distinct classes drawn from the six table-top classes
+    margin: float = 0.02  # metres between footprints and to the table edge
+    max_tries: int = 1000  # rejection-sampling attempts per object
+    layout_attempts: int = 20  # whole layouts restarted when one object cannot fit
+
+
+@dataclass
+class CameraConfig:
+    """Orbit around the table-top centre; angles in degrees."""
+
+    distance: float = 1.2
+    elevation_min: float = 30.0
+    elevation_max: float = 40.0
+    azimuth_step: float = 2.5
+    azimuth_noise: float = 0.1  # std of the per-frame azimuth step noise
+    elevation_noise: float = 0.1  # std of the elevation random walk step
+    roll_noise: float = 0.1  # std of the roll random walk step
+
+
+@dataclass
+class LightConfig:
+    """Point lights around the scene plus ambient light; angles in degrees.
+
+    ``energy`` is the protocol's light strength. pyrender's point lights fall off
+    with the squared distance, so a light of energy E at distance d gets
+    intensity ``E * d**2 * intensity_scale``: its irradiance at the table is
+    E * intensity_scale whatever its distance, as in the protocol's renderer.
+    """
+
+    count_min: int = 4
+    count_max: int = 6
+    distance_min: float = 8.0
+    distance_max: float = 12.0
+    elevation_min: float = 0.0
+    elevation_max: float = 90.0
+    energy_mean: float = 3.0
+    energy_std: float = 0.5
+    ambient_min: float = 0.0
+    ambient_max: float = 1.0
+    intensity_scale: float = 0.25
+
+
+@dataclass
+class RenderConfig:
+    width: int = PROTOCOL_WIDTH
+    height: int = PROTOCOL_HEIGHT
+    znear: float = 0.05
+    zfar: float = 20.0
+    png_compression: int = 1  # zlib level for the PNGs: 1 is ~3x faster than 6, ~15% larger
+
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        """(fx, fy, cx, cy) in pixels: the protocol's values scaled to this image size."""
+        sx = self.width / PROTOCOL_WIDTH
+        sy = self.height / PROTOCOL_HEIGHT
+        return PROTOCOL_FX * sx, PROTOCOL_FY * sy, PROTOCOL_CX * sx, PROTOCOL_CY * sy
+
+
+@dataclass
+class GeneratorConfig:
+    """Everything that determines the bytes of a dataset."""
+
+    scenes: int = 100
+    frames: int = 100
+    seed: int = 0
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lights: LightConfig = field(default_factory=LightConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    @property
+    def train_scenes(self) -> int:
+        """The first half of the scenes (rounded up) train, the rest test."""
+        return (self.scenes + 1) // 2
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "GeneratorConfig":
+        return _from_dict(cls, data)
+
+
+def _from_dict(cls, data: dict[str, Any]):
+    """Build dataclass ``cls`` from nested dicts; unknown keys are an error."""
+    hints = get_type_hints(cls)
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field(s): {', '.join(unknown)}")
+    kwargs = {}
+    for name, value in data.items():
+        kind = hints[name]
+        kwargs[name] = _from_dict(kind, value) if is_dataclass(kind) else value
+    return cls(**kwargs)

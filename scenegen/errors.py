@@ -1,0 +1,37 @@
+"""One-line CLI errors: every console script reports bad input the same way."""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import typer
+
+EXIT_USAGE = 2
+
+
+def fail(prog: str, message: str, code: int = EXIT_USAGE) -> None:
+    """Print ``prog: error: message`` on one line to stderr and exit with ``code``."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(code)
+
+
+def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()) -> Callable[[], None]:
+    """A console-script entry point for ``app`` that turns usage errors and ``known`` exceptions into one line."""
+
+    def main() -> None:
+        try:
+            app(prog_name=prog, standalone_mode=False)
+        except typer.Exit as e:
+            raise SystemExit(e.exit_code)
+        except typer.Abort:
+            fail(prog, "aborted", 130)
+        except known as e:
+            fail(prog, str(e))
+        except Exception as e:
+            # Usage errors of the click that typer uses (vendored or not): exit code 2 and a message.
+            if getattr(e, "exit_code", None) == EXIT_USAGE and hasattr(e, "format_message"):
+                lines = e.format_message().strip().splitlines()
+                fail(prog, lines[0] if lines else type(e).__name__)
+            raise
+
+    return main

@@ -1,0 +1,139 @@
+"""The on-disk dataset format: the one module both the writer and the reader follow.
+
+::
+
+    OUT/dataset.json                         header (see ``dataset_header``)
+    OUT/scenes/scene_0000/scene.json         objects, lights, frames (see ``scene_record``)
+    OUT/scenes/scene_0000/color/000000.png   8-bit RGB
+    OUT/scenes/scene_0000/depth/000000.png   uint16 depth, metres x DEPTH_SCALE, 0 = no surface
+    OUT/scenes/scene_0000/label/000000.png   uint8 class id (0 = background)
+    OUT/scenes/scene_0000/instance/000000.png  uint8 instance id (0 = none)
+
+Poses are 4x4 row-major nested lists: objects object-to-world (applied to
+vertices already multiplied by ``scale``), frames camera-to-world in OpenCV
+axes (x right, y down, z forward). World is Z-up, metres.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from .classes import CLASSES
+
+FORMAT_NAME = "scenegen/shapenet-scene"
+FORMAT_VERSION = 1
+DEPTH_SCALE = 10000  # depth PNG units per metre (0.1 mm)
+MAX_DEPTH = 65535 / DEPTH_SCALE  # deeper surfaces are stored as 0
+
+DATASET_FILE = "dataset.json"
+SCENE_FILE = "scene.json"
+SCENES_DIR = "scenes"
+#: pass name -> (numpy dtype, channels)
+PASSES: dict[str, tuple[type, int]] = {
+    "color": (np.uint8, 3),
+    "depth": (np.uint16, 1),
+    "label": (np.uint8, 1),
+    "instance": (np.uint8, 1),
+}
+
+
+def scene_dir(root: Path, name: str) -> Path:
+    return Path(root) / SCENES_DIR / name
+
+
+def frame_file(scene_path: Path, pass_name: str, index: int) -> Path:
+    return Path(scene_path) / pass_name / f"{index:06d}.png"
+
+
+def encode_depth(depth: np.ndarray) -> np.ndarray:
+    """(H, W) float metres -> (H, W) uint16 in 1/DEPTH_SCALE m; missing or beyond MAX_DEPTH -> 0."""
+    d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    q = np.rint(d * DEPTH_SCALE)
+    q[(q < 0) | (q > 65535)] = 0
+    return q.astype(np.uint16)
+
+
+def decode_depth(raw: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 -> (H, W) float32 metres (0 = none)."""
+    return raw.astype(np.float32) / DEPTH_SCALE
+
+
+def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
+    Image.fromarray(image).save(path, format="PNG", compress_level=compression)
+
+
+def read_png(path: Path) -> np.ndarray:
+    with Image.open(path) as im:
+        return np.array(im)
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to a temporary name beside ``path`` and rename it into place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=False)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def read_json(path: Path) -> Any:
+    with open(path) as f:
+        return json.load(f)
+
+
+def _matrix(m: np.ndarray) -> list[list[float]]:
+    return [[float(v) for v in row] for row in np.asarray(m)]
+
+
+def dataset_header(config: dict, K: np.ndarray, train: list[str], test: list[str]) -> dict:
+    """The content of dataset.json; ``config`` is ``GeneratorConfig.to_dict()``."""
+    render = config["render"]
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in CLASSES],
+        "image_size": {"width": render["width"], "height": render["height"]},
+        "intrinsics": _matrix(K),
+        "depth_scale": DEPTH_SCALE,
+        "passes": list(PASSES),
+        "splits": {"train": train, "test": test},
+        "seed": config["seed"],
+        "config": config,
+    }
+
+
+def scene_record(spec) -> dict:
+    """The content of scene.json for a ``compose.SceneSpec``."""
+    return {
+        "name": f"scene_{spec.index:04d}",
+        "split": spec.split,
+        "objects": [
+            {
+                "instance_id": o.instance_id,
+                "class_id": o.class_id,
+                "class_name": o.class_name,
+                "source": o.asset.source,
+                "model_id": o.asset.model_id,
+                "scale": float(o.scale),
+                "pose": _matrix(o.pose),
+            }
+            for o in spec.objects
+        ],
+        "lights": {
+            "ambient": spec.ambient,
+            "background": list(spec.background),
+            "point": [
+                {"position": [float(v) for v in l.position], "energy": l.energy, "intensity": l.intensity,
+                 "color": list(l.color)}
+                for l in spec.lights
+            ],
+        },
+        "look_at": [float(v) for v in spec.target],
+        "frames": [{"index": i, "pose": _matrix(p)} for i, p in enumerate(spec.camera_poses)],
+    }

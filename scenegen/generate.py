@@ -1,0 +1,160 @@
+"""Rendering a whole dataset: output checks, resume, worker pool, progress, summary."""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from . import format as fmt
+from .compose import scene_name
+from .config import GeneratorConfig
+from .geometry import intrinsics_matrix
+from .worker import init_worker, partial_dir, render_scene
+
+RUN_FILE = ".scenegen-run.json"  # the config of a run in progress, for resuming
+
+
+class OutputError(ValueError):
+    """The output folder cannot be used."""
+
+
+@dataclass
+class Summary:
+    scenes_total: int
+    scenes_rendered: int
+    scenes_skipped: int
+    frames_written: int
+    seconds: float
+    bytes_on_disk: int
+
+    @property
+    def fps(self) -> float:
+        return self.frames_written / self.seconds if self.seconds > 0 else 0.0
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def check_output(out: Path) -> None:
+    """Raise OutputError unless ``out`` can hold a dataset; writes nothing."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not ((out / fmt.DATASET_FILE).exists() or (out / RUN_FILE).exists()):
+            raise OutputError(f"--out {out} is a non-empty folder that holds no scenegen dataset")
+    ancestor = out
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputError(f"--out {out}: {ancestor} is a file, not a folder")
+    try:  # as root os.access says yes to everything; a real try is the honest test
+        os.rmdir(tempfile.mkdtemp(prefix=".scenegen-probe-", dir=ancestor))
+    except OSError as e:
+        raise OutputError(f"--out {out} is not writable ({ancestor}: {e.strerror})") from None
+
+
+def _stored_config(out: Path) -> dict | None:
+    for name in (RUN_FILE, fmt.DATASET_FILE):
+        path = out / name
+        if path.exists():
+            data = fmt.read_json(path)
+            return data["config"] if name == fmt.DATASET_FILE else data
+    return None
+
+
+def _describe_difference(a: dict, b: dict, prefix: str = "") -> str:
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            diff = _describe_difference(va, vb, f"{prefix}{key}.")
+            if diff:
+                return diff
+        elif va != vb:
+            return f"{prefix}{key}: {va} there, {vb} now"
+    return ""
+
+
+def disk_usage(path: Path) -> int:
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+
+def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: int | None = None,
+                   progress: bool = True) -> Summary:
+    """Render (or finish rendering) the dataset ``config`` describes into ``out``."""
+    out = Path(out)
+    check_output(out)
+    wanted = config.to_dict()
+    stored = _stored_config(out)
+    if stored is not None and stored != wanted:
+        raise OutputError(f"--out {out} holds a dataset made with other settings "
+                          f"({_describe_difference(stored, wanted)}); choose another --out")
+    names = [scene_name(i) for i in range(config.scenes)]
+    todo = [i for i, n in enumerate(names) if not fmt.scene_dir(out, n).is_dir()]
+    start = time.perf_counter()
+    if todo:
+        (out / fmt.SCENES_DIR).mkdir(parents=True, exist_ok=True)
+        fmt.write_json_atomic(out / RUN_FILE, wanted)
+        _run_pool(config, out, platform, todo, workers or default_workers(), progress)
+    K = intrinsics_matrix(*config.render.intrinsics())
+    n_train = config.train_scenes
+    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(wanted, K, names[:n_train], names[n_train:]))
+    (out / RUN_FILE).unlink(missing_ok=True)
+    seconds = time.perf_counter() - start
+    return Summary(config.scenes, len(todo), config.scenes - len(todo), len(todo) * config.frames, seconds,
+                   disk_usage(out))
+
+
+def _run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int], workers: int, progress: bool) -> None:
+    for i in todo:  # leftovers of an interrupted run are redone from scratch
+        if partial_dir(out, i).exists():
+            shutil.rmtree(partial_dir(out, i))
+    workers = max(1, min(workers, len(todo)))
+    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited GL state
+    frames_q = ctx.Queue()
+    bar = tqdm(total=len(todo) * config.frames, unit="frame", desc="render", disable=not progress, smoothing=0.05)
+    done = 0
+    bar.set_postfix_str(f"scenes {config.scenes - len(todo)}/{config.scenes}")
+    env_before = os.environ.get("LP_NUM_THREADS")
+    # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
+    try:
+        with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), str(out), frames_q)) as pool:
+            pending = pool.imap_unordered(render_scene, todo)
+            while done < len(todo):
+                try:
+                    pending.next(timeout=0.2)
+                    done += 1
+                    bar.set_postfix_str(f"scenes {config.scenes - len(todo) + done}/{config.scenes}")
+                except mp.TimeoutError:
+                    pass
+                _drain(frames_q, bar)
+            _drain(frames_q, bar)
+    finally:
+        bar.close()
+        if env_before is None:
+            os.environ.pop("LP_NUM_THREADS", None)
+        else:
+            os.environ["LP_NUM_THREADS"] = env_before
+
+
+def _drain(q, bar) -> None:
+    n = 0
+    while True:
+        try:
+            n += q.get_nowait()
+        except queue_mod.Empty:
+            break
+    if n:
+        bar.update(n)

@@ -1,0 +1,132 @@
+"""Rendering the four passes of a frame with pyrender.
+
+Per frame there are two draws of one pyrender scene:
+
+* colour: PBR shading, point and ambient lights, 4x MSAA (anti-aliased RGB);
+* labels: pyrender's SEG pass with multisampling off, drawing two-sided copies
+  of every mesh with colour (class id, instance id, 0). Its depth buffer is the
+  stored depth, so depth, class and instance agree pixel for pixel and carry no
+  anti-aliasing blend. Two-sided copies are needed because pyrender culls back
+  faces in SEG passes regardless of material or flags, which leaves holes where
+  a mesh's winding is inconsistent or its inside is visible (a mug).
+
+The colour pass uses scenegen's own fragment shader (``shaders/lit.frag``),
+cheaper than pyrender's PBR one on Mesa's CPU rasteriser; pyrender's vertex
+shader and its other programs are used as they are.
+
+Import this module only after ``scenegen.gl.activate``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyrender
+import trimesh
+from pyrender.shader_program import ShaderProgramCache
+
+from .compose import SceneSpec
+from .geometry import CV_TO_GL
+
+
+@dataclass
+class FramePasses:
+    color: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) float32, metres, planar z; 0 = no surface
+    label: np.ndarray  # (H, W) uint8 class id
+    instance: np.ndarray  # (H, W) uint8 instance id
+
+
+LIT_SHADER = Path(__file__).parent / "shaders" / "lit.frag"
+
+
+class _ShaderCache(ShaderProgramCache):
+    """pyrender's shader cache with the colour pass's mesh.frag swapped for LIT_SHADER."""
+
+    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+        if fragment_shader == "mesh.frag":
+            fragment_shader = str(LIT_SHADER)  # absolute: os.path.join keeps it as it is
+        return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+
+
+def two_sided(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The mesh with every face also present with reversed winding."""
+    faces = np.concatenate([mesh.faces, mesh.faces[:, ::-1]])
+    return trimesh.Trimesh(mesh.vertices.copy(), faces, process=False)
+
+
+def _scaled_pose(pose: np.ndarray, scale: float) -> np.ndarray:
+    return pose @ np.diag([scale, scale, scale, 1.0])
+
+
+class FrameRenderer:
+    """One OpenGL context rendering frames of one scene at a time (not thread-safe)."""
+
+    def __init__(self, width: int, height: int, K: np.ndarray, znear: float = 0.05, zfar: float = 20.0):
+        self.width, self.height = width, height
+        # pyrender puts the principal point on pixel corners; +0.5 moves pixel centres to integer (u, v).
+        self.camera = pyrender.IntrinsicsCamera(K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5, znear=znear, zfar=zfar)
+        self._renderer = pyrender.OffscreenRenderer(width, height)
+        # pyrender has no public hook for shaders; its Renderer keeps the cache here.
+        self._renderer._renderer._program_cache = _ShaderCache()
+        self._scene: pyrender.Scene | None = None
+        self._color_meshes: list[pyrender.Mesh] = []
+        self._seg_meshes: list[pyrender.Mesh] = []
+        self._seg_map: dict = {}
+        self._mesh_cache: dict[str, tuple[list[pyrender.Mesh], pyrender.Mesh]] = {}
+
+    def _meshes_for(self, asset) -> tuple[list[pyrender.Mesh], pyrender.Mesh]:
+        key = f"{asset.source}:{asset.model_id}"
+        if key not in self._mesh_cache:
+            if len(self._mesh_cache) > 256:  # bounded: meshes of old scenes are dropped
+                self._mesh_cache.clear()
+            colour = []
+            for part in asset.parts:
+                material = pyrender.MetallicRoughnessMaterial(
+                    baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
+                    doubleSided=part.double_sided)
+                colour.append(pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material, smooth=True))
+            seg = pyrender.Mesh.from_trimesh(two_sided(asset.mesh()), smooth=False)
+            self._mesh_cache[key] = (colour, seg)
+        return self._mesh_cache[key]
+
+    def set_scene(self, spec: SceneSpec) -> None:
+        scene = pyrender.Scene(ambient_light=np.full(3, spec.ambient), bg_color=[*spec.background, 1.0])
+        self._color_meshes, self._seg_meshes, self._seg_map = [], [], {}
+        for obj in spec.objects:
+            pose = _scaled_pose(obj.pose, obj.scale)
+            colour, seg = self._meshes_for(obj.asset)
+            for mesh in colour:
+                scene.add(mesh, pose=pose)
+                self._color_meshes.append(mesh)
+            node = scene.add(seg, pose=pose)
+            self._seg_meshes.append(seg)
+            self._seg_map[node] = (obj.class_id, obj.instance_id, 0)
+        for light in spec.lights:
+            pose = np.eye(4)
+            pose[:3, 3] = light.position
+            scene.add(pyrender.PointLight(color=np.asarray(light.color), intensity=light.intensity), pose=pose)
+        self._camera_node = scene.add(self.camera, pose=np.eye(4))
+        self._scene = scene
+
+    def render(self, cam_to_world: np.ndarray) -> FramePasses:
+        """All passes for a camera-to-world pose (4, 4) in OpenCV axes."""
+        if self._scene is None:
+            raise RuntimeError("set_scene first")
+        self._scene.set_pose(self._camera_node, cam_to_world @ CV_TO_GL)
+        self._show(colour=True)
+        color, _ = self._renderer.render(self._scene)
+        self._show(colour=False)
+        seg, depth = self._renderer.render(self._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=self._seg_map)
+        return FramePasses(np.ascontiguousarray(color), depth.astype(np.float32, copy=False),
+                           np.ascontiguousarray(seg[..., 0]), np.ascontiguousarray(seg[..., 1]))
+
+    def _show(self, colour: bool) -> None:
+        for m in self._color_meshes:
+            m.is_visible = colour
+        for m in self._seg_meshes:
+            m.is_visible = not colour
+
+    def close(self) -> None:
+        self._renderer.delete()

@@ -1,0 +1,75 @@
+"""Render workers: one process, one OpenGL context, many scenes.
+
+Each scene is written into a hidden ``.scene_XXXX.partial`` folder and renamed
+into place when complete, so a folder named ``scene_XXXX`` is always whole.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import signal
+from pathlib import Path
+
+import numpy as np
+
+from . import format as fmt
+from . import gl
+from .assets import ProceduralLibrary
+from .compose import compose_scene, scene_name
+from .config import GeneratorConfig
+from .geometry import intrinsics_matrix
+
+_state: dict = {}
+
+
+def partial_dir(root: Path, index: int) -> Path:
+    return Path(root) / fmt.SCENES_DIR / f".{scene_name(index)}.partial"
+
+
+def _die_with_parent() -> None:
+    # A killed `scenegen render` must not leave workers finishing scenes behind its back.
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def init_worker(platform: str, config: dict, root: str, queue) -> None:
+    """Pool initializer: choose the GL platform, then make this process's single renderer."""
+    _die_with_parent()
+    gl.activate(platform)
+    from .render import FrameRenderer  # imports pyrender, after the platform is set
+
+    cfg = GeneratorConfig.from_dict(config)
+    K = intrinsics_matrix(*cfg.render.intrinsics())
+    _state.update(
+        config=cfg, root=Path(root), queue=queue, library=ProceduralLibrary(),
+        renderer=FrameRenderer(cfg.render.width, cfg.render.height, K, cfg.render.znear, cfg.render.zfar),
+    )
+
+
+def render_scene(index: int) -> int:
+    """Compose, render and write scene ``index``; returns the number of frames written."""
+    cfg: GeneratorConfig = _state["config"]
+    root: Path = _state["root"]
+    spec = compose_scene(cfg, index, _state["library"])
+    tmp = partial_dir(root, index)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for name in fmt.PASSES:
+        (tmp / name).mkdir(parents=True)
+    renderer = _state["renderer"]
+    renderer.set_scene(spec)
+    level = cfg.render.png_compression
+    for i, pose in enumerate(spec.camera_poses):
+        passes = renderer.render(pose)
+        fmt.write_png(fmt.frame_file(tmp, "color", i), passes.color, level)
+        fmt.write_png(fmt.frame_file(tmp, "depth", i), fmt.encode_depth(passes.depth), level)
+        fmt.write_png(fmt.frame_file(tmp, "label", i), passes.label, level)
+        fmt.write_png(fmt.frame_file(tmp, "instance", i), passes.instance, level)
+        if _state["queue"] is not None:
+            _state["queue"].put(1)
+    fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
+    os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
+    return len(spec.camera_poses)
