@@ -20,7 +20,7 @@ def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()
 
     def main() -> None:
         try:
-            app(prog_name=prog, standalone_mode=False)
+            code = app(prog_name=prog, standalone_mode=False)  # returns the code of typer.Exit
         except typer.Exit as e:
             raise SystemExit(e.exit_code)
         except typer.Abort:
@@ -33,5 +33,7 @@ def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()
                 lines = e.format_message().strip().splitlines()
                 fail(prog, lines[0] if lines else type(e).__name__)
             raise
+        if isinstance(code, int) and code:
+            raise SystemExit(code)
 
     return main

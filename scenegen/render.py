@@ -50,6 +50,25 @@ class _ShaderCache(ShaderProgramCache):
         return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
 
 
+class _OrderedScene(pyrender.Scene):
+    """A pyrender.Scene that hands its mesh and light nodes out sorted by name.
+
+    pyrender keeps nodes in sets, ordered by memory address, and draws meshes
+    and sums lights in that order: depth ties and the last bit of a pixel's
+    light sum would then change from run to run, and "same seed, same bytes"
+    would not hold.
+    """
+
+    @property
+    def mesh_nodes(self):
+        return sorted(self._mesh_nodes, key=lambda n: n.name)
+
+    @property
+    def light_nodes(self):
+        return sorted(self._point_light_nodes | self._spot_light_nodes | self._directional_light_nodes,
+                      key=lambda n: n.name)
+
+
 def two_sided(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """The mesh with every face also present with reversed winding."""
     faces = np.concatenate([mesh.faces, mesh.faces[:, ::-1]])
@@ -74,39 +93,43 @@ class FrameRenderer:
         self._color_meshes: list[pyrender.Mesh] = []
         self._seg_meshes: list[pyrender.Mesh] = []
         self._seg_map: dict = {}
-        self._mesh_cache: dict[str, tuple[list[pyrender.Mesh], pyrender.Mesh]] = {}
+        self._mesh_cache: dict[str, tuple[pyrender.Mesh, pyrender.Mesh]] = {}
 
-    def _meshes_for(self, asset) -> tuple[list[pyrender.Mesh], pyrender.Mesh]:
+    def _meshes_for(self, asset) -> tuple[pyrender.Mesh, pyrender.Mesh]:
+        """(colour mesh with one primitive per part, two-sided label mesh) of an asset, cached."""
         key = f"{asset.source}:{asset.model_id}"
         if key not in self._mesh_cache:
             if len(self._mesh_cache) > 256:  # bounded: meshes of old scenes are dropped
                 self._mesh_cache.clear()
-            colour = []
+            primitives = []
             for part in asset.parts:
                 material = pyrender.MetallicRoughnessMaterial(
                     baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
                     doubleSided=part.double_sided)
-                colour.append(pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material, smooth=True))
+                primitives += pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material).primitives
+            # One mesh, so parts draw in a fixed order: pyrender orders nodes by distance and then by set
+            # iteration (memory addresses), which would make depth ties between parts differ run to run.
+            colour = pyrender.Mesh(primitives=primitives)
             seg = pyrender.Mesh.from_trimesh(two_sided(asset.mesh()), smooth=False)
             self._mesh_cache[key] = (colour, seg)
         return self._mesh_cache[key]
 
     def set_scene(self, spec: SceneSpec) -> None:
-        scene = pyrender.Scene(ambient_light=np.full(3, spec.ambient), bg_color=[*spec.background, 1.0])
+        scene = _OrderedScene(ambient_light=np.full(3, spec.ambient), bg_color=[*spec.background, 1.0])
         self._color_meshes, self._seg_meshes, self._seg_map = [], [], {}
         for obj in spec.objects:
             pose = _scaled_pose(obj.pose, obj.scale)
             colour, seg = self._meshes_for(obj.asset)
-            for mesh in colour:
-                scene.add(mesh, pose=pose)
-                self._color_meshes.append(mesh)
-            node = scene.add(seg, pose=pose)
+            scene.add(colour, pose=pose, name=f"colour_{obj.instance_id:03d}")
+            self._color_meshes.append(colour)
+            node = scene.add(seg, pose=pose, name=f"label_{obj.instance_id:03d}")
             self._seg_meshes.append(seg)
             self._seg_map[node] = (obj.class_id, obj.instance_id, 0)
-        for light in spec.lights:
+        for k, light in enumerate(spec.lights):
             pose = np.eye(4)
             pose[:3, 3] = light.position
-            scene.add(pyrender.PointLight(color=np.asarray(light.color), intensity=light.intensity), pose=pose)
+            scene.add(pyrender.PointLight(color=np.asarray(light.color), intensity=light.intensity), pose=pose,
+                      name=f"light_{k:03d}")
         self._camera_node = scene.add(self.camera, pose=np.eye(4))
         self._scene = scene
 

@@ -1,0 +1,59 @@
+"""Shared fixtures. Rendering tests use a real pyrender context (EGL, else OSMesa)."""
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def gl_platform() -> str:
+    from scenegen import gl
+
+    platform = gl.resolve(os.environ.get("SCENEGEN_GL", "auto"))
+    gl.activate(platform)
+    return platform
+
+
+@pytest.fixture(scope="session")
+def make_renderer(gl_platform):
+    """Factory for FrameRenderers.
+
+    They are left open: pyrender's EGL contexts share one display, and deleting
+    one terminates it under the others. The process exit frees them.
+    """
+    from scenegen.render import FrameRenderer
+
+    return FrameRenderer
+
+
+def run_cli(*args: str, timeout: float = 600, **kw) -> subprocess.CompletedProcess:
+    """Run ``scenegen`` in a subprocess, as a user would."""
+    return subprocess.run([sys.executable, "-c", "from scenegen.cli import main; main()", *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=kw.pop("cwd", ROOT), **kw)
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    """{relative path: sha256} of every file under ``root``."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(root).rglob("*")) if p.is_file()}
+
+
+def mesh_in_world(obj) -> "trimesh.Trimesh":  # noqa: F821
+    """The world-space mesh of a PlacedObject."""
+    mesh = obj.asset.mesh()
+    mesh.apply_scale(obj.scale)
+    mesh.apply_transform(obj.pose)
+    return mesh
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

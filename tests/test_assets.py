@@ -1,0 +1,33 @@
+import numpy as np
+import pytest
+
+from scenegen.assets import ProceduralLibrary
+from scenegen.assets.procedural import FAMILIES, INSTANCE_COUNTS
+
+
+@pytest.mark.parametrize("cls", sorted(FAMILIES))
+def test_procedural_family_is_deterministic_valid_and_varied(cls):
+    a, b = ProceduralLibrary(), ProceduralLibrary()
+    one = a.load(cls, f"{cls}_0001")
+    again = b.load(cls, f"{cls}_0001")
+    other = a.load(cls, f"{cls}_0002")
+    assert np.array_equal(one.mesh().vertices, again.mesh().vertices)
+    assert one.mesh().vertices.shape != other.mesh().vertices.shape or \
+        not np.allclose(one.mesh().vertices, other.mesh().vertices)
+    for part in one.parts:
+        assert part.mesh.is_watertight and part.mesh.is_winding_consistent and part.mesh.volume > 0
+    lo, hi = one.bounds
+    assert lo[2] == pytest.approx(0.0, abs=1e-12)  # origin at the bottom centre
+    np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, 0.0, atol=1e-12)
+
+
+def test_train_and_test_pools_are_disjoint_and_cover_the_paper_counts():
+    lib = ProceduralLibrary()
+    for cls, n in INSTANCE_COUNTS.items():
+        train, test = set(lib.model_ids(cls, "train")), set(lib.model_ids(cls, "test"))
+        assert train.isdisjoint(test) and len(train) + len(test) == n and test
+
+
+def test_unknown_model_id_is_an_error():
+    with pytest.raises(KeyError, match="mug_0001"):
+        ProceduralLibrary().load("bottle", "mug_0001")

@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+
+from scenegen import format as fmt
+from scenegen.config import CameraConfig, GeneratorConfig, RenderConfig
+
+
+def test_depth_round_trip_is_within_half_a_unit():
+    d = np.random.default_rng(0).uniform(0.1, 6.5, size=(48, 64)).astype(np.float32)
+    back = fmt.decode_depth(fmt.encode_depth(d))
+    assert np.abs(back - d).max() <= 0.5 / fmt.DEPTH_SCALE + 1e-6
+
+
+def test_depth_encoding_marks_missing_and_out_of_range_as_zero():
+    d = np.array([[0.0, np.nan, np.inf, -1.0, 6.6, 1.2345]], dtype=np.float32)
+    assert fmt.encode_depth(d).tolist() == [[0, 0, 0, 0, 0, 12345]]
+
+
+def test_png_round_trip_keeps_dtype(tmp_path):
+    for arr in (np.arange(48 * 64, dtype=np.uint16).reshape(48, 64) * 13,
+                np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)):
+        path = tmp_path / "x.png"
+        fmt.write_png(path, arr)
+        back = fmt.read_png(path)
+        assert back.dtype == arr.dtype and np.array_equal(back, arr)
+
+
+def test_config_round_trips_through_dict():
+    cfg = GeneratorConfig(scenes=7, seed=3, camera=CameraConfig(distance=1.5), render=RenderConfig(width=64, height=48))
+    assert GeneratorConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_config_rejects_unknown_fields():
+    data = GeneratorConfig().to_dict()
+    data["camera"]["zoom"] = 2
+    with pytest.raises(ValueError, match="zoom"):
+        GeneratorConfig.from_dict(data)
+
+
+def test_split_is_first_half_train():
+    assert GeneratorConfig(scenes=100).train_scenes == 50
+    assert GeneratorConfig(scenes=3).train_scenes == 2
