@@ -50,7 +50,8 @@ def render(
         return
     skipped = f", {summary.scenes_skipped} already there" if summary.scenes_skipped else ""
     typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
-               f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} [{platform}]")
+               f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} "
+               f"[{platform}, peak worker memory {summary.peak_worker_rss / 2**20:.0f} MiB]")
 
 
 @app.command("validate")

@@ -23,8 +23,8 @@ def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()
             code = app(prog_name=prog, standalone_mode=False)  # returns the code of typer.Exit
         except typer.Exit as e:
             raise SystemExit(e.exit_code)
-        except typer.Abort:
-            fail(prog, "aborted", 130)
+        except (typer.Abort, KeyboardInterrupt):
+            fail(prog, "interrupted; the same command again resumes where it stopped", 130)
         except known as e:
             fail(prog, str(e))
         except Exception as e:

@@ -8,6 +8,7 @@ import shutil
 import tempfile
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from tqdm import tqdm
@@ -33,6 +34,7 @@ class Summary:
     frames_written: int
     seconds: float
     bytes_on_disk: int
+    peak_worker_rss: int = 0  # bytes, the largest resident size a render worker reported
 
     @property
     def fps(self) -> float:
@@ -103,40 +105,42 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     names = [scene_name(i) for i in range(config.scenes)]
     todo = [i for i, n in enumerate(names) if not fmt.scene_dir(out, n).is_dir()]
     start = time.perf_counter()
+    results = []
     if todo:
         (out / fmt.SCENES_DIR).mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(out / RUN_FILE, wanted)
-        _run_pool(config, out, platform, todo, workers or default_workers(), progress)
+        for i in todo:  # leftovers of an interrupted run are redone from scratch
+            if partial_dir(out, i).exists():
+                shutil.rmtree(partial_dir(out, i))
+        results = run_pool(config, out, platform, todo, workers or default_workers(), progress)
     K = intrinsics_matrix(*config.render.intrinsics())
     n_train = config.train_scenes
     fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(wanted, K, names[:n_train], names[n_train:]))
     (out / RUN_FILE).unlink(missing_ok=True)
     seconds = time.perf_counter() - start
-    return Summary(config.scenes, len(todo), config.scenes - len(todo), len(todo) * config.frames, seconds,
-                   disk_usage(out))
+    return Summary(config.scenes, len(todo), config.scenes - len(todo), sum(r["frames"] for r in results), seconds,
+                   disk_usage(out), max((r["rss"] for r in results), default=0))
 
 
-def _run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int], workers: int, progress: bool) -> None:
-    for i in todo:  # leftovers of an interrupted run are redone from scratch
-        if partial_dir(out, i).exists():
-            shutil.rmtree(partial_dir(out, i))
+def run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int], workers: int, progress: bool,
+             write: bool = True) -> list[dict]:
+    """Render scenes ``todo`` in ``workers`` processes; returns each scene's ``worker.render_scene`` result."""
     workers = max(1, min(workers, len(todo)))
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited GL state
     frames_q = ctx.Queue()
     bar = tqdm(total=len(todo) * config.frames, unit="frame", desc="render", disable=not progress, smoothing=0.05)
-    done = 0
+    results: list[dict] = []
     bar.set_postfix_str(f"scenes {config.scenes - len(todo)}/{config.scenes}")
     env_before = os.environ.get("LP_NUM_THREADS")
     # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
     os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
     try:
         with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), str(out), frames_q)) as pool:
-            pending = pool.imap_unordered(render_scene, todo)
-            while done < len(todo):
+            pending = pool.imap_unordered(partial(render_scene, write=write), todo)
+            while len(results) < len(todo):
                 try:
-                    pending.next(timeout=0.2)
-                    done += 1
-                    bar.set_postfix_str(f"scenes {config.scenes - len(todo) + done}/{config.scenes}")
+                    results.append(pending.next(timeout=0.2))
+                    bar.set_postfix_str(f"scenes {config.scenes - len(todo) + len(results)}/{config.scenes}")
                 except mp.TimeoutError:
                     pass
                 _drain(frames_q, bar)
@@ -147,6 +151,7 @@ def _run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int]
             os.environ.pop("LP_NUM_THREADS", None)
         else:
             os.environ["LP_NUM_THREADS"] = env_before
+    return results
 
 
 def _drain(q, bar) -> None:

@@ -49,27 +49,44 @@ def init_worker(platform: str, config: dict, root: str, queue) -> None:
     )
 
 
-def render_scene(index: int) -> int:
-    """Compose, render and write scene ``index``; returns the number of frames written."""
+def rss_bytes() -> int:
+    """Resident memory of this process (Linux), 0 where unknown."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def render_scene(index: int, write: bool = True) -> dict:
+    """Compose, render and (with ``write``) store scene ``index``.
+
+    Returns {"index", "frames", "rss", "pid"}: frames rendered, and this
+    worker's resident memory afterwards and process id. ``write=False`` renders the same passes and
+    skips PNG encoding and every file: the bare loop of the speed benchmark.
+    """
     cfg: GeneratorConfig = _state["config"]
     root: Path = _state["root"]
     spec = compose_scene(cfg, index, _state["library"])
     tmp = partial_dir(root, index)
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for name in fmt.PASSES:
-        (tmp / name).mkdir(parents=True)
+    if write:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        for name in fmt.PASSES:
+            (tmp / name).mkdir(parents=True)
     renderer = _state["renderer"]
     renderer.set_scene(spec)
     level = cfg.render.png_compression
     for i, pose in enumerate(spec.camera_poses):
         passes = renderer.render(pose)
-        fmt.write_png(fmt.frame_file(tmp, "color", i), passes.color, level)
-        fmt.write_png(fmt.frame_file(tmp, "depth", i), fmt.encode_depth(passes.depth), level)
-        fmt.write_png(fmt.frame_file(tmp, "label", i), passes.label, level)
-        fmt.write_png(fmt.frame_file(tmp, "instance", i), passes.instance, level)
+        if write:
+            fmt.write_png(fmt.frame_file(tmp, "color", i), passes.color, level)
+            fmt.write_png(fmt.frame_file(tmp, "depth", i), fmt.encode_depth(passes.depth), level)
+            fmt.write_png(fmt.frame_file(tmp, "label", i), passes.label, level)
+            fmt.write_png(fmt.frame_file(tmp, "instance", i), passes.instance, level)
         if _state["queue"] is not None:
             _state["queue"].put(1)
-    fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
-    os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
-    return len(spec.camera_poses)
+    if write:
+        fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
+        os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
+    return {"index": index, "frames": len(spec.camera_poses), "rss": rss_bytes(), "pid": os.getpid()}

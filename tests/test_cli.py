@@ -133,3 +133,29 @@ def test_other_settings_refuse_to_touch_an_existing_dataset(tmp_path):
     assert tree_digest(out) == before
     header = json.loads((out / "dataset.json").read_text())
     assert header["format_version"] == fmt.FORMAT_VERSION and header["depth_scale"] == 10000
+
+
+NO_EGL = dict(os.environ, __EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent/egl_vendor.json")  # glvnd finds no EGL driver
+
+
+def test_missing_egl_names_the_debian_packages(tmp_path):
+    out = tmp_path / "never"
+    proc = run_cli("render", "--gl", "egl", "--scenes", "1", "--frames", "1", "--out", str(out), *TINY, env=NO_EGL)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1
+    assert "no working OpenGL platform" in lines[0] and "apt-get install libegl1 libgl1-mesa-dri" in lines[0]
+    assert not out.exists()
+
+
+def test_auto_falls_back_to_osmesa_and_renders_the_same_dataset(tmp_path):
+    args = ["render", "--scenes", "1", "--frames", "3", *TINY]
+    proc = run_cli(*args, "--out", str(tmp_path / "osmesa"), env=NO_EGL)
+    assert proc.returncode == 0, proc.stderr
+    assert "[osmesa," in proc.stdout
+    assert validate(tmp_path / "osmesa").ok
+    assert run_cli(*args, "--out", str(tmp_path / "egl"), "--gl", "egl").returncode == 0
+    a, b = Dataset(tmp_path / "osmesa").scene("scene_0000"), Dataset(tmp_path / "egl").scene("scene_0000")
+    for i in range(3):  # both are Mesa's llvmpipe: labels match, depth to the last stored unit (0.1 mm)
+        fa, fb = a.frame(i), b.frame(i)
+        assert np.array_equal(fa.label, fb.label) and np.array_equal(fa.instance, fb.instance)
+        assert np.abs(fa.depth - fb.depth).max() <= 1.01 / fmt.DEPTH_SCALE

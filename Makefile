@@ -1,0 +1,41 @@
+# Set-up and the two front-door commands:
+#   make demo   install everything, render a small dataset and validate it
+#   make test   install everything and run the test suite (what .ci/run calls)
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+# EGL on Mesa (headless, CPU or GPU) and OSMesa as the fallback.
+APT_PACKAGES := libegl1 libgl1-mesa-dri libosmesa6
+
+.PHONY: demo test install system-deps bench-scenegen clean
+
+demo: install
+	$(BIN)/scenegen render --scenes 4 --frames 20 --width 320 --height 240 --out data/demo
+	$(BIN)/scenegen validate data/demo
+
+test: install
+	$(BIN)/python -m pytest -q
+
+bench-scenegen: install
+	$(BIN)/darnn-bench scenegen-speed
+
+install: $(VENV)/.installed
+
+# Debian packages: installed only when missing (apt-get needs root; sudo is used when there is one).
+system-deps:
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if ! command -v apt-get >/dev/null; then echo "install these Debian packages (or your system's equivalent):$$missing" >&2; exit 1; fi; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  echo "apt-get install$$missing"; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+
+$(VENV)/.installed: pyproject.toml | system-deps
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[test]'
+	touch $@
+
+clean:
+	rm -rf $(VENV) data/demo .pytest_cache

@@ -1,0 +1,1 @@
+"""darnn-bench: benchmarks and the paper's experiments."""

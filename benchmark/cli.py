@@ -1,0 +1,48 @@
+"""The ``darnn-bench`` command line."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from scenegen import gl
+from scenegen.errors import fail, run_app
+
+PROG = "darnn-bench"
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Benchmarks and the DA-RNN paper's experiments.")
+
+
+@app.callback()
+def _root() -> None:
+    """Benchmarks and the DA-RNN paper's experiments."""
+
+
+@app.command("scenegen-speed")
+def scenegen_speed(
+    scenes: int = typer.Option(10, help="Scenes to render on each side."),
+    frames: int = typer.Option(100, help="Frames per scene."),
+    width: int = typer.Option(640),
+    height: int = typer.Option(480),
+    workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
+    gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for scenegen_speed.json."),
+    progress: bool = typer.Option(True),
+) -> None:
+    """`scenegen render` frames/s against a bare pyrender loop over the same scenes, in one run."""
+    from .scenegen_speed import SpeedConfig, report, run
+
+    for name, value in (("--scenes", scenes), ("--frames", frames), ("--width", width), ("--height", height)):
+        if value <= 0:
+            fail(PROG, f"{name} must be a positive integer, got {value}")
+    if gl_platform not in gl.CHOICES:
+        fail(PROG, f"unknown --gl {gl_platform!r}; expected one of {', '.join(gl.CHOICES)}")
+    try:
+        result = run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress)
+    except gl.GLUnavailable as e:
+        fail(PROG, str(e))
+    typer.echo(report(result))
+    typer.echo(f"written {out / 'scenegen_speed.json'}")
+
+
+main = run_app(app, PROG)
