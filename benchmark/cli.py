@@ -6,7 +6,7 @@ from pathlib import Path
 import typer
 
 from scenegen import gl
-from scenegen.errors import fail, run_app
+from scenegen.errors import check_choice, check_positive, fail, run_app
 
 PROG = "darnn-bench"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -32,15 +32,14 @@ def scenegen_speed(
     """`scenegen render` frames/s against a bare pyrender loop over the same scenes, in one run."""
     from .scenegen_speed import SpeedConfig, report, run
 
-    for name, value in (("--scenes", scenes), ("--frames", frames), ("--width", width), ("--height", height)):
-        if value <= 0:
-            fail(PROG, f"{name} must be a positive integer, got {value}")
-    if gl_platform not in gl.CHOICES:
-        fail(PROG, f"unknown --gl {gl_platform!r}; expected one of {', '.join(gl.CHOICES)}")
+    check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
+    check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     try:
         result = run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress)
     except gl.GLUnavailable as e:
         fail(PROG, str(e))
+    except OSError as e:
+        fail(PROG, f"--out {out}: {e.strerror or e}")
     typer.echo(report(result))
     typer.echo(f"written {out / 'scenegen_speed.json'}")
 

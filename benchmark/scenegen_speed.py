@@ -33,6 +33,8 @@ class SpeedConfig:
 
 
 def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)  # fail before the minutes of rendering, not after
     platform = gl.resolve(cfg.gl)
     workers = cfg.workers or default_workers()
     gen = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
@@ -63,7 +65,6 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
     }
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         (out / "scenegen_speed.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 

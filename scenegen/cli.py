@@ -9,7 +9,7 @@ from . import gl
 from .compose import PlacementError
 from .config import GeneratorConfig, RenderConfig
 from .dataset import DatasetError, validate
-from .errors import fail, run_app
+from .errors import check_choice, check_positive, fail, run_app
 from .generate import OutputError, check_output, default_workers, render_dataset
 
 PROG = "scenegen"
@@ -30,13 +30,10 @@ def render(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Render RGB, depth, class-label and instance passes along camera orbits."""
-    for name, value in (("--scenes", scenes), ("--frames", frames), ("--width", width), ("--height", height)):
-        if value <= 0:
-            fail(PROG, f"{name} must be a positive integer, got {value}")
+    check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
     if workers < 0:
         fail(PROG, f"--workers must be >= 0, got {workers}")
-    if gl_platform not in gl.CHOICES:
-        fail(PROG, f"unknown --gl {gl_platform!r}; expected one of {', '.join(gl.CHOICES)}")
+    check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height))
     try:
         check_output(out)

@@ -15,6 +15,18 @@ def fail(prog: str, message: str, code: int = EXIT_USAGE) -> None:
     raise SystemExit(code)
 
 
+def check_positive(prog: str, options: dict[str, int]) -> None:
+    """Fail on the first ``{"--name": value}`` that is not a positive integer."""
+    for name, value in options.items():
+        if value <= 0:
+            fail(prog, f"{name} must be a positive integer, got {value}")
+
+
+def check_choice(prog: str, option: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        fail(prog, f"unknown {option} {value!r}; expected one of {', '.join(choices)}")
+
+
 def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()) -> Callable[[], None]:
     """A console-script entry point for ``app`` that turns usage errors and ``known`` exceptions into one line."""
 

@@ -1,0 +1,25 @@
+"""darnn-bench scenegen-speed runs end to end (its figures are for the README, not asserted here)."""
+import json
+import subprocess
+import sys
+
+from conftest import ROOT
+
+
+def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-speed",
+                           "--scenes", "2", "--frames", "3", "--width", "64", "--height", "48", "--no-progress",
+                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "bare render loop" in proc.stdout and "ratio" in proc.stdout
+    result = json.loads((tmp_path / "scenegen_speed.json").read_text())
+    assert result["bare_fps"] > 0 and result["end_to_end_fps"] > 0
+    assert result["ratio"] == result["end_to_end_fps"] / result["bare_fps"]
+    assert sum(len(r) for r in result["worker_rss_mib"]) == 2 and result["bytes_per_frame"] > 0
+
+
+def test_scenegen_speed_rejects_bad_sizes(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-speed",
+                           "--frames", "0", "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip() == "darnn-bench: error: --frames must be a positive integer, got 0"
+    assert not (tmp_path / "x").exists()
