@@ -71,8 +71,11 @@ def _stored_config(out: Path) -> dict | None:
     for name in (RUN_FILE, fmt.DATASET_FILE):
         path = out / name
         if path.exists():
-            data = fmt.read_json(path)
-            return data["config"] if name == fmt.DATASET_FILE else data
+            try:
+                data = fmt.read_json(path)
+                return data["config"] if name == fmt.DATASET_FILE else data
+            except (ValueError, KeyError, TypeError) as e:
+                raise OutputError(f"--out {out}: {path.name} is unreadable ({e}); choose another --out") from None
     return None
 
 

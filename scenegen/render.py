@@ -93,28 +93,25 @@ class FrameRenderer:
         self._color_meshes: list[pyrender.Mesh] = []
         self._seg_meshes: list[pyrender.Mesh] = []
         self._seg_map: dict = {}
-        self._mesh_cache: dict[str, tuple[pyrender.Mesh, pyrender.Mesh]] = {}
 
-    def _meshes_for(self, asset) -> tuple[pyrender.Mesh, pyrender.Mesh]:
-        """(colour mesh with one primitive per part, two-sided label mesh) of an asset, cached."""
-        key = f"{asset.source}:{asset.model_id}"
-        if key not in self._mesh_cache:
-            if len(self._mesh_cache) > 256:  # bounded: meshes of old scenes are dropped
-                self._mesh_cache.clear()
-            primitives = []
-            for part in asset.parts:
-                material = pyrender.MetallicRoughnessMaterial(
-                    baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
-                    doubleSided=part.double_sided)
-                primitives += pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material).primitives
-            # One mesh, so parts draw in a fixed order: pyrender orders nodes by distance and then by set
-            # iteration (memory addresses), which would make depth ties between parts differ run to run.
-            colour = pyrender.Mesh(primitives=primitives)
-            seg = pyrender.Mesh.from_trimesh(two_sided(asset.mesh()), smooth=False)
-            self._mesh_cache[key] = (colour, seg)
-        return self._mesh_cache[key]
+    @staticmethod
+    def _meshes_for(asset) -> tuple[pyrender.Mesh, pyrender.Mesh]:
+        """(colour mesh with one primitive per part, two-sided label mesh) of an asset."""
+        primitives = []
+        for part in asset.parts:
+            material = pyrender.MetallicRoughnessMaterial(
+                baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
+                doubleSided=part.double_sided)
+            primitives += pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material).primitives
+        # One mesh, so parts draw in a fixed order: pyrender orders nodes by distance and then by set
+        # iteration (memory addresses), which would make depth ties between parts differ run to run.
+        colour = pyrender.Mesh(primitives=primitives)
+        seg = pyrender.Mesh.from_trimesh(two_sided(asset.mesh()), smooth=False)
+        return colour, seg
 
     def set_scene(self, spec: SceneSpec) -> None:
+        # Meshes are made afresh per scene and dropped with it (pyrender frees their GL buffers when the
+        # next scene no longer holds them): nothing accumulates over thousands of frames.
         scene = _OrderedScene(ambient_light=np.full(3, spec.ambient), bg_color=[*spec.background, 1.0])
         self._color_meshes, self._seg_meshes, self._seg_map = [], [], {}
         for obj in spec.objects:

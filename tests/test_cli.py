@@ -159,3 +159,12 @@ def test_auto_falls_back_to_osmesa_and_renders_the_same_dataset(tmp_path):
         fa, fb = a.frame(i), b.frame(i)
         assert np.array_equal(fa.label, fb.label) and np.array_equal(fa.instance, fb.instance)
         assert np.abs(fa.depth - fb.depth).max() <= 1.01 / fmt.DEPTH_SCALE
+
+
+def test_unreadable_header_is_refused_and_kept(tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / "dataset.json").write_text("{ not json")
+    proc = run_cli("render", "--scenes", "1", "--frames", "1", "--out", str(out), *TINY)
+    assert proc.returncode == 2 and "dataset.json is unreadable" in proc.stderr
+    assert (out / "dataset.json").read_text() == "{ not json" and os.listdir(out) == ["dataset.json"]

@@ -7,6 +7,7 @@ in metres near the real object; the composer rescales to the protocol size.
 from __future__ import annotations
 
 import colorsys
+from collections import OrderedDict
 from typing import Callable
 
 import numpy as np
@@ -171,9 +172,13 @@ class ProceduralLibrary:
 
     source = SOURCE
 
+    #: Assets kept after loading. Small on purpose: a dataset touches hundreds of models, each cached
+    #: one holds its meshes and trimesh's derived caches, and making one again takes milliseconds.
+    cache_size = 16
+
     def __init__(self, counts: dict[str, int] | None = None):
         self.counts = dict(INSTANCE_COUNTS if counts is None else counts)
-        self._cache: dict[str, Asset] = {}
+        self._cache: OrderedDict[str, Asset] = OrderedDict()
 
     def model_ids(self, class_name: str, split: str) -> list[str]:
         if split not in SPLITS:
@@ -185,6 +190,7 @@ class ProceduralLibrary:
 
     def load(self, class_name: str, model_id: str) -> Asset:
         if model_id in self._cache:
+            self._cache.move_to_end(model_id)
             return self._cache[model_id]
         prefix, _, index = model_id.rpartition("_")
         if prefix != class_name or class_name not in FAMILIES or not index.isdigit():
@@ -192,4 +198,6 @@ class ProceduralLibrary:
         rng = np.random.default_rng([BY_NAME[class_name].id, int(index)])
         asset = Asset(class_name, model_id, SOURCE, normalise_origin(FAMILIES[class_name](rng)))
         self._cache[model_id] = asset
+        while len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
         return asset
