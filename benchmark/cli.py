@@ -44,4 +44,30 @@ def scenegen_speed(
     typer.echo(f"written {out / 'scenegen_speed.json'}")
 
 
+@app.command("scenegen-memory")
+def scenegen_memory(
+    frames: int = typer.Option(3000, help="Frames of one scene."),
+    scenes: int = typer.Option(300, help="Scenes, each rendered for --frames-per-scene frames."),
+    frames_per_scene: int = typer.Option(5),
+    width: int = typer.Option(160),
+    height: int = typer.Option(120),
+    gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for scenegen_memory.json."),
+) -> None:
+    """A render worker's resident memory over many frames and over many scenes."""
+    from .scenegen_memory import MemoryConfig, report, run
+
+    check_positive(PROG, {"--frames": frames, "--scenes": scenes, "--frames-per-scene": frames_per_scene,
+                          "--width": width, "--height": height})
+    check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
+    try:
+        result = run(MemoryConfig(frames, scenes, frames_per_scene, width, height, gl=gl_platform), out)
+    except gl.GLUnavailable as e:
+        fail(PROG, str(e))
+    except OSError as e:
+        fail(PROG, f"--out {out}: {e.strerror or e}")
+    typer.echo(report(result))
+    typer.echo(f"written {out / 'scenegen_memory.json'}")
+
+
 main = run_app(app, PROG)

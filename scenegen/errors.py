@@ -27,23 +27,23 @@ def check_choice(prog: str, option: str, value: str, choices: tuple[str, ...]) -
         fail(prog, f"unknown {option} {value!r}; expected one of {', '.join(choices)}")
 
 
-def run_app(app: typer.Typer, prog: str, known: tuple[type[Exception], ...] = ()) -> Callable[[], None]:
-    """A console-script entry point for ``app`` that turns usage errors and ``known`` exceptions into one line."""
+def run_app(app: typer.Typer, prog: str) -> Callable[[], None]:
+    """A console-script entry point for ``app`` that reports usage errors and interrupts in one line."""
 
     def main() -> None:
         try:
             code = app(prog_name=prog, standalone_mode=False)  # returns the code of typer.Exit
         except typer.Exit as e:
-            raise SystemExit(e.exit_code)
+            raise SystemExit(e.exit_code) from None
         except (typer.Abort, KeyboardInterrupt):
             fail(prog, "interrupted; the same command again resumes where it stopped", 130)
-        except known as e:
-            fail(prog, str(e))
         except Exception as e:
             # Usage errors of the click that typer uses (vendored or not): exit code 2 and a message.
             if getattr(e, "exit_code", None) == EXIT_USAGE and hasattr(e, "format_message"):
                 lines = e.format_message().strip().splitlines()
-                fail(prog, lines[0] if lines else type(e).__name__)
+                if not lines:  # no arguments at all: the help text is already shown
+                    raise SystemExit(EXIT_USAGE) from None
+                fail(prog, lines[0])
             raise
         if isinstance(code, int) and code:
             raise SystemExit(code)

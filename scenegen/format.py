@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import os
+import struct
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -52,8 +54,8 @@ def frame_file(scene_path: Path, pass_name: str, index: int) -> Path:
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:
     """(H, W) float metres -> (H, W) uint16 in 1/DEPTH_SCALE m; missing or beyond MAX_DEPTH -> 0."""
-    d = np.nan_to_num(np.asarray(depth, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    q = np.rint(d * DEPTH_SCALE)
+    q = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0) * DEPTH_SCALE
+    np.rint(q, out=q)
     q[(q < 0) | (q > 65535)] = 0
     return q.astype(np.uint16)
 
@@ -63,8 +65,41 @@ def decode_depth(raw: np.ndarray) -> np.ndarray:
     return raw.astype(np.float32) / DEPTH_SCALE
 
 
+_PNG_COLOR_TYPE = {1: 0, 3: 2, 4: 6}  # channels -> grey, RGB, RGBA
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def encode_png(image: np.ndarray, compression: int = 1) -> bytes:
+    """PNG bytes of a (H, W) or (H, W, C) uint8/uint16 image.
+
+    Every row uses PNG's "Up" filter, computed in numpy, and one zlib stream:
+    about twice as fast as Pillow's per-row adaptive filtering, with files of
+    about the same size, which matters when writing is a quarter of the
+    time per frame.
+    """
+    a = np.asarray(image)
+    if a.dtype not in (np.uint8, np.uint16) or a.ndim not in (2, 3):
+        raise ValueError(f"encode_png: need a (H, W[, C]) uint8 or uint16 image, got {a.dtype}{a.shape}")
+    h, w = a.shape[:2]
+    channels = 1 if a.ndim == 2 else a.shape[2]
+    if channels not in _PNG_COLOR_TYPE:
+        raise ValueError(f"encode_png: {channels} channels are not supported")
+    raw = (a.astype(">u2") if a.dtype == np.uint16 else a).reshape(h, -1).view(np.uint8)
+    rows = np.empty((h, raw.shape[1] + 1), dtype=np.uint8)
+    rows[:, 0] = 2  # filter type Up: each byte minus the byte above it, modulo 256
+    rows[0, 1:] = raw[0]
+    np.subtract(raw[1:], raw[:-1], out=rows[1:, 1:])
+    header = struct.pack(">IIBBBBB", w, h, 8 * a.dtype.itemsize, _PNG_COLOR_TYPE[channels], 0, 0, 0)
+    return b"".join([b"\x89PNG\r\n\x1a\n", _png_chunk(b"IHDR", header),
+                     _png_chunk(b"IDAT", zlib.compress(rows.tobytes(), compression)), _png_chunk(b"IEND", b"")])
+
+
 def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
-    Image.fromarray(image).save(path, format="PNG", compress_level=compression)
+    with open(path, "wb") as f:
+        f.write(encode_png(image, compression))
 
 
 def read_png(path: Path) -> np.ndarray:

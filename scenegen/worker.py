@@ -11,7 +11,6 @@ import shutil
 import signal
 from pathlib import Path
 
-import numpy as np
 
 from . import format as fmt
 from . import gl

@@ -23,3 +23,14 @@ def test_scenegen_speed_rejects_bad_sizes(tmp_path):
                            "--frames", "0", "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip() == "darnn-bench: error: --frames must be a positive integer, got 0"
     assert not (tmp_path / "x").exists()
+
+
+def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-memory",
+                           "--frames", "20", "--scenes", "3", "--frames-per-scene", "2", "--width", "64", "--height",
+                           "48", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "scenegen_memory.json").read_text())
+    assert [n for n, _ in result["one_scene_frames_rss_mib"]][-1] == 20
+    assert [n for n, _ in result["many_scenes_rss_mib"]] == [1, 2, 3]
+    assert all(v > 0 for _, v in result["many_scenes_rss_mib"])

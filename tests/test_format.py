@@ -40,3 +40,20 @@ def test_config_rejects_unknown_fields():
 def test_split_is_first_half_train():
     assert GeneratorConfig(scenes=100).train_scenes == 50
     assert GeneratorConfig(scenes=3).train_scenes == 2
+
+
+@pytest.mark.parametrize("shape,dtype", [((5, 7), np.uint8), ((5, 7, 3), np.uint8), ((6, 4), np.uint16),
+                                         ((3, 9, 4), np.uint8), ((1, 1), np.uint16)])
+def test_own_png_encoder_decodes_with_pillow(tmp_path, shape, dtype):
+    arr = np.random.default_rng(7).integers(0, np.iinfo(dtype).max, size=shape, dtype=dtype, endpoint=True)
+    path = tmp_path / "x.png"
+    fmt.write_png(path, arr)
+    back = fmt.read_png(path)
+    assert back.dtype == dtype and np.array_equal(back, arr)
+
+
+def test_png_encoder_rejects_what_png_cannot_hold():
+    with pytest.raises(ValueError, match="float32"):
+        fmt.encode_png(np.zeros((4, 4), np.float32))
+    with pytest.raises(ValueError, match="2 channels"):
+        fmt.encode_png(np.zeros((4, 4, 2), np.uint8))
