@@ -13,6 +13,18 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Benchmarks and the DA-RNN paper's experiments.")
 
 
+def _run_and_report(job, report, written: Path) -> None:
+    """Run a benchmark, print its report; a missing GL platform or an unusable --out is a one-line error."""
+    try:
+        result = job()
+    except gl.GLUnavailable as e:
+        fail(PROG, str(e))
+    except OSError as e:
+        fail(PROG, f"--out {written.parent}: {e.strerror or e}")
+    typer.echo(report(result))
+    typer.echo(f"written {written}")
+
+
 @app.callback()
 def _root() -> None:
     """Benchmarks and the DA-RNN paper's experiments."""
@@ -34,14 +46,8 @@ def scenegen_speed(
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    try:
-        result = run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress)
-    except gl.GLUnavailable as e:
-        fail(PROG, str(e))
-    except OSError as e:
-        fail(PROG, f"--out {out}: {e.strerror or e}")
-    typer.echo(report(result))
-    typer.echo(f"written {out / 'scenegen_speed.json'}")
+    _run_and_report(lambda: run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress),
+                    report, out / "scenegen_speed.json")
 
 
 @app.command("scenegen-memory")
@@ -60,14 +66,8 @@ def scenegen_memory(
     check_positive(PROG, {"--frames": frames, "--scenes": scenes, "--frames-per-scene": frames_per_scene,
                           "--width": width, "--height": height})
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    try:
-        result = run(MemoryConfig(frames, scenes, frames_per_scene, width, height, gl=gl_platform), out)
-    except gl.GLUnavailable as e:
-        fail(PROG, str(e))
-    except OSError as e:
-        fail(PROG, f"--out {out}: {e.strerror or e}")
-    typer.echo(report(result))
-    typer.echo(f"written {out / 'scenegen_memory.json'}")
+    _run_and_report(lambda: run(MemoryConfig(frames, scenes, frames_per_scene, width, height, gl=gl_platform), out),
+                    report, out / "scenegen_memory.json")
 
 
 main = run_app(app, PROG)
