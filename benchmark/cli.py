@@ -6,7 +6,7 @@ from pathlib import Path
 import typer
 
 from scenegen import gl
-from scenegen.errors import check_choice, check_positive, fail, run_app
+from scenegen.cliutil import check_choice, check_positive, fail, run_app
 
 PROG = "darnn-bench"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -14,11 +14,9 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 
 
 def _run_and_report(job, report, written: Path) -> None:
-    """Run a benchmark, print its report; a missing GL platform or an unusable --out is a one-line error."""
+    """Run a benchmark and print its report; an unusable --out is a one-line error (like any UserError)."""
     try:
         result = job()
-    except gl.GLUnavailable as e:
-        fail(PROG, str(e))
     except OSError as e:
         fail(PROG, f"--out {written.parent}: {e.strerror or e}")
     typer.echo(report(result))

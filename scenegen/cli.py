@@ -6,11 +6,10 @@ from pathlib import Path
 import typer
 
 from . import gl
-from .compose import PlacementError
 from .config import GeneratorConfig, RenderConfig
-from .dataset import DatasetError, validate
-from .errors import check_choice, check_positive, fail, run_app
-from .generate import OutputError, check_output, default_workers, render_dataset
+from .dataset import validate
+from .cliutil import check_choice, check_positive, fail, run_app
+from .generate import check_output, default_workers, render_dataset
 
 PROG = "scenegen"
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -35,12 +34,9 @@ def render(
         fail(PROG, f"--workers must be >= 0, got {workers}")
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height))
-    try:
-        check_output(out)
-        platform = gl.resolve(gl_platform)
-        summary = render_dataset(config, out, platform, workers or default_workers(), progress)
-    except (OutputError, gl.GLUnavailable, PlacementError) as e:
-        fail(PROG, str(e))
+    check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
+    platform = gl.resolve(gl_platform)
+    summary = render_dataset(config, out, platform, workers or default_workers(), progress)
     gb = summary.bytes_on_disk / 1e9
     if summary.scenes_rendered == 0:
         typer.echo(f"{out}: all {summary.scenes_total} scenes already rendered ({gb:.2f} GB); nothing to do")
@@ -58,10 +54,7 @@ def validate_cmd(
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Check a dataset against the format: files, sizes, dtypes, ids, and label/depth agreement."""
-    try:
-        report = validate(root, pixels=pixels, progress=progress)
-    except DatasetError as e:
-        fail(PROG, str(e))
+    report = validate(root, pixels=pixels, progress=progress)
     for problem in report.problems[:50]:
         typer.echo(f"problem: {problem}", err=True)
     if len(report.problems) > 50:

@@ -11,12 +11,13 @@ import numpy as np
 
 from .assets import Asset, AssetLibrary
 from .camera import orbit_poses
-from .classes import BY_NAME, TABLETOP_CLASSES
+from .classes import TABLETOP_CLASSES, class_spec
 from .config import GeneratorConfig, LightConfig, PlacementConfig
+from .errors import UserError
 from .geometry import make_pose, rotation_z, spherical_to_cartesian
 
 
-class PlacementError(RuntimeError):
+class PlacementError(UserError, RuntimeError):
     """The objects could not be placed on the table."""
 
 
@@ -33,7 +34,7 @@ class PlacedObject:
 
     @property
     def class_id(self) -> int:
-        return BY_NAME[self.asset.class_name].id
+        return class_spec(self.asset.class_name).id
 
 
 @dataclass
@@ -66,7 +67,7 @@ def scene_name(index: int) -> str:
 
 def _scale_to_size(asset: Asset) -> float:
     extent = asset.bounds[1] - asset.bounds[0]
-    return BY_NAME[asset.class_name].size / float(extent.max())
+    return class_spec(asset.class_name).size / float(extent.max())
 
 
 def footprint(half_x: float, half_y: float, centre: np.ndarray, yaw: float) -> np.ndarray:

@@ -8,9 +8,10 @@ import numpy as np
 from tqdm import tqdm
 
 from . import format as fmt
+from .errors import UserError
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """The folder is not a readable dataset."""
 
 

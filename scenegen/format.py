@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from .classes import CLASSES
+from .classes import classes
 
 FORMAT_NAME = "scenegen/shapenet-scene"
 FORMAT_VERSION = 1
@@ -132,7 +132,8 @@ def dataset_header(config: dict, K: np.ndarray, train: list[str], test: list[str
     return {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
-        "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in CLASSES],
+        "classes": [{"id": c.id, "name": c.name, "color": list(c.color), "size": c.size, "synset": c.synset}
+                    for c in classes()],
         "image_size": {"width": render["width"], "height": render["height"]},
         "intrinsics": _matrix(K),
         "depth_scale": DEPTH_SCALE,

@@ -14,15 +14,17 @@ from pathlib import Path
 from tqdm import tqdm
 
 from . import format as fmt
+from .classes import classes
 from .compose import scene_name
 from .config import GeneratorConfig
+from .errors import UserError
 from .geometry import intrinsics_matrix
 from .worker import init_worker, partial_dir, render_scene
 
 RUN_FILE = ".scenegen-run.json"  # the config of a run in progress, for resuming
 
 
-class OutputError(ValueError):
+class OutputError(UserError, ValueError):
     """The output folder cannot be used."""
 
 
@@ -100,6 +102,7 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     """Render (or finish rendering) the dataset ``config`` describes into ``out``."""
     out = Path(out)
     check_output(out)
+    classes()  # a broken manifest fails here, before anything is written
     wanted = config.to_dict()
     stored = _stored_config(out)
     if stored is not None and stored != wanted:

@@ -11,6 +11,8 @@ import os
 import subprocess
 import sys
 
+from .errors import UserError
+
 PLATFORMS = ("egl", "osmesa")
 CHOICES = ("auto",) + PLATFORMS
 
@@ -18,7 +20,7 @@ CHOICES = ("auto",) + PLATFORMS
 DEBIAN_PACKAGES = {"egl": ("libegl1", "libgl1-mesa-dri"), "osmesa": ("libosmesa6",)}
 
 
-class GLUnavailable(RuntimeError):
+class GLUnavailable(UserError, RuntimeError):
     """No usable OpenGL platform."""
 
 

@@ -168,3 +168,16 @@ def test_unreadable_header_is_refused_and_kept(tmp_path):
     proc = run_cli("render", "--scenes", "1", "--frames", "1", "--out", str(out), *TINY)
     assert proc.returncode == 2 and "dataset.json is unreadable" in proc.stderr
     assert (out / "dataset.json").read_text() == "{ not json" and os.listdir(out) == ["dataset.json"]
+
+
+def test_broken_manifest_is_a_one_line_error(tmp_path):
+    from scenegen.manifest import DEFAULT_PATH
+
+    bad = tmp_path / "manifest.yaml"
+    bad.write_text(DEFAULT_PATH.read_text().replace("color: [0, 255, 255]", "color: [0, 255]"))
+    out = tmp_path / "never"
+    proc = run_cli("render", "--scenes", "1", "--frames", "1", "--out", str(out), *TINY,
+                   env=dict(os.environ, SCENEGEN_MANIFEST=str(bad)))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "class 'keyboard': field 'color'" in lines[0], proc.stderr
+    assert not out.exists()

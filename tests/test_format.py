@@ -57,3 +57,34 @@ def test_png_encoder_rejects_what_png_cannot_hold():
         fmt.encode_png(np.zeros((4, 4), np.float32))
     with pytest.raises(ValueError, match="2 channels"):
         fmt.encode_png(np.zeros((4, 4, 2), np.uint8))
+
+
+# --- the manifest -----------------------------------------------------------------------------------------
+from scenegen.manifest import DEFAULT_PATH, ManifestError, load_manifest  # noqa: E402
+
+
+def test_shipped_manifest_matches_the_protocol():
+    m = load_manifest(DEFAULT_PATH).by_name()
+    assert [(c.id, c.name) for c in load_manifest(DEFAULT_PATH).classes][:3] == [(0, "background"), (1, "table"),
+                                                                                (2, "monitor")]
+    assert m["cap"].color == (188, 0, 0) and m["monitor"].size == 0.4 and m["table"].synset == "04379243"
+    assert {c: m[c].paper_instances for c in ("bottle", "can", "cap", "keyboard", "monitor", "mug", "table")} == {
+        "bottle": 110, "can": 25, "cap": 23, "keyboard": 36, "monitor": 95, "mug": 65, "table": 508}
+
+
+@pytest.mark.parametrize("edit,message", [
+    (lambda t: t.replace("name: cap,", "name: hat,"), "unknown class name (field 'name')"),
+    (lambda t: t.replace("size: 0.2, synset: \"02876657\", ", "synset: \"02876657\", "), "class 'bottle': missing field 'size'"),
+    (lambda t: t.replace("color: [0, 0, 255]", "color: [0, 0, 256]"), "class 'bottle': field 'color' must be"),
+    (lambda t: t.replace("color: [255, 255, 0]", "color: red"), "class 'mug': field 'color'"),
+    (lambda t: t.replace("sources: [shapenet, folder, procedural]}\n  - {id: 4", "sources: [web]}\n  - {id: 4"),
+     "class 'bottle': field 'sources'"),
+    (lambda t: t.replace("{id: 5,", "{id: 4,"), "field 'id' 4 appears twice"),
+    (lambda t: t.replace("version: 1", "version: 2"), "version must be 1"),
+    (lambda t: t.replace("classes:", "classes: [\n"), "not valid YAML"),
+])
+def test_broken_manifest_names_the_field(tmp_path, edit, message):
+    path = tmp_path / "m.yaml"
+    path.write_text(edit(DEFAULT_PATH.read_text()))
+    with pytest.raises(ManifestError, match=message.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+        load_manifest(path)

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from ..classes import BY_NAME
+from ..manifest import KNOWN_CLASSES
 from .base import SPLITS, Asset, Part, normalise_origin
 
 SOURCE = "procedural"
@@ -195,7 +195,7 @@ class ProceduralLibrary:
         prefix, _, index = model_id.rpartition("_")
         if prefix != class_name or class_name not in FAMILIES or not index.isdigit():
             raise KeyError(f"no procedural model {model_id!r} for class {class_name!r}")
-        rng = np.random.default_rng([BY_NAME[class_name].id, int(index)])
+        rng = np.random.default_rng([KNOWN_CLASSES.index(class_name), int(index)])  # not the manifest id: shapes stay put
         asset = Asset(class_name, model_id, SOURCE, normalise_origin(FAMILIES[class_name](rng)))
         self._cache[model_id] = asset
         while len(self._cache) > self.cache_size:
