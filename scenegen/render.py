@@ -23,8 +23,14 @@ from pathlib import Path
 
 import numpy as np
 import pyrender
+import pyrender.renderer
 import trimesh
 from pyrender.shader_program import ShaderProgramCache
+
+#: pyrender binds at most MAX_N_LIGHTS lights of a kind (4), the nearest first; the protocol has up to 6.
+#: Its renderer reads this module global whenever it sizes the light arrays.
+MAX_POINT_LIGHTS = 8
+pyrender.renderer.MAX_N_LIGHTS = max(pyrender.renderer.MAX_N_LIGHTS, MAX_POINT_LIGHTS)
 
 from .compose import SceneSpec
 from .geometry import CV_TO_GL
@@ -75,6 +81,47 @@ def two_sided(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return trimesh.Trimesh(mesh.vertices.copy(), faces, process=False)
 
 
+def corner_normals(mesh: trimesh.Trimesh, crease_deg: float = 30.0, chunk: int = 20000) -> np.ndarray:
+    """(F, 3, 3) shading normals per face corner: the normals of the faces around the corner's vertex
+    that turn less than ``crease_deg`` from the corner's own face, weighted by their angle at that
+    vertex (so the result does not depend on how a surface is triangulated). Smooth on curves,
+    sharp on edges."""
+    fn = mesh.face_normals
+    angles = mesh.face_angles  # (F, 3) interior angle at each corner
+    around = mesh.vertex_faces  # (V, max degree), padded with -1
+    cos = np.cos(np.radians(crease_deg))
+    out = np.empty((len(mesh.faces), 3, 3))
+    for start in range(0, len(mesh.faces), chunk):
+        faces = mesh.faces[start:start + chunk]
+        adj = around[faces]  # (f, 3, D)
+        valid = adj >= 0
+        adj = np.where(valid, adj, 0)
+        own = fn[start:start + len(faces)][:, None, None, :]
+        keep = valid & ((fn[adj] * own).sum(-1) > cos)
+        corner = (mesh.faces[adj] == faces[:, :, None, None]).argmax(-1)  # where the vertex sits in each face
+        weight = angles[adj, corner] * keep
+        n = (fn[adj] * weight[..., None]).sum(axis=2)
+        norm = np.linalg.norm(n, axis=-1, keepdims=True)
+        out[start:start + len(faces)] = np.where(norm > 1e-12, n / np.maximum(norm, 1e-12), own[:, :, 0])
+    return out
+
+
+def _colour_primitive(part) -> pyrender.Primitive:
+    """A non-indexed pyrender primitive of a part: corners carry their own normals and UVs."""
+    mesh = part.mesh
+    positions = mesh.vertices[mesh.faces].reshape(-1, 3)
+    normals = corner_normals(mesh).reshape(-1, 3)
+    texture, uv = None, None
+    if part.texture is not None and part.uv is not None:
+        texture = pyrender.Texture(source=np.ascontiguousarray(part.texture), source_channels="RGB")
+        uv = part.uv.reshape(-1, 2)
+    material = pyrender.MetallicRoughnessMaterial(
+        baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
+        doubleSided=part.double_sided, baseColorTexture=texture)
+    return pyrender.Primitive(positions=positions.astype(np.float32), normals=normals.astype(np.float32),
+                              texcoord_0=None if uv is None else uv.astype(np.float32), material=material)
+
+
 def _scaled_pose(pose: np.ndarray, scale: float) -> np.ndarray:
     return pose @ np.diag([scale, scale, scale, 1.0])
 
@@ -97,15 +144,9 @@ class FrameRenderer:
     @staticmethod
     def _meshes_for(asset) -> tuple[pyrender.Mesh, pyrender.Mesh]:
         """(colour mesh with one primitive per part, two-sided label mesh) of an asset."""
-        primitives = []
-        for part in asset.parts:
-            material = pyrender.MetallicRoughnessMaterial(
-                baseColorFactor=part.color, metallicFactor=part.metallic, roughnessFactor=part.roughness,
-                doubleSided=part.double_sided)
-            primitives += pyrender.Mesh.from_trimesh(part.mesh.smooth_shaded, material=material).primitives
         # One mesh, so parts draw in a fixed order: pyrender orders nodes by distance and then by set
         # iteration (memory addresses), which would make depth ties between parts differ run to run.
-        colour = pyrender.Mesh(primitives=primitives)
+        colour = pyrender.Mesh(primitives=[_colour_primitive(part) for part in asset.parts])
         seg = pyrender.Mesh.from_trimesh(two_sided(asset.mesh()), smooth=False)
         return colour, seg
 

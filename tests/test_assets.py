@@ -31,3 +31,23 @@ def test_train_and_test_pools_are_disjoint_and_cover_the_paper_counts():
 def test_unknown_model_id_is_an_error():
     with pytest.raises(KeyError, match="mug_0001"):
         ProceduralLibrary().load("bottle", "mug_0001")
+
+
+def test_textured_parts_have_uvs_per_corner_and_an_image():
+    lib = ProceduralLibrary()
+    textured = [(a.class_name, p) for c in FAMILIES for i in range(8) for a in [lib.load(c, f"{c}_{i:04d}")]
+                for p in a.parts if p.texture is not None]
+    assert {c for c, _ in textured} >= {"bottle", "can", "table"}
+    for _, p in textured:
+        assert p.uv.shape == (len(p.mesh.faces), 3, 2) and np.isfinite(p.uv).all()
+        assert p.texture.dtype == np.uint8 and p.texture.ndim == 3 and p.texture.shape[2] == 3
+        assert p.uv[..., 1].min() >= -1e-9 and p.uv[..., 1].max() <= 1 + 1e-9
+
+
+def test_cylindrical_uv_has_no_seam_jump():
+    import trimesh
+
+    from scenegen.assets.texture import cylindrical_uv
+
+    uv = cylindrical_uv(trimesh.creation.cylinder(radius=1.0, height=1.0, sections=16))
+    assert (np.ptp(uv[..., 0], axis=1) < 0.5).all()  # no face spans the texture the long way round

@@ -106,3 +106,35 @@ def test_seg_pass_has_no_holes_where_faces_are_wound_inwards(make_renderer):
     assert np.array_equal(frame.label > 0, ref.label > 0) and (ref.label > 0).sum() > 300
     # Seen from outside, the inverted cube shows its far faces: deeper, but the same silhouette.
     assert (frame.depth[ref.depth > 0] >= ref.depth[ref.depth > 0] - 1e-4).all()
+
+
+def test_all_six_point_lights_light_the_scene(make_renderer):
+    # pyrender binds only 4 lights of a kind unless raised; each of the protocol's 6 must count.
+    K = intrinsics_matrix(60.0, 60.0, 32.0, 24.0)
+    pose = look_at([0.0, -2.0, 1.5], [0.0, 0.0, 0.0])
+    asset = Asset("can", "box", "test", [Part(trimesh.creation.box((1.0, 1.0, 1.0)), color=(0.5, 0.5, 0.5, 1.0))])
+    from scenegen.compose import PointLightSpec
+
+    lights = [PointLightSpec(np.array([np.cos(a) * 5, np.sin(a) * 5, 4.0]), 1.0, 20.0) for a in np.linspace(0, 5, 6)]
+    r = make_renderer(64, 48, K)
+    means = []
+    for n in range(1, 7):
+        r.set_scene(SceneSpec(0, "train", [PlacedObject(2, asset, 1.0, np.eye(4))], lights[:n], 0.0, (0, 0, 0),
+                              pose[None]))
+        means.append(r.render(pose).color.astype(float).mean())
+    assert all(b > a + 0.05 for a, b in zip(means, means[1:])), means
+
+
+def test_corner_normals_are_smooth_on_curves_and_sharp_on_edges():
+    from scenegen.render import corner_normals
+
+    cyl = trimesh.creation.cylinder(radius=1.0, height=2.0, sections=32)
+    n = corner_normals(cyl)
+    corners = cyl.vertices[cyl.faces]
+    side = np.abs(cyl.face_normals[:, 2]) < 0.5
+    radial = corners[side] * [1, 1, 0]
+    radial /= np.linalg.norm(radial, axis=-1, keepdims=True)
+    np.testing.assert_allclose(n[side], radial, atol=1e-9)  # smooth around the side
+    np.testing.assert_allclose(n[~side], cyl.face_normals[~side][:, None].repeat(3, 1), atol=1e-9)  # flat caps
+    box = trimesh.creation.box((1, 2, 3))
+    np.testing.assert_allclose(corner_normals(box), box.face_normals[:, None].repeat(3, 1), atol=1e-12)

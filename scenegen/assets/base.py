@@ -25,6 +25,8 @@ class Part:
     metallic: float = 0.0
     roughness: float = 0.6
     double_sided: bool = False  # draw back faces in colour too (open or badly wound meshes)
+    texture: np.ndarray | None = None  # (H, W, 3) uint8 sRGB image, multiplied by ``color``
+    uv: np.ndarray | None = None  # (F, 3, 2) texture coordinates per face corner (v = 0 at the image bottom)
 
 
 @dataclass

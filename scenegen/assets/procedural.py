@@ -14,6 +14,7 @@ import numpy as np
 import trimesh
 
 from ..manifest import KNOWN_CLASSES
+from . import texture as tex
 from .base import SPLITS, Asset, Part, normalise_origin
 
 SOURCE = "procedural"
@@ -55,17 +56,32 @@ def bottle(rng: np.random.Generator) -> list[Part]:
     cap_h = rng.uniform(0.012, 0.025)
     z1, z2 = body, body + shoulder
     z3 = z2 + neck
-    glass = _lathe([(0, 0), (r * 0.95, 0), (r, 0.005), (r, z1), (neck_r, z2), (neck_r, z3), (0, z3)])
+    glass = _lathe([(0, 0), (r * 0.95, 0), (r, 0.005), (r, z1 * 0.2), (r, z1 * 0.8), (r, z1), (neck_r, z2),
+                    (neck_r, z3), (0, z3)])
     cap = _lathe([(0, z3 - 0.002), (cap_r, z3 - 0.002), (cap_r, z3 + cap_h), (0, z3 + cap_h)])
-    return [Part(glass, _color(rng), 0.0, rng.uniform(0.05, 0.4)), Part(cap, _color(rng), 0.0, 0.5)]
+    body = Part(glass, _color(rng), 0.0, rng.uniform(0.05, 0.4))
+    if rng.uniform() < 0.8:  # a paper label around the body
+        lo, hi = sorted(rng.uniform(0.15, 0.85, size=2))
+        hi = max(hi, lo + 0.25)
+        body.texture = tex.label(rng, band=(lo * z1 / z3, min(hi, 0.95) * z1 / z3),
+                                 body=np.array(body.color[:3]) * 255)
+        body.uv = tex.cylindrical_uv(glass, (0.0, z3))
+        body.color = (1.0, 1.0, 1.0, 1.0)
+    return [body, Part(cap, _color(rng), 0.0, 0.5)]
 
 
 def can(rng: np.random.Generator) -> list[Part]:
     r = rng.uniform(0.028, 0.045)
     h = rng.uniform(0.09, 0.16)
     rim = 0.004
-    shell = _lathe([(0, 0.002), (r - rim, 0), (r, rim), (r, h - rim), (r - rim, h), (r - 2 * rim, h - 0.002), (0, h - 0.002)])
-    return [Part(shell, _color(rng), rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.5))]
+    shell = _lathe([(0, 0.002), (r - rim, 0), (r, rim), (r, h * 0.1), (r, h * 0.9), (r, h - rim), (r - rim, h),
+                    (r - 2 * rim, h - 0.002), (0, h - 0.002)])
+    can = Part(shell, (1.0, 1.0, 1.0, 1.0), rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.5))
+    metal = np.full(3, rng.uniform(150, 230))
+    can.texture = tex.label(rng, band=(0.08, 0.92), body=metal) if rng.uniform() < 0.6 else \
+        tex.stripes(rng, vertical=bool(rng.integers(2)))
+    can.uv = tex.cylindrical_uv(shell)
+    return [can]
 
 
 def mug(rng: np.random.Generator) -> list[Part]:
@@ -79,7 +95,12 @@ def mug(rng: np.random.Generator) -> list[Part]:
     handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     handle.apply_translation([r + major * 0.4, 0, h * rng.uniform(0.45, 0.55)])
     color = _color(rng)
-    return [Part(body, color, 0.0, rng.uniform(0.2, 0.6)), Part(handle, color, 0.0, 0.5)]
+    cup = Part(body, color, 0.0, rng.uniform(0.2, 0.6))
+    if rng.uniform() < 0.4:  # printed stripes or a pattern
+        cup.texture = tex.stripes(rng) if rng.uniform() < 0.5 else tex.noise(rng, grain=(4, 12), strength=0.5)
+        cup.uv = tex.cylindrical_uv(body)
+        cup.color = (1.0, 1.0, 1.0, 1.0)
+    return [cup, Part(handle, color, 0.0, 0.5)]
 
 
 def cap(rng: np.random.Generator) -> list[Part]:
@@ -95,7 +116,12 @@ def cap(rng: np.random.Generator) -> list[Part]:
     button = trimesh.creation.icosphere(subdivisions=1, radius=0.008)
     button.apply_translation([0, 0, h])
     color = _color(rng)
-    return [Part(dome, color, 0.0, 0.9), Part(visor, _color(rng) if rng.uniform() < 0.3 else color, 0.0, 0.9),
+    crown = Part(dome, color, 0.0, 0.9)
+    if rng.uniform() < 0.5:  # panels in two colours, or a fabric-like weave
+        crown.texture = tex.stripes(rng, vertical=True) if rng.uniform() < 0.5 else tex.noise(rng, grain=(16, 16))
+        crown.uv = tex.cylindrical_uv(dome)
+        crown.color = (1.0, 1.0, 1.0, 1.0)
+    return [crown, Part(visor, _color(rng) if rng.uniform() < 0.3 else color, 0.0, 0.9),
             Part(button, color, 0.0, 0.9)]
 
 
@@ -146,7 +172,12 @@ def table(rng: np.random.Generator) -> list[Part]:
     top = _box([length, width, top_t], [0, 0, height - top_t / 2])
     leg_h = height - top_t
     wood = _color(rng, sat=(0.2, 0.7), val=(0.25, 0.85))
-    parts = [Part(top, wood, 0.0, rng.uniform(0.4, 0.8))]
+    surface = Part(top, wood, 0.0, rng.uniform(0.4, 0.8))
+    if rng.uniform() < 0.7:  # wood grain (noise stretched along the length) or a plain laminate
+        surface.texture = tex.noise(rng, size=(128, 256), grain=(24, 3), base=np.array(wood[:3]) * 255)
+        surface.uv = tex.planar_uv(top)
+        surface.color = (1.0, 1.0, 1.0, 1.0)
+    parts = [surface]
     if rng.uniform() < 0.75:  # four legs
         leg = rng.uniform(0.035, 0.07)
         inset = rng.uniform(0.03, 0.08)

@@ -4,7 +4,8 @@
 // an ambient term, and gamma 2.2 out. On llvmpipe (Mesa on the CPU) it shades
 // about twice as fast as the PBR shader, which dominates render time there.
 // Uniform names follow what pyrender sets; anything it sets that is not
-// declared here is ignored by pyrender.
+// declared here is ignored by pyrender. pyrender substitutes its defines by
+// plain text, so only #ifdef works here (not "#if defined(...)").
 
 struct PointLight {
     vec3 color;
@@ -45,9 +46,11 @@ vec3 to_linear(vec3 c) { return pow(c, vec3(2.2)); }
 void main()
 {
     vec4 base = material.base_color_factor;
-#if defined(HAS_BASE_COLOR_TEX) && defined(TEXCOORD_0_LOC)
+#ifdef HAS_BASE_COLOR_TEX
+#ifdef TEXCOORD_0_LOC
     vec4 tex = texture(material.base_color_texture, uv_0);
     base *= vec4(to_linear(tex.rgb), tex.a);
+#endif
 #endif
     float metallic = clamp(material.metallic_factor, 0.0, 1.0);
     float rough = clamp(material.roughness_factor, F0_DIELECTRIC, 1.0);
