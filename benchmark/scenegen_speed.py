@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from scenegen import gl
+from scenegen.assets.library import select_assets
+from scenegen.classes import classes
 from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.generate import default_workers, render_dataset, run_pool
 
@@ -41,7 +43,9 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
                           render=RenderConfig(width=cfg.width, height=cfg.height))
     with tempfile.TemporaryDirectory(prefix="scenegen-bench-") as tmp:
         t0 = time.perf_counter()
-        bare = run_pool(gen, Path(tmp) / "bare", platform, list(range(cfg.scenes)), workers, progress, write=False)
+        selection = select_assets(list(classes()), gen.assets)
+        bare = run_pool(gen, selection, Path(tmp) / "bare", platform, list(range(cfg.scenes)), workers, progress,
+                        write=False)
         bare_s = time.perf_counter() - t0
         summary = render_dataset(gen, Path(tmp) / "dataset", platform, workers, progress)
     bare_fps = sum(r["frames"] for r in bare) / bare_s

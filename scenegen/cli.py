@@ -1,12 +1,13 @@
 """The ``scenegen`` command line: render and validate ShapeNet Scene datasets."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import typer
 
 from . import gl
-from .config import GeneratorConfig, RenderConfig
+from .config import AssetConfig, GeneratorConfig, RenderConfig
 from .dataset import validate
 from .cliutil import check_choice, check_positive, fail, run_app
 from .generate import check_output, default_workers, render_dataset
@@ -26,6 +27,9 @@ def render(
     seed: int = typer.Option(0, help="Dataset seed; the same seed gives byte-identical files."),
     workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
     gl_platform: str = typer.Option("auto", "--gl", help="OpenGL platform: egl, osmesa or auto (EGL, else OSMesa)."),
+    shapenet_root: Path | None = typer.Option(None, help="A ShapeNetCore v2 tree to take shapes from."),
+    assets_dir: Path | None = typer.Option(None, help="A folder with one sub-folder of mesh files per class."),
+    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Render RGB, depth, class-label and instance passes along camera orbits."""
@@ -33,7 +37,11 @@ def render(
     if workers < 0:
         fail(PROG, f"--workers must be >= 0, got {workers}")
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height))
+    check_choice(PROG, "--assets-up", assets_up, ("z", "y"))
+    assets = AssetConfig(str(shapenet_root.resolve()) if shapenet_root else None,
+                         str(assets_dir.resolve()) if assets_dir else None, assets_up)
+    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height),
+                             assets=assets)
     check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
     platform = gl.resolve(gl_platform)
     summary = render_dataset(config, out, platform, workers or default_workers(), progress)
@@ -41,6 +49,10 @@ def render(
     if summary.scenes_rendered == 0:
         typer.echo(f"{out}: all {summary.scenes_total} scenes already rendered ({gb:.2f} GB); nothing to do")
         return
+    sources = ", ".join(f"{name} {c.source} ({len(c.train)}+{len(c.test)})"
+                        for name, c in summary.selection.classes.items())
+    bad = summary.selection.skipped
+    typer.echo(f"shapes (train+test): {sources}" + (f"; {len(bad)} unusable mesh files skipped" if bad else ""))
     skipped = f", {summary.scenes_skipped} already there" if summary.scenes_skipped else ""
     typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
                f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} "
@@ -65,4 +77,8 @@ def validate_cmd(
     typer.echo(f"{root}: OK, {report.scenes} scenes, {report.frames} frames")
 
 
-main = run_app(app, PROG)
+def _setup_logging() -> None:
+    logging.basicConfig(level=logging.WARNING, format=f"{PROG}: warning: %(message)s")
+
+
+main = run_app(app, PROG, setup=_setup_logging)

@@ -29,10 +29,12 @@ def check_choice(prog: str, option: str, value: str, choices: tuple[str, ...]) -
         fail(prog, f"unknown {option} {value!r}; expected one of {', '.join(choices)}")
 
 
-def run_app(app: typer.Typer, prog: str) -> Callable[[], None]:
+def run_app(app: typer.Typer, prog: str, setup: Callable[[], None] | None = None) -> Callable[[], None]:
     """A console-script entry point for ``app``: usage errors, UserErrors and interrupts become one line."""
 
     def main() -> None:
+        if setup is not None:
+            setup()
         try:
             code = app(prog_name=prog, standalone_mode=False)  # returns the code of typer.Exit
         except typer.Exit as e:

@@ -77,6 +77,16 @@ class RenderConfig:
 
 
 @dataclass
+class AssetConfig:
+    """Where shapes come from (the sources' order per class is the manifest's)."""
+
+    shapenet_root: str | None = None
+    assets_dir: str | None = None
+    assets_up: str = "z"  # axis that is up in --assets-dir files: "z" or "y"
+
+
+
+@dataclass
 class GeneratorConfig:
     """Everything that determines the bytes of a dataset."""
 
@@ -87,6 +97,7 @@ class GeneratorConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     lights: LightConfig = field(default_factory=LightConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    assets: AssetConfig = field(default_factory=AssetConfig)
 
     @property
     def train_scenes(self) -> int:

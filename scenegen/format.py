@@ -126,8 +126,9 @@ def _matrix(m: np.ndarray) -> list[list[float]]:
     return [[float(v) for v in row] for row in np.asarray(m)]
 
 
-def dataset_header(config: dict, K: np.ndarray, train: list[str], test: list[str]) -> dict:
-    """The content of dataset.json; ``config`` is ``GeneratorConfig.to_dict()``."""
+def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], test: list[str]) -> dict:
+    """The content of dataset.json; ``config`` is ``GeneratorConfig.to_dict()``, ``assets`` a
+    ``Selection.to_dict()`` (per class: source, root, train and test model ids; skipped files)."""
     render = config["render"]
     return {
         "format": FORMAT_NAME,
@@ -141,6 +142,7 @@ def dataset_header(config: dict, K: np.ndarray, train: list[str], test: list[str
         "splits": {"train": train, "test": test},
         "seed": config["seed"],
         "config": config,
+        "assets": assets,
     }
 
 

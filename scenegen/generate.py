@@ -14,6 +14,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from . import format as fmt
+from .assets.library import Selection, select_assets
 from .classes import classes
 from .compose import scene_name
 from .config import GeneratorConfig
@@ -37,6 +38,7 @@ class Summary:
     seconds: float
     bytes_on_disk: int
     peak_worker_rss: int = 0  # bytes, the largest resident size a render worker reported
+    selection: Selection | None = None  # the shapes used, per class
 
     @property
     def fps(self) -> float:
@@ -69,13 +71,14 @@ def check_output(out: Path) -> None:
         raise OutputError(f"--out {out} is not writable ({ancestor}: {e.strerror})") from None
 
 
-def _stored_config(out: Path) -> dict | None:
+def _stored_recipe(out: Path) -> dict | None:
+    """{"config", "assets"} of the dataset (finished or in progress) in ``out``, if any."""
     for name in (RUN_FILE, fmt.DATASET_FILE):
         path = out / name
         if path.exists():
             try:
                 data = fmt.read_json(path)
-                return data["config"] if name == fmt.DATASET_FILE else data
+                return {"config": data["config"], "assets": data["assets"]}
             except (ValueError, KeyError, TypeError) as e:
                 raise OutputError(f"--out {out}: {path.name} is unreadable ({e}); choose another --out") from None
     return None
@@ -102,12 +105,16 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     """Render (or finish rendering) the dataset ``config`` describes into ``out``."""
     out = Path(out)
     check_output(out)
-    classes()  # a broken manifest fails here, before anything is written
-    wanted = config.to_dict()
-    stored = _stored_config(out)
-    if stored is not None and stored != wanted:
+    # A broken manifest or asset folder fails here, before anything is written.
+    selection = select_assets(list(classes()), config.assets, progress)
+    wanted = {"config": config.to_dict(), "assets": selection.to_dict()}
+    stored = _stored_recipe(out)
+    if stored is not None and stored["config"] != wanted["config"]:
         raise OutputError(f"--out {out} holds a dataset made with other settings "
-                          f"({_describe_difference(stored, wanted)}); choose another --out")
+                          f"({_describe_difference(stored['config'], wanted['config'])}); choose another --out")
+    if stored is not None and stored["assets"] != wanted["assets"]:
+        raise OutputError(f"--out {out} was started with other shapes: the asset folders changed since; "
+                          f"choose another --out")
     names = [scene_name(i) for i in range(config.scenes)]
     todo = [i for i, n in enumerate(names) if not fmt.scene_dir(out, n).is_dir()]
     start = time.perf_counter()
@@ -118,18 +125,19 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
         for i in todo:  # leftovers of an interrupted run are redone from scratch
             if partial_dir(out, i).exists():
                 shutil.rmtree(partial_dir(out, i))
-        results = run_pool(config, out, platform, todo, workers or default_workers(), progress)
+        results = run_pool(config, selection, out, platform, todo, workers or default_workers(), progress)
     K = intrinsics_matrix(*config.render.intrinsics())
     n_train = config.train_scenes
-    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(wanted, K, names[:n_train], names[n_train:]))
+    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(wanted["config"], wanted["assets"], K,
+                                                                     names[:n_train], names[n_train:]))
     (out / RUN_FILE).unlink(missing_ok=True)
     seconds = time.perf_counter() - start
     return Summary(config.scenes, len(todo), config.scenes - len(todo), sum(r["frames"] for r in results), seconds,
-                   disk_usage(out), max((r["rss"] for r in results), default=0))
+                   disk_usage(out), max((r["rss"] for r in results), default=0), selection)
 
 
-def run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int], workers: int, progress: bool,
-             write: bool = True) -> list[dict]:
+def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform: str, todo: list[int], workers: int,
+             progress: bool, write: bool = True) -> list[dict]:
     """Render scenes ``todo`` in ``workers`` processes; returns each scene's ``worker.render_scene`` result."""
     workers = max(1, min(workers, len(todo)))
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited GL state
@@ -141,7 +149,7 @@ def run_pool(config: GeneratorConfig, out: Path, platform: str, todo: list[int],
     # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
     os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
     try:
-        with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), str(out), frames_q)) as pool:
+        with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), selection.to_dict(), str(out), frames_q)) as pool:
             pending = pool.imap_unordered(partial(render_scene, write=write), todo)
             while len(results) < len(todo):
                 try:

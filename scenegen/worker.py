@@ -6,6 +6,7 @@ into place when complete, so a folder named ``scene_XXXX`` is always whole.
 from __future__ import annotations
 
 import ctypes
+import logging
 import os
 import shutil
 import signal
@@ -14,7 +15,8 @@ from pathlib import Path
 
 from . import format as fmt
 from . import gl
-from .assets import ProceduralLibrary
+from .assets.library import SelectedLibrary, Selection
+from .classes import classes
 from .compose import compose_scene, scene_name
 from .config import GeneratorConfig
 from .geometry import intrinsics_matrix
@@ -34,16 +36,21 @@ def _die_with_parent() -> None:
         pass
 
 
-def init_worker(platform: str, config: dict, root: str, queue) -> None:
-    """Pool initializer: choose the GL platform, then make this process's single renderer."""
+def init_worker(platform: str, config: dict, selection: dict, root: str, queue) -> None:
+    """Pool initializer: choose the GL platform, then make this process's single renderer.
+
+    ``selection`` is the main process's ``Selection.to_dict()``: workers never scan asset folders.
+    """
     _die_with_parent()
+    logging.basicConfig(level=logging.ERROR)  # the main process already warned about every asset
     gl.activate(platform)
     from .render import FrameRenderer  # imports pyrender, after the platform is set
 
     cfg = GeneratorConfig.from_dict(config)
     K = intrinsics_matrix(*cfg.render.intrinsics())
     _state.update(
-        config=cfg, root=Path(root), queue=queue, library=ProceduralLibrary(),
+        config=cfg, root=Path(root), queue=queue,
+        library=SelectedLibrary(Selection.from_dict(selection), {c.name: c for c in classes()}),
         renderer=FrameRenderer(cfg.render.width, cfg.render.height, K, cfg.render.znear, cfg.render.zfar),
     )
 
