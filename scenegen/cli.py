@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from . import gl
+from .classes import class_spec, classes
 from .config import AssetConfig, GeneratorConfig, RenderConfig
 from .dataset import validate
 from .cliutil import check_choice, check_positive, fail, run_app
@@ -57,6 +58,67 @@ def render(
     typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
                f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} "
                f"[{platform}, peak worker memory {summary.peak_worker_rss / 2**20:.0f} MiB]")
+
+
+assets_app = typer.Typer(no_args_is_help=True, help="Inspect the shapes scenes are built from.")
+app.add_typer(assets_app, name="assets")
+
+SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
+ASSETS_DIR_HELP = "A folder with one sub-folder of mesh files per class."
+
+
+def _selection(shapenet_root: Path | None, assets_dir: Path | None, assets_up: str, progress: bool):
+    from .assets.library import select_assets
+
+    check_choice(PROG, "--assets-up", assets_up, ("z", "y"))
+    cfg = AssetConfig(str(shapenet_root.resolve()) if shapenet_root else None,
+                      str(assets_dir.resolve()) if assets_dir else None, assets_up)
+    return cfg, select_assets(list(classes()), cfg, progress)
+
+
+@assets_app.command("list")
+def assets_list(
+    shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
+    assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
+    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
+    progress: bool = typer.Option(True, help="Show a progress bar while checking mesh files."),
+) -> None:
+    """Instances per class and source, train and test, and the mesh files that were skipped."""
+    _, sel = _selection(shapenet_root, assets_dir, assets_up, progress)
+    typer.echo(f"{'class':<10} {'source':<11} {'train':>6} {'test':>6} {'paper':>6}")
+    for name, chosen in sel.classes.items():
+        typer.echo(f"{name:<10} {chosen.source:<11} {len(chosen.train):>6} {len(chosen.test):>6} "
+                   f"{class_spec(name).paper_instances:>6}")
+    for s in sel.skipped:
+        typer.echo(f"skipped {s['source']}/{s['class']}/{s['model_id']}: {s['reason']}")
+
+
+@assets_app.command("preview")
+def assets_preview(
+    out: Path = typer.Option(..., help="PNG file for the contact sheet."),
+    per_class: int = typer.Option(6, help="Instances per class (train first, then test)."),
+    tile: int = typer.Option(160, help="Pixels per instance."),
+    shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
+    assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
+    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
+    gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
+) -> None:
+    """Render a contact sheet of instances of every class, to look before rendering a dataset."""
+    check_positive(PROG, {"--per-class": per_class, "--tile": tile})
+    check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
+    if out.suffix.lower() != ".png":
+        fail(PROG, f"--out {out} must end in .png")
+    if not out.parent.is_dir():
+        fail(PROG, f"--out {out}: folder {out.parent} does not exist")
+    _, sel = _selection(shapenet_root, assets_dir, assets_up, progress=False)
+    gl.activate(gl.resolve(gl_platform))
+    from .preview import contact_sheet
+
+    sheet = contact_sheet(sel, {c.name: c for c in classes()}, per_class, tile)
+    tmp = out.with_name(f".{out.name}.tmp")
+    sheet.save(tmp, format="PNG")
+    tmp.replace(out)
+    typer.echo(f"wrote {out} ({sheet.width}x{sheet.height}, {len(sel.classes)} classes x {per_class})")
 
 
 @app.command("validate")

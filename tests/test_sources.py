@@ -135,3 +135,25 @@ def test_class_without_any_source_is_an_error_naming_it(tmp_path):
                    str(tmp_path / "never"), env=dict(os.environ, SCENEGEN_MANIFEST=str(manifest)))
     assert proc.returncode == 2 and "class cap has no usable shapes" in proc.stderr
     assert not (tmp_path / "never").exists()
+
+
+def test_assets_list_counts_per_class_and_source(shapenet_tree):
+    proc = run_cli("assets", "list", "--no-progress", "--shapenet-root", str(shapenet_tree))
+    assert proc.returncode == 0, proc.stderr
+    rows = {line.split()[0]: line.split()[1:] for line in proc.stdout.splitlines()[1:] if not line.startswith("skip")}
+    assert rows["mug"] == ["shapenet", "2", "1", "65"] and rows["table"] == ["procedural", "254", "254", "508"]
+    assert "skipped shapenet/mug/d4" in proc.stdout
+
+
+def test_assets_preview_renders_a_tile_per_instance(tmp_path):
+    out = tmp_path / "sheet.png"
+    proc = run_cli("assets", "preview", "--out", str(out), "--per-class", "2", "--tile", "48")
+    assert proc.returncode == 0, proc.stderr
+    sheet = np.asarray(Image.open(out).convert("RGB"))
+    assert sheet.shape == (7 * 48, 150 + 2 * 48, 3)
+    for row in range(7):
+        for col in range(2):
+            tile = sheet[row * 48 + 12:(row + 1) * 48, 150 + col * 48:150 + (col + 1) * 48]
+            assert (tile.min(axis=-1) < 200).mean() > 0.02, (row, col)  # something other than white background
+    bad = run_cli("assets", "preview", "--out", str(tmp_path / "nowhere" / "x.png"))
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
