@@ -47,6 +47,11 @@ class Scene:
     def __len__(self) -> int:
         return len(self.poses)
 
+    @property
+    def usd_path(self) -> Path:
+        """The scene as a USD stage (open with ``pxr.Usd.Stage.Open``)."""
+        return self.path / fmt.USD_FILE
+
     def frame(self, index: int) -> Frame:
         """All passes of frame ``index``."""
         if not 0 <= index < len(self.poses):
@@ -146,6 +151,8 @@ def validate(root: Path | str, pixels: bool = True, progress: bool = False) -> V
             report.problems.append(str(e))
             continue
         report.scenes += 1
+        if not (scene.path / fmt.USD_FILE).is_file():
+            report.problems.append(f"{name}: no {fmt.USD_FILE}")
         if expected_frames is not None and len(scene) != expected_frames:
             report.problems.append(f"{name}: {len(scene)} frames, the config says {expected_frames}")
         inst_class = {o.instance_id: o.class_id for o in scene.objects}

@@ -4,6 +4,7 @@
 
     OUT/dataset.json                         header (see ``dataset_header``)
     OUT/scenes/scene_0000/scene.json         objects, lights, frames (see ``scene_record``)
+    OUT/scenes/scene_0000/scene.usda         the scene as a USD stage (see ``scenegen.usd``)
     OUT/scenes/scene_0000/color/000000.png   8-bit RGB
     OUT/scenes/scene_0000/depth/000000.png   uint16 depth, metres x DEPTH_SCALE, 0 = no surface
     OUT/scenes/scene_0000/label/000000.png   uint8 class id (0 = background)
@@ -34,6 +35,7 @@ MAX_DEPTH = 65535 / DEPTH_SCALE  # deeper surfaces are stored as 0
 
 DATASET_FILE = "dataset.json"
 SCENE_FILE = "scene.json"
+USD_FILE = "scene.usda"  # the same scene as a USD stage (scenegen.usd)
 SCENES_DIR = "scenes"
 #: pass name -> (numpy dtype, channels)
 PASSES: dict[str, tuple[type, int]] = {

@@ -45,11 +45,14 @@ def init_worker(platform: str, config: dict, selection: dict, root: str, queue) 
     logging.basicConfig(level=logging.ERROR)  # the main process already warned about every asset
     gl.activate(platform)
     from .render import FrameRenderer  # imports pyrender, after the platform is set
+    from .usd import write_scene_usd
+
+    _state["write_usd"] = write_scene_usd
 
     cfg = GeneratorConfig.from_dict(config)
     K = intrinsics_matrix(*cfg.render.intrinsics())
     _state.update(
-        config=cfg, root=Path(root), queue=queue,
+        config=cfg, K=K, root=Path(root), queue=queue,
         library=SelectedLibrary(Selection.from_dict(selection), {c.name: c for c in classes()}),
         renderer=FrameRenderer(cfg.render.width, cfg.render.height, K, cfg.render.znear, cfg.render.zfar),
     )
@@ -94,5 +97,6 @@ def render_scene(index: int, write: bool = True) -> dict:
             _state["queue"].put(1)
     if write:
         fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
+        _state["write_usd"](tmp / fmt.USD_FILE, spec, _state["K"], cfg.render.width, cfg.render.height)
         os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
     return {"index": index, "frames": len(spec.camera_poses), "rss": rss_bytes(), "pid": os.getpid()}

@@ -59,7 +59,7 @@ def test_same_seed_same_bytes_whatever_the_workers_other_seed_differs(tmp_path):
     assert run_cli(*args, "--out", str(b), "--workers", "2").returncode == 0
     assert run_cli(*args, "--out", str(c), "--seed", "1").returncode == 0
     da, db, dc = tree_digest(a), tree_digest(b), tree_digest(c)
-    assert da == db and len(da) == 1 + 3 * (1 + 4 * 3)
+    assert da == db and len(da) == 1 + 3 * (2 + 4 * 3)  # dataset.json; per scene scene.json, scene.usda, 4 passes
     assert da.keys() == dc.keys()
     differ = [k for k in da if da[k] != dc[k]]
     assert "dataset.json" in differ and len(differ) > 30
