@@ -117,6 +117,7 @@ def test_assets_dir_with_y_up_files(tmp_path):
     assert sel.classes["bottle"].source == "folder" and sorted(sel.classes["bottle"].train
                                                                + sel.classes["bottle"].test) == ["one.ply", "two.stl"]
     assert [s["model_id"] for s in sel.skipped] == ["empty.obj"]
+    assert set(sel.classes["bottle"].train).isdisjoint(sel.classes["bottle"].test)
     lib = SelectedLibrary(sel, {c.name: c for c in classes()})
     b = lib.load("bottle", "two.stl").bounds
     assert np.ptp(b[:, 2]) == pytest.approx(1.2)  # Y-up made Z-up
