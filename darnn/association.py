@@ -1,0 +1,107 @@
+"""Data association between consecutive frames for the DA-RNN's recurrent states (torch, any device).
+
+For each pixel of frame t+1 with depth: back-project with K, move into frame t with the relative pose,
+project, and look in the 7x7 window (radius 3) around the projection; a neighbour is accepted when its
+depth in frame t differs from the moved point's depth by less than 0.02 m (the occlusion test). The
+carried state of the pixel is the mean (h, w) of its accepted neighbours, with w clipped at 50; a
+pixel with no accepted neighbour gets zeros (the paper's rule).
+
+Poses are camera-to-world (4, 4), OpenCV axes; depth (B, H, W) in metres, 0 = none.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class Association:
+    u0: torch.Tensor  # (B, N) long: column of the rounded projection of each pixel of frame t+1 in frame t
+    v0: torch.Tensor  # (B, N) long: its row
+    valid: torch.Tensor  # (B, K, N) bool: window offset k accepted
+    offsets: list[tuple[int, int]]  # (dy, dx) per k
+    height: int
+    width: int
+
+    @property
+    def count(self) -> torch.Tensor:
+        """(B, N) accepted neighbours per pixel."""
+        return self.valid.sum(dim=1)
+
+    def _index(self, k: int) -> torch.Tensor:
+        dy, dx = self.offsets[k]
+        vv = (self.v0 + dy).clamp(0, self.height - 1)
+        uu = (self.u0 + dx).clamp(0, self.width - 1)
+        return vv * self.width + uu
+
+
+def relative_pose(prev_pose: torch.Tensor, cur_pose: torch.Tensor) -> torch.Tensor:
+    """Frame-t-from-frame-(t+1) transform (..., 4, 4) from camera-to-world poses of frames t and t+1."""
+    return torch.linalg.inv(prev_pose) @ cur_pose
+
+
+def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor, prev_from_cur: torch.Tensor,
+              radius: int = 3, max_depth_diff: float = 0.02) -> Association:
+    """Associate frame t+1 (``depth_cur``) with frame t (``depth_prev``).
+
+    depth_cur, depth_prev: (B, H, W) metres; K: (3, 3) or (B, 3, 3); prev_from_cur: (4, 4) or (B, 4, 4).
+    """
+    b, h, w = depth_cur.shape
+    dev, dt = depth_cur.device, depth_cur.dtype
+    K = K.to(dev, dt).expand(b, 3, 3)
+    T = prev_from_cur.to(dev, dt).expand(b, 4, 4)
+    v, u = torch.meshgrid(torch.arange(h, device=dev, dtype=dt), torch.arange(w, device=dev, dtype=dt),
+                          indexing="ij")
+    z = depth_cur.reshape(b, -1)
+    fx, fy, cx, cy = K[:, 0, 0, None], K[:, 1, 1, None], K[:, 0, 2, None], K[:, 1, 2, None]
+    pts = torch.stack([(u.reshape(1, -1) - cx) / fx * z, (v.reshape(1, -1) - cy) / fy * z, z], dim=-1)  # (B, N, 3)
+    moved = pts @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+    zm = moved[..., 2]
+    ok = (z > 0) & (zm > 1e-6)
+    safe = torch.where(ok, zm, torch.ones_like(zm))
+    u0 = torch.round(fx * moved[..., 0] / safe + cx).long()
+    v0 = torch.round(fy * moved[..., 1] / safe + cy).long()
+    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+    prev = depth_prev.reshape(b, -1)
+    valid = torch.empty(b, len(offsets), h * w, dtype=torch.bool, device=dev)
+    for k, (dy, dx) in enumerate(offsets):
+        uu, vv = u0 + dx, v0 + dy
+        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+        d = prev.gather(1, (vv.clamp(0, h - 1) * w + uu.clamp(0, w - 1)))
+        valid[:, k] = ok & inside & (d > 0) & ((d - zm).abs() < max_depth_diff)
+    return Association(u0, v0, valid, offsets, h, w)
+
+
+def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float = 50.0):
+    """Move states (B, C, H, W) of frame t to frame t+1: the mean over accepted neighbours, w clipped at
+    ``max_weight``; zeros where none is accepted. Differentiable with respect to h and w."""
+    b, c = h.shape[:2]
+    hf, wf = h.reshape(b, c, -1), w.clamp(max=max_weight).reshape(b, c, -1)
+    h_acc, w_acc = torch.zeros_like(hf), torch.zeros_like(wf)
+    for k in range(len(assoc.offsets)):
+        idx = assoc._index(k)[:, None].expand(b, c, -1)
+        m = assoc.valid[:, k, None].to(h.dtype)
+        h_acc = h_acc + hf.gather(2, idx) * m
+        w_acc = w_acc + wf.gather(2, idx) * m
+    n = assoc.count[:, None].to(h.dtype).clamp_min(1)
+    return (h_acc / n).reshape_as(h), (w_acc / n).reshape_as(w)
+
+
+def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: torch.Tensor,
+                        inst_prev: torch.Tensor) -> dict[str, float]:
+    """Against the instance pass: the fraction of pixels with depth that got an association, and the
+    fraction of accepted (pixel, neighbour) pairs whose instance ids match."""
+    b = depth_cur.shape[0]
+    has_depth = depth_cur.reshape(b, -1) > 0
+    associated = (assoc.count > 0) & has_depth
+    cur = inst_cur.reshape(b, -1)
+    prev = inst_prev.reshape(b, -1)
+    pairs = match = 0
+    for k in range(len(assoc.offsets)):
+        m = assoc.valid[:, k]
+        same = prev.gather(1, assoc._index(k)) == cur
+        pairs += int(m.sum())
+        match += int((m & same).sum())
+    return {"associated_fraction": float(associated.sum()) / max(int(has_depth.sum()), 1),
+            "instance_agreement": match / max(pairs, 1)}

@@ -1,0 +1,7 @@
+"""The networks of the paper's Tables 1 and 3."""
+from .darnn import RecurrentFCN
+from .fcn import FCN, FCN8s
+from .recurrent import DARU, ConvGRU
+from .vgg import VGGFeatures, load_backbone_weights
+
+__all__ = ["FCN", "FCN8s", "RecurrentFCN", "DARU", "ConvGRU", "VGGFeatures", "load_backbone_weights"]

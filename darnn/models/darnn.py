@@ -1,0 +1,44 @@
+"""DA-RNN: the FCN with a recurrent layer (DA-RU or ConvGRU) after the second deconvolution."""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .fcn import FCN
+from .recurrent import DARU, ConvGRU
+
+
+class RecurrentFCN(nn.Module):
+    """FCN encoder and embedding, a per-pixel recurrent cell, the 1x1 classifier.
+
+    step(x, h~, w~): x (B, 3s, H, W); carried states (B, d, H', W') on the padded grid, or None for
+    the first frame -> (logits (B, n, H, W), h, w). ``pad_shape`` gives H', W'.
+    """
+
+    def __init__(self, num_classes: int, streams: int = 1, width: float = 1.0, dim: int = 64, cell: str = "daru"):
+        super().__init__()
+        self.fcn = FCN(num_classes, streams, width, dim)
+        if cell == "daru":
+            self.cell = DARU(dim)
+        elif cell == "gru":
+            self.cell = ConvGRU(dim)
+        else:
+            raise ValueError(f"unknown recurrent cell {cell!r}; expected daru or gru")
+        self.dim = dim
+
+    @property
+    def stride(self) -> int:
+        return self.fcn.stride
+
+    def pad_shape(self, height: int, width: int) -> tuple[int, int]:
+        s = self.stride
+        return height + (-height) % s, width + (-width) % s
+
+    def step(self, x: torch.Tensor, h: torch.Tensor | None = None, w: torch.Tensor | None = None):
+        e, (height, width) = self.fcn.embed(x)
+        if h is None:
+            h = torch.zeros_like(e)
+        if w is None:
+            w = torch.zeros_like(e)
+        h, w = self.cell(e, h, w)
+        return self.fcn.classifier(h)[..., :height, :width], h, w

@@ -1,0 +1,106 @@
+import numpy as np
+import torch
+
+from darnn.association import associate, association_quality, carry, relative_pose
+from scenegen.geometry import intrinsics_matrix
+
+H, W = 40, 56
+K = torch.tensor(intrinsics_matrix(50.0, 50.0, 27.5, 19.5), dtype=torch.float64)
+
+
+def rot_y(deg):
+    a = np.radians(deg)
+    return torch.tensor([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]], dtype=torch.float64)
+
+
+def plane_depth(R_world_from_cam, z_plane=2.0):
+    """Depth (H, W) of the world plane z = z_plane seen by a camera at the origin with rotation R."""
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    rays = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1)
+    dz = rays @ R_world_from_cam[2]
+    return z_plane / dz
+
+
+def pose(R):
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = R
+    return T
+
+
+def test_pure_rotation_over_a_plane_maps_pixels_by_the_homography():
+    R_prev = rot_y(3.0)
+    cur_pose, prev_pose = pose(torch.eye(3, dtype=torch.float64)), pose(R_prev)
+    d_cur, d_prev = plane_depth(torch.eye(3, dtype=torch.float64)), plane_depth(R_prev)
+    a = associate(d_cur[None], d_prev[None], K, relative_pose(prev_pose, cur_pose))
+    Hm = K @ R_prev.T @ torch.linalg.inv(K)  # closed form: u_prev ~ K R_prev^T K^-1 u_cur
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    p = torch.stack([u, v, torch.ones_like(u)], -1).reshape(-1, 3) @ Hm.T
+    assert torch.equal(a.u0[0], torch.round(p[:, 0] / p[:, 2]).long())
+    assert torch.equal(a.v0[0], torch.round(p[:, 1] / p[:, 2]).long())
+    inside = (a.u0[0] >= 3) & (a.u0[0] < W - 3) & (a.v0[0] >= 3) & (a.v0[0] < H - 3)
+    assert inside.sum() > 1000 and (a.count[0][inside] == 49).all()  # the plane passes the depth test
+
+
+def test_identity_pose_is_identity():
+    d = plane_depth(rot_y(20.0))  # a slanted plane
+    a = associate(d[None], d[None], K, torch.eye(4, dtype=torch.float64))
+    v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    assert torch.equal(a.u0[0], u.reshape(-1)) and torch.equal(a.v0[0], v.reshape(-1))
+    h = torch.full((1, 5, H, W), 3.0, dtype=torch.float64)
+    hc, wc = carry(a, h, torch.ones_like(h))
+    assert torch.allclose(hc, h) and torch.allclose(wc, torch.ones_like(h))
+    # on a fronto-parallel plane a varying state is averaged over the whole 7x7 window ...
+    flat = torch.full((1, H, W), 2.0, dtype=torch.float64)
+    af = associate(flat, flat, K, torch.eye(4, dtype=torch.float64))
+    x = torch.rand(1, 1, H, W, dtype=torch.float64)
+    box = torch.nn.functional.avg_pool2d(x, 7, stride=1, padding=3)
+    hc, _ = carry(af, x, torch.ones_like(x))
+    assert torch.allclose(hc[..., 3:-3, 3:-3], box[..., 3:-3, 3:-3])
+    # ... while on the slanted one the depth test keeps only the neighbours within 2 cm
+    assert (a.count[0].reshape(H, W)[3:-3, 3:-3] < 49).all() and (a.count[0] >= 1).all()
+
+
+def test_an_occluding_surface_is_rejected():
+    d_cur = torch.full((H, W), 2.0, dtype=torch.float64)
+    d_prev = d_cur.clone()
+    d_prev[10:30, 15:40] = 1.0  # something closer appeared in frame t
+    a = associate(d_cur[None], d_prev[None], K, torch.eye(4, dtype=torch.float64))
+    count = a.count[0].reshape(H, W)
+    assert (count[13:27, 18:37] == 0).all()  # behind the occluder: nothing accepted
+    assert (count[3:7, 3:-3] == 49).all()  # far from it: the whole window
+    h = torch.rand(1, 2, H, W, dtype=torch.float64)
+    hc, wc = carry(a, h, torch.ones_like(h))
+    assert (hc[..., 13:27, 18:37] == 0).all() and (wc[..., 13:27, 18:37] == 0).all()  # the paper's zeros
+
+
+def test_weights_are_clipped_and_gradients_reach_the_states():
+    d = torch.full((1, H, W), 2.0, dtype=torch.float64)
+    a = associate(d, d, K, torch.eye(4, dtype=torch.float64))
+    h = torch.rand(1, 3, H, W, dtype=torch.float64, requires_grad=True)
+    w = torch.full((1, 3, H, W), 80.0, dtype=torch.float64, requires_grad=True)
+    hc, wc = carry(a, h, w)
+    assert torch.allclose(wc, torch.full_like(wc, 50.0))
+    (hc.sum()).backward()
+    assert h.grad is not None and torch.allclose(h.grad.sum(), torch.tensor(float(H * W * 3), dtype=torch.float64))
+
+
+def test_batch_equals_one_by_one_and_quality_against_instances():
+    R = rot_y(2.0)
+    d_cur, d_prev = plane_depth(torch.eye(3, dtype=torch.float64)), plane_depth(R)
+    T1 = relative_pose(pose(R), pose(torch.eye(3, dtype=torch.float64)))
+    T2 = torch.eye(4, dtype=torch.float64)
+    both = associate(torch.stack([d_cur, d_prev]), torch.stack([d_prev, d_prev]), K, torch.stack([T1, T2]))
+    one = associate(d_cur[None], d_prev[None], K, T1)
+    assert torch.equal(both.valid[:1], one.valid) and torch.equal(both.u0[:1], one.u0)
+    same = associate(d_prev[None], d_prev[None], K, T2)
+    inst = torch.zeros(1, H, W, dtype=torch.long)
+    assert association_quality(same, d_prev[None], inst, inst) == {"associated_fraction": 1.0,
+                                                                   "instance_agreement": 1.0}
+    assert association_quality(same, d_prev[None], inst, inst + 1)["instance_agreement"] == 0.0
+    inst[:, :, W // 2:] = 1  # two instances side by side: only pairs across the border disagree
+    q = association_quality(same, d_prev[None], inst, inst)["instance_agreement"]
+    assert 0.8 < q < 1.0
+    holes = d_prev.clone()
+    holes[:, : W // 4] = 0
+    assert association_quality(associate(holes[None], d_prev[None], K, T2), holes[None], inst, inst)[
+        "associated_fraction"] == 1.0  # pixels without depth are not counted

@@ -1,0 +1,113 @@
+import numpy as np
+import pytest
+import torch
+
+from darnn.models import DARU, FCN, FCN8s, ConvGRU, RecurrentFCN, VGGFeatures, load_backbone_weights
+from darnn.models.fcn import Encoder
+from darnn.models.layers import BilinearUp, pad_to_multiple
+from scenegen.errors import UserError
+
+
+@pytest.mark.parametrize("h,w", [(45, 61), (48, 64), (17, 33)])
+def test_output_shapes_for_odd_sizes(h, w):
+    torch.manual_seed(0)
+    x1, x2 = torch.randn(2, 3, h, w), torch.randn(2, 6, h, w)
+    assert FCN(8, 1, 0.125)(x1).shape == (2, 8, h, w)
+    assert FCN(8, 2, 0.125)(x2).shape == (2, 8, h, w)
+    assert FCN8s(8, 0.125, 256)(x1).shape == (2, 8, h, w)
+    net = RecurrentFCN(8, 1, 0.125)
+    logits, hs, ws = net.step(x1)
+    assert logits.shape == (2, 8, h, w) and hs.shape == (2, 64, *net.pad_shape(h, w)) == ws.shape
+
+
+def test_padding_is_bottom_right_zeros():
+    x = torch.ones(1, 3, 5, 7)
+    p, size = pad_to_multiple(x, 4)
+    assert p.shape == (1, 3, 8, 8) and size == (5, 7) and p[..., :5, :7].eq(1).all() and p[..., 5:, :].eq(0).all()
+
+
+def test_double_stream_is_two_single_streams_concatenated():
+    torch.manual_seed(1)
+    a, b, double = Encoder(1, 0.125), Encoder(1, 0.125), Encoder(2, 0.125)
+    double.streams[0].load_state_dict(a.streams[0].state_dict())
+    double.streams[1].load_state_dict(b.streams[0].state_dict())
+    rgb, depth = torch.randn(1, 3, 32, 48), torch.randn(1, 3, 32, 48)
+    c4, c5 = double(torch.cat([rgb, depth], 1))
+    a4, a5 = a(rgb)
+    b4, b5 = b(depth)
+    assert torch.equal(c4, torch.cat([a4, b4], 1)) and torch.equal(c5, torch.cat([a5, b5], 1))
+    assert c4.shape[1] == 2 * 64 and c5.shape[-1] == 48 // 16
+
+
+def test_fixed_bilinear_upsampling_keeps_ramps_and_is_not_trained():
+    up = BilinearUp(2, 8)
+    assert not list(up.parameters())
+    ramp = torch.arange(6.0)[None, None, None, :].expand(1, 2, 6, 6)
+    out = up(ramp)
+    assert out.shape == (1, 2, 48, 48)
+    inner = out[0, 0, 8:-8, 8:-8]
+    steps = inner[:, 1:] - inner[:, :-1]
+    assert torch.allclose(steps, torch.full_like(steps, 1 / 8), atol=1e-6)  # linear in, linear out
+    assert torch.allclose(inner[:, 0], inner[:1, 0].expand(inner.shape[0]))
+
+
+def test_daru_zero_gate_is_running_mean_of_inputs():
+    cell = DARU(4)
+    xs = torch.rand(6, 1, 4, 3, 3)
+    h = w = torch.zeros(1, 4, 3, 3)
+    for t, x in enumerate(xs, start=1):
+        h, w = cell(x, h, w)  # identity association: the carried state is the previous one
+        assert torch.allclose(h, xs[:t].mean(0), atol=1e-6)
+        assert torch.allclose(w, torch.full_like(w, 0.5 * t))
+
+
+def test_daru_known_answer():
+    cell = DARU(2).double()
+    with torch.no_grad():
+        cell.gate.weight.copy_(torch.tensor([[1.0, 0.0, -1.0, 0.0], [0.0, 2.0, 0.0, 1.0]]).reshape(2, 4, 1, 1))
+        cell.gate.bias.copy_(torch.tensor([0.5, -1.0]))
+    sig = lambda v: 1 / (1 + np.exp(-v))  # noqa: E731
+    h, w = np.zeros(2), np.zeros(2)
+    th, tw = torch.zeros(1, 2, 1, 1, dtype=torch.float64), torch.zeros(1, 2, 1, 1, dtype=torch.float64)
+    for x in ([1.0, -2.0], [3.0, 0.5], [-1.0, 4.0]):
+        x = np.array(x)
+        w_hat = sig(np.array([h[0] - x[0] + 0.5, 2 * h[1] + x[1] - 1.0]))
+        w_new = w + w_hat
+        h = np.maximum(0, (w * h + w_hat * x) / w_new)
+        w = w_new
+        th, tw = cell(torch.tensor(x).reshape(1, 2, 1, 1), th, tw)
+        np.testing.assert_allclose(th.detach().reshape(-1).numpy(), h, rtol=1e-12)
+        np.testing.assert_allclose(tw.detach().reshape(-1).numpy(), w, rtol=1e-12)
+
+
+def test_daru_first_step_with_nothing_carried_is_safe_and_is_relu_of_input():
+    cell = DARU(3)
+    x = torch.randn(2, 3, 4, 4)
+    h, w = cell(x, torch.zeros_like(x), torch.zeros_like(x))
+    assert torch.isfinite(h).all() and torch.allclose(h, torch.relu(x))
+
+
+def test_daru_and_gru_gradients_in_float64():
+    torch.manual_seed(2)
+    for cell in (DARU(2).double(), ConvGRU(2).double()):
+        for p in cell.parameters():
+            p.data.normal_(0, 0.5)
+        x = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
+        h = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
+        w = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda a, b, c: cell(a, b, c)[0], (x, h, w))
+
+
+def test_backbone_weights_load_in_torchvision_naming(tmp_path):
+    net = VGGFeatures(3, 1.0)
+    torch.manual_seed(3)
+    state = {f"features.{k.split('.', 1)[1]}": torch.randn_like(v) for k, v in net.state_dict().items()}
+    state["classifier.0.weight"] = torch.zeros(1)  # a full torchvision file has more; it is ignored
+    path = tmp_path / "vgg16.pth"
+    torch.save(state, path)
+    assert load_backbone_weights(net, path) == 26
+    assert torch.equal(net.features[28].weight, state["features.28.weight"])
+    with pytest.raises(UserError, match="features.0.weight is"):
+        load_backbone_weights(VGGFeatures(3, 0.5), path)
+    with pytest.raises(UserError, match="no such file"):
+        load_backbone_weights(net, tmp_path / "missing.pth")

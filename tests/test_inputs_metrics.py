@@ -1,0 +1,47 @@
+import numpy as np
+import pytest
+
+from darnn.inputs import PIXEL_MEANS, make_input, normals
+from darnn.metrics import ConfusionMatrix
+from scenegen.geometry import intrinsics_matrix
+
+
+def test_confusion_matrix_iou_known_answer():
+    cm = ConfusionMatrix(4)
+    truth = np.array([0, 0, 1, 1, 1, 2])
+    pred = np.array([0, 1, 1, 1, 2, 2])
+    cm.update(truth, pred)
+    # class 0: TP 1, FP 0, FN 1 -> 1/2; class 1: TP 2, FP 1, FN 1 -> 1/2; class 2: TP 1, FP 1, FN 0 -> 1/2
+    np.testing.assert_allclose(cm.iou()[:3], [0.5, 0.5, 0.5])
+    assert np.isnan(cm.iou()[3])  # absent from truth and prediction: left out of the mean
+    assert cm.mean_iou() == pytest.approx(0.5)
+    cm.update(np.array([3, 255]), np.array([0, 3]))  # 255 is ignored
+    assert cm.iou()[3] == 0.0 and cm.matrix.sum() == 7 and cm.pixel_accuracy() == pytest.approx(4 / 7)
+
+
+def test_confusion_matrix_mask():
+    cm = ConfusionMatrix(2)
+    cm.update(np.array([[1, 1], [0, 0]]), np.array([[1, 0], [0, 1]]), mask=np.array([[1, 0], [1, 0]]))
+    np.testing.assert_allclose(cm.iou(), [1.0, 1.0])
+
+
+def test_inputs_have_no_nans_with_holes_and_right_shapes():
+    K = intrinsics_matrix(50, 50, 15.5, 11.5)
+    depth = np.full((24, 32), 1.5, np.float32)
+    depth[5:9, 5:12] = 0  # a hole
+    color = np.full((24, 32, 3), 200, np.uint8)
+    for m, c in (("rgb", 3), ("depth", 3), ("normal", 3), ("rgbd", 6)):
+        x = make_input(m, color, depth, K)
+        assert x.shape == (c, 24, 32) and x.isfinite().all()
+    assert np.allclose(make_input("rgb", color, depth, K)[:, 0, 0].numpy(), 200 - PIXEL_MEANS)
+    d = make_input("depth", color, depth, K)[0].numpy() + PIXEL_MEANS[0]
+    assert d.max() == pytest.approx(255.0) and d[6, 6] == pytest.approx(0.0)
+
+
+def test_normals_of_a_fronto_parallel_plane_face_the_camera():
+    K = intrinsics_matrix(50, 50, 15.5, 11.5)
+    n = normals(np.full((24, 32), 2.0, np.float32), K)
+    np.testing.assert_allclose(n[1:-1, 1:-1], np.broadcast_to([0, 0, -1], (22, 30, 3)), atol=1e-9)
+    assert (n[0] == 0).all()
+    with pytest.raises(ValueError, match="unknown input"):
+        make_input("lidar", np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2)), K)
