@@ -23,6 +23,53 @@ def _run_and_report(job, report, written: Path) -> None:
     typer.echo(f"written {written}")
 
 
+@app.command("train")
+def train_cmd(
+    data: Path = typer.Option(..., help="A scenegen dataset."),
+    out: Path = typer.Option(..., help="Folder for checkpoint.pt, train_config.json, losses.json."),
+    model: str = typer.Option("darnn", help="fcn, fcn8s, darnn or gru."),
+    input_: str = typer.Option("rgb", "--input", help="rgb, depth, normal or rgbd."),
+    width: float = typer.Option(1.0, help="VGG channel multiplier (1.0 = VGG16)."),
+    iterations: int = typer.Option(40000),
+    lr: float = typer.Option(1e-4),
+    lr_step: int = typer.Option(0, help="lr x 0.1 every this many iterations (0 = 3/4 of --iterations)."),
+    checkpoint_every: int = typer.Option(1000),
+    seed: int = typer.Option(0),
+    device: str = typer.Option("auto", help="auto, cpu or cuda[:N]."),
+    backbone_weights: Path | None = typer.Option(None, help="Local VGG16 weights, torchvision naming."),
+    resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
+    progress: bool = typer.Option(True),
+) -> None:
+    """Train one network on the train split (SGD, momentum 0.9, step schedule)."""
+    from darnn.train import TrainConfig, train
+
+    cfg = TrainConfig(model=model, input=input_, width=width, iterations=iterations, lr=lr,
+                      lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
+                      device=device, backbone_weights=str(backbone_weights) if backbone_weights else None)
+    result = train(cfg, data, out, resume=resume, progress=progress)
+    losses = result["losses"]
+    typer.echo(f"trained {model}-{input_} to iteration {len(losses)}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, "
+               f"{result['frames_per_second']:.1f} frames/s; {result['checkpoint']}")
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    checkpoint: Path = typer.Option(..., help="checkpoint.pt from darnn-bench train."),
+    data: Path = typer.Option(..., help="A scenegen dataset."),
+    out: Path = typer.Option(..., help="Folder for metrics.json (and predictions/)."),
+    split: str = typer.Option("test"),
+    save_predictions: bool = typer.Option(False, help="Write predictions/<scene>/<frame>.png (class ids)."),
+    device: str = typer.Option("auto"),
+    progress: bool = typer.Option(True),
+) -> None:
+    """Per-class IoU and mean IoU over a split, videos run frame by frame with states carried."""
+    from darnn.evaluate import evaluate
+
+    r = evaluate(checkpoint, data, out, split, save_predictions, device, progress)
+    classes = ", ".join(f"{k} {v:.3f}" for k, v in r["per_class_iou"].items() if v is not None)
+    typer.echo(f"{r['model']}-{r['input']} on {r['frames']} {split} frames: mean IoU {r['mean_iou']:.3f} ({classes})")
+
+
 @app.callback()
 def _root() -> None:
     """Benchmarks and the DA-RNN paper's experiments."""

@@ -1,0 +1,67 @@
+"""Training and evaluation samples from a scenegen dataset (scenegen.dataset is the only reader)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from PIL import Image
+
+from scenegen.dataset import Dataset, Scene
+
+from .inputs import make_input
+
+
+@dataclass
+class Sample:
+    x: torch.Tensor  # (C, H, W) network input
+    label: torch.Tensor  # (H, W) long class ids
+    depth: torch.Tensor  # (H, W) float32 metres
+    instance: torch.Tensor  # (H, W) long
+    pose: torch.Tensor  # (4, 4) float64 camera to world
+
+
+def color_jitter(color: np.ndarray, rng: np.random.Generator, hue_deg: float = 9.0, sat: float = 12.8,
+                 light: float = 12.8) -> np.ndarray:
+    """The protocol's jitter (hue +-9 deg, saturation and lightness +-12.8 of 255), done in PIL's HSV
+    space with V standing in for lightness. (H, W, 3) uint8 -> (H, W, 3) uint8."""
+    hsv = np.asarray(Image.fromarray(color).convert("HSV")).astype(np.int16)
+    hsv[..., 0] = (hsv[..., 0] + int(round(rng.uniform(-hue_deg, hue_deg) * 255 / 360))) % 256
+    hsv[..., 1] = np.clip(hsv[..., 1] + int(round(rng.uniform(-sat, sat))), 0, 255)
+    hsv[..., 2] = np.clip(hsv[..., 2] + int(round(rng.uniform(-light, light))), 0, 255)
+    return np.asarray(Image.fromarray(hsv.astype(np.uint8), "HSV").convert("RGB"))
+
+
+def load_sample(ds: Dataset, scene: Scene, index: int, modality: str,
+                rng: np.random.Generator | None = None) -> Sample:
+    f = scene.frame(index)
+    color = color_jitter(f.color, rng) if rng is not None else f.color
+    return Sample(make_input(modality, color, f.depth, ds.K), torch.from_numpy(f.label.astype(np.int64)),
+                  torch.from_numpy(f.depth), torch.from_numpy(f.instance.astype(np.int64)),
+                  torch.from_numpy(f.pose))
+
+
+class TrainSampler:
+    """Random clips of ``length`` consecutive frames of one train video (length 1: single frames)."""
+
+    def __init__(self, ds: Dataset, modality: str, length: int, seed: int, jitter: bool = True):
+        self.ds, self.modality, self.length, self.jitter = ds, modality, length, jitter
+        self.scenes = [ds.scene(n) for n in ds.scene_names("train")]
+        if not self.scenes:
+            raise ValueError("the dataset has no train scenes")
+        if min(len(s) for s in self.scenes) < length:
+            raise ValueError(f"train videos are shorter than a clip of {length} frames")
+        self.rng = np.random.default_rng(seed)
+
+    def clip(self) -> list[Sample]:
+        scene = self.scenes[int(self.rng.integers(len(self.scenes)))]
+        start = int(self.rng.integers(len(scene) - self.length + 1))
+        jitter_rng = np.random.default_rng(self.rng.integers(2**63)) if self.jitter else None
+        # one jitter draw per clip: consecutive frames of a video share their lighting
+        state = None if jitter_rng is None else jitter_rng.bit_generator.state
+        out = []
+        for i in range(start, start + self.length):
+            if state is not None:
+                jitter_rng.bit_generator.state = state
+            out.append(load_sample(self.ds, scene, i, self.modality, jitter_rng))
+        return out

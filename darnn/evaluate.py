@@ -1,0 +1,86 @@
+"""Evaluating a trained network on the test split: each video frame by frame, recurrent states carried
+along the whole video, one confusion matrix over all test frames."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from scenegen import format as fmt
+from scenegen.dataset import Dataset
+
+from .association import associate, association_quality, carry, relative_pose
+from .data import load_sample
+from .metrics import ConfusionMatrix
+from .train import RECURRENT, load_checkpoint
+
+
+@torch.no_grad()
+def evaluate(checkpoint: Path | str, data: Path | str, out: Path | str | None = None, split: str = "test",
+             save_predictions: bool = False, device: str = "auto", progress: bool = True) -> dict:
+    """Per-class IoU and mean IoU (background included) over ``split``; with ``out``, writes
+    metrics.json and (``save_predictions``) ``predictions/<scene>/<frame>.png`` as uint8 class ids."""
+    model, cfg = load_checkpoint(checkpoint, device)
+    dev = next(model.parameters()).device
+    ds = Dataset(data)
+    cm = ConfusionMatrix(len(ds.classes))
+    K = torch.as_tensor(ds.K, dtype=torch.float32, device=dev)
+    recurrent = cfg.model in RECURRENT
+    quality = []
+    frames, t0 = 0, time.perf_counter()
+    scenes = ds.scene_names(split)
+    for name in tqdm(scenes, desc=f"evaluate {cfg.model}-{cfg.input}", disable=not progress):
+        scene = ds.scene(name)
+        h = w = prev = None
+        pred_dir = Path(out) / "predictions" / name if (out is not None and save_predictions) else None
+        if pred_dir is not None:
+            pred_dir.mkdir(parents=True, exist_ok=True)
+        for i in range(len(scene)):
+            s = load_sample(ds, scene, i, cfg.input)
+            x = s.x[None].to(dev)
+            if recurrent:
+                if prev is not None:
+                    ph, pw = model.pad_shape(*s.depth.shape)
+                    pad = lambda d: F.pad(d, (0, pw - d.shape[-1], 0, ph - d.shape[-2]))[None].to(dev)  # noqa: E731
+                    a = associate(pad(s.depth), pad(prev.depth), K, relative_pose(prev.pose, s.pose).to(dev))
+                    quality.append(association_quality(a, pad(s.depth), pad(s.instance.float()).long(),
+                                                       pad(prev.instance.float()).long()))
+                    h, w = carry(a, h, w)
+                logits, h, w = model.step(x, h, w)
+                prev = s
+            else:
+                logits = model(x)
+            pred = logits.argmax(1)[0].cpu().numpy().astype(np.uint8)
+            cm.update(s.label.numpy(), pred)
+            frames += 1
+            if pred_dir is not None:
+                fmt.write_png(pred_dir / f"{i:06d}.png", pred)
+    seconds = time.perf_counter() - t0
+    iou = cm.iou()
+    result = {
+        "model": cfg.model, "input": cfg.input, "split": split, "frames": frames,
+        "per_class_iou": {c["name"]: (None if np.isnan(v) else float(v)) for c, v in zip(ds.classes, iou)},
+        "mean_iou": cm.mean_iou(), "pixel_accuracy": cm.pixel_accuracy(),
+        "confusion_matrix": cm.matrix.tolist(), "frames_per_second": frames / seconds if seconds else 0.0,
+    }
+    if quality:
+        result["association"] = {k: float(np.mean([q[k] for q in quality])) for k in quality[0]}
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        fmt.write_json_atomic(Path(out) / "metrics.json", result)
+    return result
+
+
+def iou_from_predictions(pred_root: Path | str, data: Path | str, split: str = "test") -> dict[str, float | None]:
+    """Recompute per-class IoU from saved prediction PNGs (what anyone can do with a results folder)."""
+    ds = Dataset(data)
+    cm = ConfusionMatrix(len(ds.classes))
+    for name in ds.scene_names(split):
+        scene = ds.scene(name)
+        for i in range(len(scene)):
+            cm.update(scene.frame(i).label, fmt.read_png(Path(pred_root) / name / f"{i:06d}.png"))
+    return {c["name"]: (None if np.isnan(v) else float(v)) for c, v in zip(ds.classes, cm.iou())}

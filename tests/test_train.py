@@ -1,0 +1,77 @@
+"""Training and evaluating real (tiny) networks on a real (tiny) rendered dataset."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, run_cli
+from darnn.evaluate import evaluate, iou_from_predictions
+from darnn.train import TrainConfig, train
+from scenegen.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "ds"
+    proc = run_cli("render", "--scenes", "2", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
+                   "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def tiny(model, **kw):
+    base = dict(model=model, input="rgb", width=0.125, dim=16, iterations=30, lr=0.02, lr_step=1000,
+                checkpoint_every=10, device="cpu", jitter=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("model,inp", [("fcn", "depth"), ("darnn", "rgbd")])
+def test_training_lowers_the_loss(tmp_path, tiny_data, model, inp):
+    r = train(tiny(model, input=inp, iterations=40), tiny_data, tmp_path / "run", progress=False)
+    first, last = np.mean(r["losses"][:5]), np.mean(r["losses"][-5:])
+    assert last < 0.8 * first, (first, last)
+
+
+def test_resume_continues_to_the_same_weights(tmp_path, tiny_data):
+    full = train(tiny("gru", iterations=20), tiny_data, tmp_path / "full", progress=False)
+    part = train(tiny("gru", iterations=20), tiny_data, tmp_path / "part", progress=False, stop_at=10)
+    assert torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["iteration"] == 10
+    resumed = train(tiny("gru", iterations=20), tiny_data, tmp_path / "part", resume=True, progress=False)
+    assert part["losses"] == full["losses"][:10] and resumed["losses"] == full["losses"]
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(UserError, match="other settings"):
+        train(tiny("gru", iterations=30), tiny_data, tmp_path / "part", resume=True, progress=False)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, tiny_data):
+    out = tmp_path / "run"
+    with pytest.raises(UserError, match="non-finite loss .* the last good checkpoint is"):
+        train(tiny("fcn", iterations=50, lr=1e12, checkpoint_every=1), tiny_data, out, progress=False)
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ck["iteration"] == len(ck["losses"]) >= 1 and np.isfinite(ck["losses"]).all()
+
+
+def test_evaluation_matches_saved_predictions_and_reports_association(tmp_path, tiny_data):
+    train(tiny("darnn", iterations=10), tiny_data, tmp_path / "run", progress=False)
+    r = evaluate(tmp_path / "run" / "checkpoint.pt", tiny_data, tmp_path / "eval", save_predictions=True,
+                 device="cpu", progress=False)
+    assert r["frames"] == 6 and np.sum(r["confusion_matrix"]) == 6 * 64 * 48
+    again = iou_from_predictions(tmp_path / "eval" / "predictions", tiny_data)
+    assert again == r["per_class_iou"]
+    assert 0.5 < r["association"]["associated_fraction"] <= 1.0 and r["association"]["instance_agreement"] > 0.9
+
+
+def test_bad_settings_are_user_errors(tmp_path, tiny_data):
+    with pytest.raises(UserError, match="unknown model"):
+        train(tiny("lstm"), tiny_data, tmp_path / "x", progress=False)
+    with pytest.raises(UserError, match="fcn8s is single-stream"):
+        train(tiny("fcn8s", input="rgbd"), tiny_data, tmp_path / "x", progress=False)
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
+                           str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 2 and "is not a dataset" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
