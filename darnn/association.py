@@ -10,6 +10,7 @@ Poses are camera-to-world (4, 4), OpenCV axes; depth (B, H, W) in metres, 0 = no
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -73,19 +74,36 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     return Association(u0, v0, valid, offsets, h, w)
 
 
+def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[torch.Tensor]:
+    """Per batch item, the sparse CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n."""
+    n = assoc.height * assoc.width
+    idx = torch.stack([assoc._index(k) for k in range(len(assoc.offsets))], dim=-1)  # (B, N, K)
+    valid = assoc.valid.transpose(1, 2)  # (B, N, K): row-major selection keeps entries sorted by row
+    count = assoc.count
+    inv = 1.0 / count.to(dtype).clamp_min(1)
+    mats = []
+    for b in range(idx.shape[0]):
+        keep = valid[b]
+        crow = torch.cat([count.new_zeros(1), count[b].cumsum(0)])
+        with warnings.catch_warnings():  # "sparse CSR support is in beta"
+            warnings.simplefilter("ignore", UserWarning)
+            mats.append(torch.sparse_csr_tensor(crow, idx[b][keep], inv[b][:, None].expand(n, keep.shape[1])[keep],
+                                                (n, n)))
+    return mats
+
+
 def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float = 50.0):
     """Move states (B, C, H, W) of frame t to frame t+1: the mean over accepted neighbours, w clipped at
-    ``max_weight``; zeros where none is accepted. Differentiable with respect to h and w."""
+    ``max_weight``; zeros where none is accepted. Differentiable with respect to h and w.
+
+    One sparse (CSR) matrix product per batch item, at most 49 entries a row: several times faster than
+    49 gathers on the CPU, forward and backward.
+    """
     b, c = h.shape[:2]
-    hf, wf = h.reshape(b, c, -1), w.clamp(max=max_weight).reshape(b, c, -1)
-    h_acc, w_acc = torch.zeros_like(hf), torch.zeros_like(wf)
-    for k in range(len(assoc.offsets)):
-        idx = assoc._index(k)[:, None].expand(b, c, -1)
-        m = assoc.valid[:, k, None].to(h.dtype)
-        h_acc = h_acc + hf.gather(2, idx) * m
-        w_acc = w_acc + wf.gather(2, idx) * m
-    n = assoc.count[:, None].to(h.dtype).clamp_min(1)
-    return (h_acc / n).reshape_as(h), (w_acc / n).reshape_as(w)
+    mats = averaging_matrices(assoc, h.dtype)
+    both = torch.cat([h, w.clamp(max=max_weight)], dim=1).reshape(b, 2 * c, -1)
+    out = torch.stack([(mats[i] @ both[i].T).T for i in range(b)])
+    return out[:, :c].reshape_as(h), out[:, c:].reshape_as(w)
 
 
 def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: torch.Tensor,
