@@ -7,16 +7,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
 from scenegen import format as fmt
 from scenegen.dataset import Dataset
 
-from .association import associate, association_quality, carry, relative_pose
+from .association import association_quality
 from .data import load_sample
 from .metrics import ConfusionMatrix
-from .train import RECURRENT, load_checkpoint
+from .train import RECURRENT, load_checkpoint, pad_to_grid, recurrent_step
 
 
 @torch.no_grad()
@@ -41,19 +40,14 @@ def evaluate(checkpoint: Path | str, data: Path | str, out: Path | str | None = 
             pred_dir.mkdir(parents=True, exist_ok=True)
         for i in range(len(scene)):
             s = load_sample(ds, scene, i, cfg.input)
-            x = s.x[None].to(dev)
             if recurrent:
-                if prev is not None:
-                    ph, pw = model.pad_shape(*s.depth.shape)
-                    pad = lambda d: F.pad(d, (0, pw - d.shape[-1], 0, ph - d.shape[-2]))[None].to(dev)  # noqa: E731
-                    a = associate(pad(s.depth), pad(prev.depth), K, relative_pose(prev.pose, s.pose).to(dev))
-                    quality.append(association_quality(a, pad(s.depth), pad(s.instance.float()).long(),
-                                                       pad(prev.instance.float()).long()))
-                    h, w = carry(a, h, w)
-                logits, h, w = model.step(x, h, w)
+                logits, h, w, a = recurrent_step(model, s, prev, h, w, K, dev)
+                if a is not None:
+                    quality.append(association_quality(a, *(pad_to_grid(model, t).to(dev)
+                                                             for t in (s.depth, s.instance, prev.instance))))
                 prev = s
             else:
-                logits = model(x)
+                logits = model(s.x[None].to(dev))
             pred = logits.argmax(1)[0].cpu().numpy().astype(np.uint8)
             cm.update(s.label.numpy(), pred)
             frames += 1

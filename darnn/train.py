@@ -84,22 +84,33 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
     return model
 
 
+def pad_to_grid(model, image: torch.Tensor) -> torch.Tensor:
+    """(H, W) -> (1, H', W'): zero-padded at the bottom and right to the recurrent states' grid."""
+    ph, pw = model.pad_shape(*image.shape[-2:])
+    return F.pad(image, (0, pw - image.shape[-1], 0, ph - image.shape[-2]))[None]
+
+
+def recurrent_step(model, sample, prev, h, w, K: torch.Tensor, device: torch.device):
+    """One frame of a recurrent model: associate with the previous frame (depth padded to the
+    model's grid), carry the states, step. Returns (logits, h, w, association or None)."""
+    a = None
+    if prev is not None:
+        a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
+                      K.to(device), relative_pose(prev.pose, sample.pose).to(device))
+        h, w = carry(a, h, w)
+    logits, h, w = model.step(sample.x[None].to(device), h, w)
+    return logits, h, w, a
+
+
 def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool) -> torch.Tensor:
     """Mean cross-entropy over a clip; recurrent models carry their states along it."""
     if not recurrent:
         s = clip[0]
         return F.cross_entropy(model(s.x[None].to(device)), s.label[None].to(device))
-    h = w = None
+    h = w = prev = None
     total = 0.0
-    prev = None
     for s in clip:
-        x = s.x[None].to(device)
-        if prev is not None:
-            ph, pw = model.pad_shape(*s.depth.shape)
-            pad = lambda d: F.pad(d, (0, pw - d.shape[-1], 0, ph - d.shape[-2]))[None].to(device)  # noqa: E731
-            a = associate(pad(s.depth), pad(prev.depth), K.to(device), relative_pose(prev.pose, s.pose).to(device))
-            h, w = carry(a, h, w)
-        logits, h, w = model.step(x, h, w)
+        logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device)
         total = total + F.cross_entropy(logits, s.label[None].to(device))
         prev = s
     return total / len(clip)
