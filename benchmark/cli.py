@@ -23,6 +23,28 @@ def _run_and_report(job, report, written: Path) -> None:
     typer.echo(f"written {written}")
 
 
+@app.command("darnn-speed")
+def darnn_speed(
+    sizes: str = typer.Option("160x128,320x240", help="Image sizes, WxH, comma-separated."),
+    width: float = typer.Option(1.0, help="VGG channel multiplier."),
+    input_: str = typer.Option("rgb", "--input"),
+    steps: int = typer.Option(5, help="Timed training steps per model and size."),
+    device: str = typer.Option("auto"),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for darnn_speed.json."),
+) -> None:
+    """DA-RNN training-step time against the FCN's on the same 3 frames, and evaluation frames/s."""
+    from .darnn_speed import DarnnSpeedConfig, report, run
+
+    try:
+        parsed = tuple(tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(","))
+        assert all(len(p) == 2 and p[0] > 0 and p[1] > 0 for p in parsed)
+    except (ValueError, AssertionError):
+        fail(PROG, f"--sizes {sizes!r}: expected WxH[,WxH...] with positive integers")
+    check_positive(PROG, {"--steps": steps})
+    _run_and_report(lambda: run(DarnnSpeedConfig(parsed, width, input_, steps, device=device), out), report,
+                    out / "darnn_speed.json")
+
+
 @app.command("train")
 def train_cmd(
     data: Path = typer.Option(..., help="A scenegen dataset."),

@@ -30,11 +30,17 @@ class Association:
         """(B, N) accepted neighbours per pixel."""
         return self.valid.sum(dim=1)
 
-    def _index(self, k: int) -> torch.Tensor:
-        dy, dx = self.offsets[k]
-        vv = (self.v0 + dy).clamp(0, self.height - 1)
-        uu = (self.u0 + dx).clamp(0, self.width - 1)
+    def indices(self) -> torch.Tensor:
+        """(B, K, N) flat indices in frame t of every window offset (clamped to the image)."""
+        dy, dx = _offset_tensors(self.offsets, self.u0.device)
+        vv = (self.v0[:, None] + dy[None, :, None]).clamp(0, self.height - 1)
+        uu = (self.u0[:, None] + dx[None, :, None]).clamp(0, self.width - 1)
         return vv * self.width + uu
+
+
+def _offset_tensors(offsets: list[tuple[int, int]], device) -> tuple[torch.Tensor, torch.Tensor]:
+    o = torch.tensor(offsets, dtype=torch.long, device=device)
+    return o[:, 0], o[:, 1]
 
 
 def relative_pose(prev_pose: torch.Tensor, cur_pose: torch.Tensor) -> torch.Tensor:
@@ -64,20 +70,19 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     u0 = torch.round(fx * moved[..., 0] / safe + cx).long()
     v0 = torch.round(fy * moved[..., 1] / safe + cy).long()
     offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
-    prev = depth_prev.reshape(b, -1)
-    valid = torch.empty(b, len(offsets), h * w, dtype=torch.bool, device=dev)
-    for k, (dy, dx) in enumerate(offsets):
-        uu, vv = u0 + dx, v0 + dy
-        inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-        d = prev.gather(1, (vv.clamp(0, h - 1) * w + uu.clamp(0, w - 1)))
-        valid[:, k] = ok & inside & (d > 0) & ((d - zm).abs() < max_depth_diff)
+    dy, dx = _offset_tensors(offsets, dev)
+    uu, vv = u0[:, None] + dx[None, :, None], v0[:, None] + dy[None, :, None]  # (B, K, N)
+    inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+    idx = vv.clamp(0, h - 1) * w + uu.clamp(0, w - 1)
+    d = depth_prev.reshape(b, -1).gather(1, idx.reshape(b, -1)).reshape(idx.shape)
+    valid = ok[:, None] & inside & (d > 0) & ((d - zm[:, None]).abs() < max_depth_diff)
     return Association(u0, v0, valid, offsets, h, w)
 
 
 def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[torch.Tensor]:
     """Per batch item, the sparse CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n."""
     n = assoc.height * assoc.width
-    idx = torch.stack([assoc._index(k) for k in range(len(assoc.offsets))], dim=-1)  # (B, N, K)
+    idx = assoc.indices().transpose(1, 2)  # (B, N, K)
     valid = assoc.valid.transpose(1, 2)  # (B, N, K): row-major selection keeps entries sorted by row
     count = assoc.count
     inv = 1.0 / count.to(dtype).clamp_min(1)
@@ -115,11 +120,9 @@ def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: t
     associated = (assoc.count > 0) & has_depth
     cur = inst_cur.reshape(b, -1)
     prev = inst_prev.reshape(b, -1)
-    pairs = match = 0
-    for k in range(len(assoc.offsets)):
-        m = assoc.valid[:, k]
-        same = prev.gather(1, assoc._index(k)) == cur
-        pairs += int(m.sum())
-        match += int((m & same).sum())
+    idx = assoc.indices()
+    same = prev.gather(1, idx.reshape(b, -1)).reshape(idx.shape) == cur[:, None]
+    pairs = int(assoc.valid.sum())
+    match = int((assoc.valid & same).sum())
     return {"associated_fraction": float(associated.sum()) / max(int(has_depth.sum()), 1),
             "instance_agreement": match / max(pairs, 1)}

@@ -1,0 +1,105 @@
+"""DA-RNN against FCN: training-step time on the same 3 frames, and evaluation frames/s, in one run.
+
+The FCN takes the 3 frames as 3 single-frame iterations; the DA-RNN takes them as one clip (association
+and DA-RU on top of the same VGG16 layout). Frames come from a scenegen dataset rendered at each size.
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from scenegen import gl
+from scenegen.config import GeneratorConfig, RenderConfig
+from scenegen.dataset import Dataset
+from scenegen.generate import default_workers, render_dataset
+
+from darnn.data import TrainSampler
+from darnn.device import pick_device
+from darnn.train import TrainConfig, build_model, clip_loss, recurrent_step
+
+
+@dataclass
+class DarnnSpeedConfig:
+    sizes: tuple[tuple[int, int], ...] = ((160, 128), (320, 240))
+    width: float = 1.0
+    input: str = "rgb"
+    steps: int = 5  # timed steps (after one warm-up)
+    eval_frames: int = 20
+    device: str = "auto"
+
+
+def _time(fn, steps: int) -> float:
+    fn()  # warm-up
+    t = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - t) / steps
+
+
+def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    device = pick_device(cfg.device)
+    torch.manual_seed(0)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="darnn-bench-") as tmp:
+        for w, h in cfg.sizes:
+            data = Path(tmp) / f"{w}x{h}"
+            gen = GeneratorConfig(scenes=2, frames=max(cfg.eval_frames, 3), render=RenderConfig(width=w, height=h))
+            render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=False)
+            ds = Dataset(data)
+            K = torch.as_tensor(ds.K, dtype=torch.float32)
+            clip = TrainSampler(ds, cfg.input, 3, 0, jitter=False).clip()
+            row = {"size": f"{w}x{h}"}
+            for kind in ("fcn", "darnn"):
+                tc = TrainConfig(model=kind, input=cfg.input, width=cfg.width, device=str(device))
+                model = build_model(tc, len(ds.classes)).to(device)
+                opt = torch.optim.SGD(model.parameters(), lr=1e-4, momentum=0.9)
+                recurrent = kind == "darnn"
+
+                def train_step():
+                    opt.zero_grad()
+                    if recurrent:
+                        clip_loss(model, clip, K, device, True).backward()
+                    else:
+                        for s in clip:  # the same 3 frames, one per iteration
+                            clip_loss(model, [s], K, device, False).backward()
+                    opt.step()
+
+                row[f"{kind}_train_step_s"] = _time(train_step, cfg.steps)
+                model.eval()
+
+                @torch.no_grad()
+                def evaluate_video():
+                    hs = ws = prev = None
+                    for s in clip * (cfg.eval_frames // 3):
+                        if recurrent:
+                            _, hs, ws, _ = recurrent_step(model, s, prev, hs, ws, K, device)
+                            prev = s
+                        else:
+                            model(s.x[None].to(device))
+
+                row[f"{kind}_eval_fps"] = (cfg.eval_frames // 3 * 3) / _time(evaluate_video, 1)
+            row["train_step_ratio"] = row["darnn_train_step_s"] / row["fcn_train_step_s"]
+            rows.append(row)
+    result = {"config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(), "rows": rows}
+    if out is not None:
+        (out / "darnn_speed.json").write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def report(result: dict) -> str:
+    c = result["config"]
+    lines = [f"DA-RNN vs FCN, VGG width {c['width']}, {c['input']} input, {result['device']} "
+             f"({result['torch_threads']} threads)"]
+    for r in result["rows"]:
+        lines.append(f"  {r['size']:>8}: train step on 3 frames FCN {r['fcn_train_step_s']:.3f} s, DA-RNN "
+                     f"{r['darnn_train_step_s']:.3f} s, ratio {r['train_step_ratio']:.2f} (target <= 1.2); "
+                     f"evaluation FCN {r['fcn_eval_fps']:.1f} frames/s, DA-RNN {r['darnn_eval_fps']:.1f} frames/s")
+    return "\n".join(lines)
+
