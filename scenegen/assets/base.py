@@ -7,13 +7,45 @@ real-world size. Train and test scenes draw from disjoint model-id pools.
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Callable, Hashable, Protocol, Sequence
 
 import numpy as np
 import trimesh
 
 SPLITS = ("train", "test")
+
+
+def split_ids(ids: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Sorted ids, the first half (rounded up) train, the rest test: no model is in both."""
+    ids = sorted(ids)
+    n_train = (len(ids) + 1) // 2
+    return ids[:n_train], ids[n_train:]
+
+
+def pick_split(train: Sequence[str], test: Sequence[str], split: str) -> list[str]:
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
+    return list(train if split == "train" else test)
+
+
+class AssetCache:
+    """A small LRU of loaded assets. Small on purpose: a dataset touches hundreds of models, each one
+    cached holds its meshes and trimesh's derived caches, and making one again takes milliseconds."""
+
+    def __init__(self, size: int = 16):
+        self.size = size
+        self._items: OrderedDict[Hashable, "Asset"] = OrderedDict()
+
+    def get(self, key: Hashable, make: Callable[[], "Asset"]) -> "Asset":
+        if key in self._items:
+            self._items.move_to_end(key)
+            return self._items[key]
+        asset = self._items[key] = make()
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return asset
 
 
 @dataclass

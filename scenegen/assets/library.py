@@ -13,7 +13,6 @@ every process sees the same models in the same splits.
 from __future__ import annotations
 
 import logging
-from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -22,7 +21,7 @@ from tqdm import tqdm
 from ..config import AssetConfig
 from ..errors import UserError
 from ..manifest import ClassSpec
-from .base import SPLITS, Asset
+from .base import Asset, AssetCache, pick_split, split_ids
 from .meshfile import MESH_SUFFIXES, AssetLoadError, load_parts
 from .procedural import SOURCE as PROCEDURAL, ProceduralLibrary
 
@@ -53,13 +52,6 @@ class Selection:
     @classmethod
     def from_dict(cls, data: dict) -> "Selection":
         return cls({k: ClassAssets(**v) for k, v in data["classes"].items()}, list(data.get("skipped", [])))
-
-
-def _split(ids: list[str]) -> tuple[list[str], list[str]]:
-    """Sorted ids, the first half (rounded up) train, the rest test: no model is in both."""
-    ids = sorted(ids)
-    n_train = (len(ids) + 1) // 2
-    return ids[:n_train], ids[n_train:]
 
 
 def shapenet_candidates(root: Path, spec: ClassSpec) -> list[str]:
@@ -128,7 +120,7 @@ def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = Fal
                 continue
             good = _scan(source, root, up, spec, skipped, progress)
             if len(good) >= 2:
-                chosen[spec.name] = ClassAssets(source, str(root), up, *_split(good))
+                chosen[spec.name] = ClassAssets(source, str(root), up, *split_ids(good))
                 break
             if good:
                 log.warning("%s has only one usable %s model; a train/test split needs two", source, spec.name)
@@ -141,31 +133,20 @@ def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = Fal
 class SelectedLibrary:
     """The AssetLibrary of a Selection: model ids per split, assets loaded on demand (small LRU)."""
 
-    cache_size = 16
-
     def __init__(self, selection: Selection, specs: dict[str, ClassSpec]):
         self.selection = selection
         self.specs = specs
         self._procedural = ProceduralLibrary()
-        self._cache: OrderedDict[tuple[str, str], Asset] = OrderedDict()
+        self._cache = AssetCache()
 
     def model_ids(self, class_name: str, split: str) -> list[str]:
-        if split not in SPLITS:
-            raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
         chosen = self.selection.classes[class_name]
-        return list(chosen.train if split == "train" else chosen.test)
+        return pick_split(chosen.train, chosen.test, split)
 
     def load(self, class_name: str, model_id: str) -> Asset:
         chosen = self.selection.classes[class_name]
         if chosen.source == PROCEDURAL:
             return self._procedural.load(class_name, model_id)
-        key = (class_name, model_id)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
         path = _file_of(chosen.source, chosen.root, self.specs[class_name], model_id)
-        asset = Asset(class_name, model_id, chosen.source, load_parts(path, chosen.up, log))
-        self._cache[key] = asset
-        while len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
-        return asset
+        return self._cache.get((class_name, model_id),
+                               lambda: Asset(class_name, model_id, chosen.source, load_parts(path, chosen.up, log)))

@@ -7,7 +7,6 @@ in metres near the real object; the composer rescales to the protocol size.
 from __future__ import annotations
 
 import colorsys
-from collections import OrderedDict
 from typing import Callable
 
 import numpy as np
@@ -15,7 +14,7 @@ import trimesh
 
 from ..manifest import KNOWN_CLASSES
 from . import texture as tex
-from .base import SPLITS, Asset, Part, normalise_origin
+from .base import Asset, AssetCache, Part, normalise_origin, pick_split, split_ids
 
 SOURCE = "procedural"
 
@@ -203,32 +202,21 @@ class ProceduralLibrary:
 
     source = SOURCE
 
-    #: Assets kept after loading. Small on purpose: a dataset touches hundreds of models, each cached
-    #: one holds its meshes and trimesh's derived caches, and making one again takes milliseconds.
-    cache_size = 16
-
     def __init__(self, counts: dict[str, int] | None = None):
         self.counts = dict(INSTANCE_COUNTS if counts is None else counts)
-        self._cache: OrderedDict[str, Asset] = OrderedDict()
+        self._cache = AssetCache()
 
     def model_ids(self, class_name: str, split: str) -> list[str]:
-        if split not in SPLITS:
-            raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
-        n = self.counts[class_name]
-        n_train = (n + 1) // 2
-        idx = range(0, n_train) if split == "train" else range(n_train, n)
-        return [f"{class_name}_{i:04d}" for i in idx]
+        ids = [f"{class_name}_{i:04d}" for i in range(self.counts[class_name])]
+        return pick_split(*split_ids(ids), split)
 
     def load(self, class_name: str, model_id: str) -> Asset:
-        if model_id in self._cache:
-            self._cache.move_to_end(model_id)
-            return self._cache[model_id]
         prefix, _, index = model_id.rpartition("_")
         if prefix != class_name or class_name not in FAMILIES or not index.isdigit():
             raise KeyError(f"no procedural model {model_id!r} for class {class_name!r}")
-        rng = np.random.default_rng([KNOWN_CLASSES.index(class_name), int(index)])  # not the manifest id: shapes stay put
-        asset = Asset(class_name, model_id, SOURCE, normalise_origin(FAMILIES[class_name](rng)))
-        self._cache[model_id] = asset
-        while len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
-        return asset
+
+        def make() -> Asset:
+            rng = np.random.default_rng([KNOWN_CLASSES.index(class_name), int(index)])  # not the manifest id
+            return Asset(class_name, model_id, SOURCE, normalise_origin(FAMILIES[class_name](rng)))
+
+        return self._cache.get(model_id, make)
