@@ -14,8 +14,17 @@ from .cliutil import check_choice, check_positive, fail, run_app
 from .generate import check_output, default_workers, render_dataset
 
 PROG = "scenegen"
+SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
+ASSETS_DIR_HELP = "A folder with one sub-folder of mesh files per class."
+ASSETS_UP_HELP = "Up axis of the --assets-dir files: z or y."
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Synthetic RGB-D table-top scenes in the ShapeNet Scene protocol of DA-RNN.")
+
+
+def _asset_config(shapenet_root: Path | None, assets_dir: Path | None, assets_up: str) -> AssetConfig:
+    check_choice(PROG, "--assets-up", assets_up, ("z", "y"))
+    return AssetConfig(str(shapenet_root.resolve()) if shapenet_root else None,
+                       str(assets_dir.resolve()) if assets_dir else None, assets_up)
 
 
 @app.command()
@@ -28,9 +37,9 @@ def render(
     seed: int = typer.Option(0, help="Dataset seed; the same seed gives byte-identical files."),
     workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
     gl_platform: str = typer.Option("auto", "--gl", help="OpenGL platform: egl, osmesa or auto (EGL, else OSMesa)."),
-    shapenet_root: Path | None = typer.Option(None, help="A ShapeNetCore v2 tree to take shapes from."),
-    assets_dir: Path | None = typer.Option(None, help="A folder with one sub-folder of mesh files per class."),
-    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
+    shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
+    assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
+    assets_up: str = typer.Option("z", help=ASSETS_UP_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Render RGB, depth, class-label and instance passes along camera orbits."""
@@ -38,11 +47,8 @@ def render(
     if workers < 0:
         fail(PROG, f"--workers must be >= 0, got {workers}")
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    check_choice(PROG, "--assets-up", assets_up, ("z", "y"))
-    assets = AssetConfig(str(shapenet_root.resolve()) if shapenet_root else None,
-                         str(assets_dir.resolve()) if assets_dir else None, assets_up)
     config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height),
-                             assets=assets)
+                             assets=_asset_config(shapenet_root, assets_dir, assets_up))
     check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
     platform = gl.resolve(gl_platform)
     summary = render_dataset(config, out, platform, workers or default_workers(), progress)
@@ -63,28 +69,22 @@ def render(
 assets_app = typer.Typer(no_args_is_help=True, help="Inspect the shapes scenes are built from.")
 app.add_typer(assets_app, name="assets")
 
-SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
-ASSETS_DIR_HELP = "A folder with one sub-folder of mesh files per class."
-
 
 def _selection(shapenet_root: Path | None, assets_dir: Path | None, assets_up: str, progress: bool):
     from .assets.library import select_assets
 
-    check_choice(PROG, "--assets-up", assets_up, ("z", "y"))
-    cfg = AssetConfig(str(shapenet_root.resolve()) if shapenet_root else None,
-                      str(assets_dir.resolve()) if assets_dir else None, assets_up)
-    return cfg, select_assets(list(classes()), cfg, progress)
+    return select_assets(list(classes()), _asset_config(shapenet_root, assets_dir, assets_up), progress)
 
 
 @assets_app.command("list")
 def assets_list(
     shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
     assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
-    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
+    assets_up: str = typer.Option("z", help=ASSETS_UP_HELP),
     progress: bool = typer.Option(True, help="Show a progress bar while checking mesh files."),
 ) -> None:
     """Instances per class and source, train and test, and the mesh files that were skipped."""
-    _, sel = _selection(shapenet_root, assets_dir, assets_up, progress)
+    sel = _selection(shapenet_root, assets_dir, assets_up, progress)
     typer.echo(f"{'class':<10} {'source':<11} {'train':>6} {'test':>6} {'paper':>6}")
     for name, chosen in sel.classes.items():
         typer.echo(f"{name:<10} {chosen.source:<11} {len(chosen.train):>6} {len(chosen.test):>6} "
@@ -100,7 +100,7 @@ def assets_preview(
     tile: int = typer.Option(160, help="Pixels per instance."),
     shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
     assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
-    assets_up: str = typer.Option("z", help="Up axis of the --assets-dir files: z or y."),
+    assets_up: str = typer.Option("z", help=ASSETS_UP_HELP),
     gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
 ) -> None:
     """Render a contact sheet of instances of every class, to look before rendering a dataset."""
@@ -110,7 +110,7 @@ def assets_preview(
         fail(PROG, f"--out {out} must end in .png")
     if not out.parent.is_dir():
         fail(PROG, f"--out {out}: folder {out.parent} does not exist")
-    _, sel = _selection(shapenet_root, assets_dir, assets_up, progress=False)
+    sel = _selection(shapenet_root, assets_dir, assets_up, progress=False)
     gl.activate(gl.resolve(gl_platform))
     from .preview import contact_sheet
 

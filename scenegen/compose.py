@@ -65,7 +65,7 @@ def scene_name(index: int) -> str:
     return f"scene_{index:04d}"
 
 
-def _scale_to_size(asset: Asset) -> float:
+def scale_to_size(asset: Asset) -> float:
     extent = asset.bounds[1] - asset.bounds[0]
     return class_spec(asset.class_name).size / float(extent.max())
 
@@ -100,7 +100,7 @@ def place_objects(assets: list[Asset], top_bounds: np.ndarray, top_z: float, cfg
     a layout that gets stuck is started again, up to ``layout_attempts`` times.
     Instance ids follow the order of ``assets``.
     """
-    scales = [_scale_to_size(a) for a in assets]
+    scales = [scale_to_size(a) for a in assets]
     areas = [float(np.prod((a.bounds[1, :2] - a.bounds[0, :2]) * s)) for a, s in zip(assets, scales)]
     order = sorted(range(len(assets)), key=lambda k: -areas[k])
     for _ in range(cfg.layout_attempts):
@@ -142,6 +142,14 @@ def _place_one(asset: Asset, scale: float, quads: list[np.ndarray], top_bounds: 
     return None, None
 
 
+def point_light(target: np.ndarray, distance: float, azimuth: float, elevation: float, energy: float,
+                intensity_scale: float) -> PointLightSpec:
+    """A light ``distance`` from ``target`` (angles in radians) whose irradiance there is
+    ``energy * intensity_scale`` (pyrender's point lights fall off with the squared distance)."""
+    pos = target + spherical_to_cartesian(distance, azimuth, elevation)
+    return PointLightSpec(pos, energy, energy * distance**2 * intensity_scale)
+
+
 def sample_lights(cfg: LightConfig, target: np.ndarray, rng: np.random.Generator) -> tuple[list[PointLightSpec], float]:
     """4-6 point lights around ``target`` and an ambient level, as in the protocol."""
     n = int(rng.integers(cfg.count_min, cfg.count_max + 1))
@@ -151,8 +159,7 @@ def sample_lights(cfg: LightConfig, target: np.ndarray, rng: np.random.Generator
         az = np.radians(rng.uniform(0.0, 360.0))
         el = np.radians(rng.uniform(cfg.elevation_min, cfg.elevation_max))
         energy = max(float(rng.normal(cfg.energy_mean, cfg.energy_std)), 0.0)
-        pos = target + spherical_to_cartesian(dist, az, el)
-        lights.append(PointLightSpec(pos, energy, energy * dist**2 * cfg.intensity_scale))
+        lights.append(point_light(target, dist, az, el, energy, cfg.intensity_scale))
     ambient = float(rng.uniform(cfg.ambient_min, cfg.ambient_max))
     return lights, ambient
 
@@ -163,7 +170,7 @@ def compose_scene(config: GeneratorConfig, index: int, library: AssetLibrary) ->
     split = "train" if index < config.train_scenes else "test"
 
     table_asset = library.load("table", _choose(library.model_ids("table", split), rng))
-    t_scale = _scale_to_size(table_asset)
+    t_scale = scale_to_size(table_asset)
     tb = table_asset.bounds * t_scale
     table = PlacedObject(1, table_asset, t_scale, make_pose(np.eye(3), [-(tb[0, 0] + tb[1, 0]) / 2,
                                                                       -(tb[0, 1] + tb[1, 1]) / 2, -tb[0, 2]]))

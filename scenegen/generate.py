@@ -4,7 +4,6 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue as queue_mod
-import shutil
 import tempfile
 import time
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from .compose import scene_name
 from .config import GeneratorConfig
 from .errors import UserError
 from .geometry import intrinsics_matrix
-from .worker import init_worker, partial_dir, render_scene
+from .worker import init_worker, render_scene
 
 RUN_FILE = ".scenegen-run.json"  # the config of a run in progress, for resuming
 
@@ -122,9 +121,6 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     if todo:
         (out / fmt.SCENES_DIR).mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(out / RUN_FILE, wanted)
-        for i in todo:  # leftovers of an interrupted run are redone from scratch
-            if partial_dir(out, i).exists():
-                shutil.rmtree(partial_dir(out, i))
         results = run_pool(config, selection, out, platform, todo, workers or default_workers(), progress)
     K = intrinsics_matrix(*config.render.intrinsics())
     n_train = config.train_scenes

@@ -8,23 +8,21 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from .assets.library import SelectedLibrary, Selection
-from .compose import PlacedObject, PointLightSpec, SceneSpec, _scale_to_size
+from .compose import PlacedObject, PointLightSpec, SceneSpec, point_light, scale_to_size
+from .config import LightConfig
 from .geometry import intrinsics_matrix, look_at, make_pose, spherical_to_cartesian
 from .render import FrameRenderer
 
 
 def _lights(centre: np.ndarray, size: float) -> list[PointLightSpec]:
-    out = []
-    for az, el, energy in ((-40, 50, 3.0), (120, 35, 2.0), (220, 70, 1.5)):
-        d = 10.0 * size
-        pos = centre + spherical_to_cartesian(d, np.radians(az), np.radians(el))
-        out.append(PointLightSpec(pos, energy, energy * d**2 * 0.25))
-    return out
+    scale = LightConfig().intensity_scale
+    return [point_light(centre, 10.0 * size, np.radians(az), np.radians(el), energy, scale)
+            for az, el, energy in ((-40, 50, 3.0), (120, 35, 2.0), (220, 70, 1.5))]
 
 
-def render_instance(renderer: FrameRenderer, asset, tile: int) -> np.ndarray:
-    """(tile, tile, 3) uint8: the asset at its class size, seen from above the front-left."""
-    scale = _scale_to_size(asset)
+def render_instance(renderer: FrameRenderer, asset) -> np.ndarray:
+    """(H, W, 3) uint8 at the renderer's size: the asset at its class size, seen from above the front-left."""
+    scale = scale_to_size(asset)
     b = asset.bounds * scale
     size = float(np.ptp(b, axis=0).max())
     centre = np.array([0.0, 0.0, (b[1, 2] - b[0, 2]) / 2])
@@ -51,7 +49,7 @@ def contact_sheet(selection: Selection, specs: dict, per_class: int = 6, tile: i
             draw.text((8, row * tile + tile // 2 - 16), f"{name}\n{chosen.source}\n{len(chosen.train)}+{len(chosen.test)}",
                       fill=(0, 0, 0))
             for col, model_id in enumerate(ids):
-                image = render_instance(renderer, library.load(name, model_id), tile)
+                image = render_instance(renderer, library.load(name, model_id))
                 sheet.paste(Image.fromarray(image), (label_w + col * tile, row * tile))
                 split = "train" if model_id in chosen.train else "test"
                 draw.text((label_w + col * tile + 4, row * tile + 4), f"{model_id[:22]} ({split})", fill=(0, 0, 0))

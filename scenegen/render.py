@@ -2,7 +2,7 @@
 
 Per frame there are two draws of one pyrender scene:
 
-* colour: PBR shading, point and ambient lights, 4x MSAA (anti-aliased RGB);
+* colour: shaded with point and ambient lights, 4x MSAA (anti-aliased RGB);
 * labels: pyrender's SEG pass with multisampling off, drawing two-sided copies
   of every mesh with colour (class id, instance id, 0). Its depth buffer is the
   stored depth, so depth, class and instance agree pixel for pixel and carry no

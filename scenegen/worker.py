@@ -12,7 +12,6 @@ import shutil
 import signal
 from pathlib import Path
 
-
 from . import format as fmt
 from . import gl
 from .assets.library import SelectedLibrary, Selection
@@ -45,9 +44,6 @@ def init_worker(platform: str, config: dict, selection: dict, root: str, queue) 
     logging.basicConfig(level=logging.ERROR)  # the main process already warned about every asset
     gl.activate(platform)
     from .render import FrameRenderer  # imports pyrender, after the platform is set
-    from .usd import write_scene_usd
-
-    _state["write_usd"] = write_scene_usd
 
     cfg = GeneratorConfig.from_dict(config)
     K = intrinsics_matrix(*cfg.render.intrinsics())
@@ -79,7 +75,7 @@ def render_scene(index: int, write: bool = True) -> dict:
     spec = compose_scene(cfg, index, _state["library"])
     tmp = partial_dir(root, index)
     if write:
-        if tmp.exists():
+        if tmp.exists():  # the leftover of an interrupted run is redone from scratch
             shutil.rmtree(tmp)
         for name in fmt.PASSES:
             (tmp / name).mkdir(parents=True)
@@ -96,7 +92,9 @@ def render_scene(index: int, write: bool = True) -> dict:
         if _state["queue"] is not None:
             _state["queue"].put(1)
     if write:
+        from .usd import write_scene_usd  # pxr loads in the workers only, not in every scenegen command
+
         fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
-        _state["write_usd"](tmp / fmt.USD_FILE, spec, _state["K"], cfg.render.width, cfg.render.height)
+        write_scene_usd(tmp / fmt.USD_FILE, spec, _state["K"], cfg.render.width, cfg.render.height)
         os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
     return {"index": index, "frames": len(spec.camera_poses), "rss": rss_bytes(), "pid": os.getpid()}
