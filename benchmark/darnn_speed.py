@@ -1,11 +1,13 @@
 """DA-RNN against FCN: training-step time on the same 3 frames, and evaluation frames/s, in one run.
 
 The FCN takes the 3 frames as 3 single-frame iterations; the DA-RNN takes them as one clip (association
-and DA-RU on top of the same VGG16 layout). Frames come from a scenegen dataset rendered at each size.
+and DA-RU on top of the same VGG16 layout). Training steps of the two alternate and the medians are
+compared, so that the shared machine's slow spells fall on both. Frames come from a scenegen dataset rendered at each size.
 """
 from __future__ import annotations
 
 import json
+import statistics
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -41,6 +43,32 @@ def _time(fn, steps: int) -> float:
     return (time.perf_counter() - t) / steps
 
 
+def _interleaved(fns: dict, steps: int) -> dict[str, float]:
+    """Median seconds per call of each function, the calls interleaved (one warm-up each) so that the
+    shared machine's slow spells fall on all of them alike."""
+    for fn in fns.values():
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(steps):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def _train_step(model, opt, clip, K, device, recurrent: bool):
+    def step():
+        opt.zero_grad()
+        if recurrent:
+            clip_loss(model, clip, K, device, True).backward()
+        else:
+            for s in clip:  # the same 3 frames, one per iteration
+                clip_loss(model, [s], K, device, False).backward()
+        opt.step()
+    return step
+
+
 def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -56,23 +84,17 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
             K = torch.as_tensor(ds.K, dtype=torch.float32)
             clip = TrainSampler(ds, cfg.input, 3, 0, jitter=False).clip()
             row = {"size": f"{w}x{h}"}
+            models, steps = {}, {}
             for kind in ("fcn", "darnn"):
                 tc = TrainConfig(model=kind, input=cfg.input, width=cfg.width, device=str(device))
-                model = build_model(tc, len(ds.classes)).to(device)
-                opt = torch.optim.SGD(model.parameters(), lr=1e-4, momentum=0.9)
-                recurrent = kind == "darnn"
-
-                def train_step():
-                    opt.zero_grad()
-                    if recurrent:
-                        clip_loss(model, clip, K, device, True).backward()
-                    else:
-                        for s in clip:  # the same 3 frames, one per iteration
-                            clip_loss(model, [s], K, device, False).backward()
-                    opt.step()
-
-                row[f"{kind}_train_step_s"] = _time(train_step, cfg.steps)
+                models[kind] = build_model(tc, len(ds.classes)).to(device)
+                opt = torch.optim.SGD(models[kind].parameters(), lr=1e-4, momentum=0.9)
+                steps[kind] = _train_step(models[kind], opt, clip, K, device, kind == "darnn")
+            for kind, t in _interleaved(steps, cfg.steps).items():
+                row[f"{kind}_train_step_s"] = t
+            for kind, model in models.items():
                 model.eval()
+                recurrent = kind == "darnn"
 
                 @torch.no_grad()
                 def evaluate_video():

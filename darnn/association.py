@@ -18,9 +18,10 @@ import torch
 
 @dataclass
 class Association:
-    u0: torch.Tensor  # (B, N) long: column of the rounded projection of each pixel of frame t+1 in frame t
-    v0: torch.Tensor  # (B, N) long: its row
-    valid: torch.Tensor  # (B, K, N) bool: window offset k accepted
+    u0: torch.Tensor  # (B, N) long: column of the rounded projection of each pixel of frame t+1 in frame t,
+    #                  clamped to [-r, W + r - 1] (beyond that no window reaches the image)
+    v0: torch.Tensor  # (B, N) long: its row, clamped to [-r, H + r - 1]
+    valid: torch.Tensor  # (B, N, K) bool: window offset k of pixel n accepted
     offsets: list[tuple[int, int]]  # (dy, dx) per k
     height: int
     width: int
@@ -28,13 +29,13 @@ class Association:
     @property
     def count(self) -> torch.Tensor:
         """(B, N) accepted neighbours per pixel."""
-        return self.valid.sum(dim=1)
+        return self.valid.sum(dim=2)
 
     def indices(self) -> torch.Tensor:
-        """(B, K, N) flat indices in frame t of every window offset (clamped to the image)."""
+        """(B, N, K) flat indices in frame t of every window offset (clamped to the image)."""
         dy, dx = _offset_tensors(self.offsets, self.u0.device)
-        vv = (self.v0[:, None] + dy[None, :, None]).clamp(0, self.height - 1)
-        uu = (self.u0[:, None] + dx[None, :, None]).clamp(0, self.width - 1)
+        vv = (self.v0[..., None] + dy).clamp(0, self.height - 1)
+        uu = (self.u0[..., None] + dx).clamp(0, self.width - 1)
         return vv * self.width + uu
 
 
@@ -65,50 +66,106 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     pts = torch.stack([(u.reshape(1, -1) - cx) / fx * z, (v.reshape(1, -1) - cy) / fy * z, z], dim=-1)  # (B, N, 3)
     moved = pts @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
     zm = moved[..., 2]
-    ok = (z > 0) & (zm > 1e-6)
+    # A moved point within max_depth_diff of the camera could only match a hole; requiring zm >=
+    # max_depth_diff lets the depth test alone reject holes (d = 0) below.
+    ok = (z > 0) & (zm >= max_depth_diff)
     safe = torch.where(ok, zm, torch.ones_like(zm))
-    u0 = torch.round(fx * moved[..., 0] / safe + cx).long()
-    v0 = torch.round(fy * moved[..., 1] / safe + cy).long()
-    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
-    dy, dx = _offset_tensors(offsets, dev)
-    uu, vv = u0[:, None] + dx[None, :, None], v0[:, None] + dy[None, :, None]  # (B, K, N)
-    inside = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-    idx = vv.clamp(0, h - 1) * w + uu.clamp(0, w - 1)
-    d = depth_prev.reshape(b, -1).gather(1, idx.reshape(b, -1)).reshape(idx.shape)
-    valid = ok[:, None] & inside & (d > 0) & ((d - zm[:, None]).abs() < max_depth_diff)
+    r = radius
+    # Projections more than r pixels outside the image have no neighbour in it (and are clamped to
+    # r outside); the rest are looked up in frame t's depth padded by 2r zeros, so one index add serves
+    # all (2r+1)^2 offsets without clamping, and the zero padding fails the depth test.
+    u0 = torch.round(fx * moved[..., 0] / safe + cx).clamp(-r - 1, w + r).long()
+    v0 = torch.round(fy * moved[..., 1] / safe + cy).clamp(-r - 1, h + r).long()
+    ok &= (u0 >= -r) & (u0 < w + r) & (v0 >= -r) & (v0 < h + r)
+    u0.clamp_(-r, w + r - 1)
+    v0.clamp_(-r, h + r - 1)
+    offsets = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
+    wp = w + 4 * r
+    padded = torch.nn.functional.pad(depth_prev, (2 * r, 2 * r, 2 * r, 2 * r)).reshape(b, -1)
+    base = (v0 + 2 * r) * wp + u0 + 2 * r  # (B, N)
+    step = torch.tensor([dy * wp + dx for dy, dx in offsets], device=dev)
+    d = padded.gather(1, (base[..., None] + step).reshape(b, -1)).reshape(b, -1, len(offsets))  # (B, N, K)
+    valid = ((d - zm[..., None]).abs_() < max_depth_diff) & ok[..., None]
     return Association(u0, v0, valid, offsets, h, w)
 
 
-def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[torch.Tensor]:
-    """Per batch item, the sparse CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n."""
+def _csr(crow: torch.Tensor, col: torch.Tensor, val: torch.Tensor, n: int) -> torch.Tensor:
+    with warnings.catch_warnings():  # "sparse CSR support is in beta"
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, col, val, (n, n))
+
+
+def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per batch item, (CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n,
+    the rows of its entries)."""
     n = assoc.height * assoc.width
-    idx = assoc.indices().transpose(1, 2)  # (B, N, K)
-    valid = assoc.valid.transpose(1, 2)  # (B, N, K): row-major selection keeps entries sorted by row
+    dy, dx = _offset_tensors(assoc.offsets, assoc.u0.device)
+    step = dy * assoc.width + dx  # accepted neighbours lie inside the image, so flat offsets add up
+    centre = assoc.v0 * assoc.width + assoc.u0
     count = assoc.count
     inv = 1.0 / count.to(dtype).clamp_min(1)
     mats = []
-    for b in range(idx.shape[0]):
-        keep = valid[b]
+    for b in range(count.shape[0]):
+        rows, k = assoc.valid[b].nonzero(as_tuple=True)  # row-major: entries sorted by row
+        col = centre[b, rows] + step[k]
         crow = torch.cat([count.new_zeros(1), count[b].cumsum(0)])
-        with warnings.catch_warnings():  # "sparse CSR support is in beta"
-            warnings.simplefilter("ignore", UserWarning)
-            mats.append(torch.sparse_csr_tensor(crow, idx[b][keep], inv[b][:, None].expand(n, keep.shape[1])[keep],
-                                                (n, n)))
+        mats.append((_csr(crow, col, inv[b, rows], n), rows))
     return mats
+
+
+def _transpose(m: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """CSR transpose by a stable sort of the column indices (int32 sorts several times faster)."""
+    n = m.shape[0]
+    col = m.col_indices()
+    order = torch.sort(col.to(torch.int32), stable=True).indices
+    crow = torch.cat([col.new_zeros(1), torch.bincount(col, minlength=n).cumsum(0)])
+    return _csr(crow, rows[order], m.values()[order], n)
+
+
+class _Carry(torch.autograd.Function):
+    """y = M s for states s (N, C), with the backward M^T g built explicitly (and once for all the
+    states carried by one matrix): autograd's own backward of a CSR product is several times slower
+    than the forward on the CPU."""
+
+    @staticmethod
+    def forward(ctx, s, op):
+        ctx.op = op
+        return op.m @ s
+
+    @staticmethod
+    def backward(ctx, g):
+        return ctx.op.transposed() @ g.contiguous(), None
+
+
+class _Averaging:
+    """One batch item's averaging matrix and, built on first use, its transpose."""
+
+    def __init__(self, m: torch.Tensor, rows: torch.Tensor):
+        self.m, self.rows, self._t = m, rows, None
+
+    def transposed(self) -> torch.Tensor:
+        if self._t is None:
+            self._t = _transpose(self.m, self.rows)
+        return self._t
 
 
 def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float = 50.0):
     """Move states (B, C, H, W) of frame t to frame t+1: the mean over accepted neighbours, w clipped at
     ``max_weight``; zeros where none is accepted. Differentiable with respect to h and w.
 
-    One sparse (CSR) matrix product per batch item, at most 49 entries a row: several times faster than
-    49 gathers on the CPU, forward and backward.
+    One sparse (CSR) matrix product per state and batch item on pixel-major (N, C) views, at most 49
+    entries a row: several times faster than 49 gathers on the CPU, forward and backward. The views
+    are free for channels-last states, and the results are channels-last.
     """
-    b, c = h.shape[:2]
-    mats = averaging_matrices(assoc, h.dtype)
-    both = torch.cat([h, w.clamp(max=max_weight)], dim=1).reshape(b, 2 * c, -1)
-    out = torch.stack([(mats[i] @ both[i].T).T for i in range(b)])
-    return out[:, :c].reshape_as(h), out[:, c:].reshape_as(w)
+    b, c, height, width = h.shape
+    ops = [_Averaging(m, rows) for m, rows in averaging_matrices(assoc, h.dtype)]
+
+    def move(s: torch.Tensor) -> torch.Tensor:
+        flat = s.permute(0, 2, 3, 1).reshape(b, height * width, c)
+        out = torch.stack([_Carry.apply(flat[i].contiguous(), op) for i, op in enumerate(ops)])
+        return out.view(b, height, width, c).permute(0, 3, 1, 2)
+
+    return move(h), move(w.clamp(max=max_weight))
 
 
 def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: torch.Tensor,
@@ -121,7 +178,7 @@ def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: t
     cur = inst_cur.reshape(b, -1)
     prev = inst_prev.reshape(b, -1)
     idx = assoc.indices()
-    same = prev.gather(1, idx.reshape(b, -1)).reshape(idx.shape) == cur[:, None]
+    same = prev.gather(1, idx.reshape(b, -1)).reshape(idx.shape) == cur[..., None]
     pairs = int(assoc.valid.sum())
     match = int((assoc.valid & same).sum())
     return {"associated_fraction": float(associated.sum()) / max(int(has_depth.sum()), 1),

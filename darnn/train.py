@@ -90,20 +90,28 @@ def pad_to_grid(model, image: torch.Tensor) -> torch.Tensor:
     return F.pad(image, (0, pw - image.shape[-1], 0, ph - image.shape[-2]))[None]
 
 
+def carry_states(model, sample, prev, h, w, K: torch.Tensor, device: torch.device):
+    """Associate ``sample`` with the previous frame (depth padded to the model's grid) and move the
+    states onto it; the first frame (prev None) has nothing to carry. Returns (h, w, association)."""
+    if prev is None:
+        return None, None, None
+    a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
+                  K.to(device), relative_pose(prev.pose, sample.pose).to(device))
+    h, w = carry(a, h, w)
+    return h, w, a
+
+
 def recurrent_step(model, sample, prev, h, w, K: torch.Tensor, device: torch.device):
-    """One frame of a recurrent model: associate with the previous frame (depth padded to the
-    model's grid), carry the states, step. Returns (logits, h, w, association or None)."""
-    a = None
-    if prev is not None:
-        a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
-                      K.to(device), relative_pose(prev.pose, sample.pose).to(device))
-        h, w = carry(a, h, w)
+    """One frame of a recurrent model: carry the states from the previous frame, step.
+    Returns (logits, h, w, association or None)."""
+    h, w, a = carry_states(model, sample, prev, h, w, K, device)
     logits, h, w = model.step(sample.x[None].to(device), h, w)
     return logits, h, w, a
 
 
 def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool) -> torch.Tensor:
-    """Mean cross-entropy over a clip; recurrent models carry their states along it."""
+    """Mean cross-entropy over a clip; recurrent models carry their states along it. (Frame by frame:
+    running the clip's VGG part as one batch was slower on the CPU, forward and backward.)"""
     if not recurrent:
         s = clip[0]
         return F.cross_entropy(model(s.x[None].to(device)), s.label[None].to(device))

@@ -35,8 +35,11 @@ def test_pure_rotation_over_a_plane_maps_pixels_by_the_homography():
     Hm = K @ R_prev.T @ torch.linalg.inv(K)  # closed form: u_prev ~ K R_prev^T K^-1 u_cur
     v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
     p = torch.stack([u, v, torch.ones_like(u)], -1).reshape(-1, 3) @ Hm.T
-    assert torch.equal(a.u0[0], torch.round(p[:, 0] / p[:, 2]).long())
-    assert torch.equal(a.v0[0], torch.round(p[:, 1] / p[:, 2]).long())
+    pu, pv = torch.round(p[:, 0] / p[:, 2]).long(), torch.round(p[:, 1] / p[:, 2]).long()
+    assert torch.equal(a.u0[0], pu.clamp(-3, W + 2)) and torch.equal(a.v0[0], pv.clamp(-3, H + 2))
+    assert (pu < -3).any()  # the rotation moves some pixels out of view: clamped, nothing accepted
+    far = (pu < -3) | (pu > W + 2) | (pv < -3) | (pv > H + 2)
+    assert (a.count[0][far] == 0).all()
     inside = (a.u0[0] >= 3) & (a.u0[0] < W - 3) & (a.v0[0] >= 3) & (a.v0[0] < H - 3)
     assert inside.sum() > 1000 and (a.count[0][inside] == 49).all()  # the plane passes the depth test
 
@@ -104,3 +107,28 @@ def test_batch_equals_one_by_one_and_quality_against_instances():
     holes[:, : W // 4] = 0
     assert association_quality(associate(holes[None], d_prev[None], K, T2), holes[None], inst, inst)[
         "associated_fraction"] == 1.0  # pixels without depth are not counted
+
+
+def test_carry_matches_the_window_average_forward_and_backward():
+    # reference: the paper's rule written as 49 gathers, differentiated by autograd
+    R = rot_y(3.0)
+    a = associate(plane_depth(torch.eye(3, dtype=torch.float64))[None], plane_depth(R)[None], K,
+                  relative_pose(pose(R), pose(torch.eye(3, dtype=torch.float64))))
+    torch.manual_seed(4)
+    h = torch.rand(1, 2, H, W, dtype=torch.float64, requires_grad=True)
+    w = (60 * torch.rand(1, 2, H, W, dtype=torch.float64)).requires_grad_()
+    idx, valid = a.indices(), a.valid.to(h.dtype)  # (1, N, K)
+    count = valid.sum(2).clamp_min(1)
+
+    def reference(s):
+        g = s.reshape(1, s.shape[1], -1)[:, :, idx[0]]  # (1, C, N, K)
+        return ((g * valid[:, None]).sum(3) / count[:, None]).reshape_as(s)
+
+    hc, wc = carry(a, h, w)
+    hr, wr = reference(h), reference(w.clamp(max=50))
+    assert torch.allclose(hc, hr) and torch.allclose(wc, wr)
+    gh, gw = torch.rand_like(hc), torch.rand_like(wc)
+    grads = torch.autograd.grad((hc * gh).sum() + (wc * gw).sum(), (h, w))
+    refs = torch.autograd.grad((hr * gh).sum() + (wr * gw).sum(), (h, w))
+    assert all(torch.allclose(g, r) for g, r in zip(grads, refs))
+    assert (grads[0] != 0).float().mean() > 0.5

@@ -92,10 +92,31 @@ def test_daru_and_gru_gradients_in_float64():
     for cell in (DARU(2).double(), ConvGRU(2).double()):
         for p in cell.parameters():
             p.data.normal_(0, 0.5)
-        x = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
+        x = torch.randn(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)  # both sides of the ReLU
         h = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
         w = torch.rand(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)
-        assert torch.autograd.gradcheck(lambda a, b, c: cell(a, b, c)[0], (x, h, w))
+        assert torch.autograd.gradcheck(lambda a, b, c: cell(a, b, c), (x, h, w))
+        # and with respect to the gate parameters, through the hand-written backward
+        params = [p.detach().clone().requires_grad_() for p in cell.parameters()]
+        names = [n for n, _ in cell.named_parameters()]
+        assert torch.autograd.gradcheck(
+            lambda *ps: torch.func.functional_call(cell, dict(zip(names, ps)), (x, h, w)), tuple(params))
+
+
+def test_daru_none_states_equal_zero_states():
+    torch.manual_seed(3)
+    cell = DARU(3).double()
+    for p in cell.parameters():
+        p.data.normal_(0, 0.5)
+    x = torch.randn(2, 3, 4, 4, dtype=torch.float64)
+    out = []
+    for states in ((None, None), (torch.zeros_like(x), torch.zeros_like(x))):
+        cell.zero_grad()
+        h, w = cell(x, *states)
+        (h.square().sum() + w.sum()).backward()
+        out.append((h, w, cell.gate.weight.grad.clone(), cell.gate.bias.grad.clone()))
+    for a, b in zip(*out):
+        assert torch.allclose(a, b, atol=1e-12)
 
 
 def test_backbone_weights_load_in_torchvision_naming(tmp_path):

@@ -36,9 +36,11 @@ class RecurrentFCN(nn.Module):
 
     def step(self, x: torch.Tensor, h: torch.Tensor | None = None, w: torch.Tensor | None = None):
         e, (height, width) = self.fcn.embed(x)
-        if h is None:
-            h = torch.zeros_like(e)
-        if w is None:
-            w = torch.zeros_like(e)
+        # Per-pixel states are kept channels-last: the association's sparse product and the DA-RU's
+        # gate then work on pixel-major views without transposing copies.
+        return self.recur(e.contiguous(memory_format=torch.channels_last), h, w, (height, width))
+
+    def recur(self, e: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None, size: tuple[int, int]):
+        """The recurrent half on a precomputed embedding e (B, d, H', W'); None states are zeros."""
         h, w = self.cell(e, h, w)
-        return self.fcn.classifier(h)[..., :height, :width], h, w
+        return self.fcn.classifier(h)[..., :size[0], :size[1]], h, w
