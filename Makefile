@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 # EGL on Mesa (headless, CPU or GPU) and OSMesa as the fallback.
 APT_PACKAGES := libegl1 libgl1-mesa-dri libosmesa6
 
-.PHONY: demo test install system-deps bench-scenegen clean
+.PHONY: demo test install system-deps bench-scenegen bench-kinfu clean
 
 demo: install
 	$(BIN)/scenegen render --scenes 4 --frames 20 --width 320 --height 240 --out data/demo
@@ -18,6 +18,12 @@ test: install
 
 bench-scenegen: install
 	$(BIN)/darnn-bench scenegen-speed
+
+# This KinectFusion against Open3D's (an optional extra; Open3D needs Debian's libusb-1.0-0).
+bench-kinfu: install
+	$(MAKE) system-deps APT_PACKAGES=libusb-1.0-0
+	$(BIN)/python -m pip install -q -e '.[test,open3d]'
+	$(BIN)/darnn-bench kinfu-vs-open3d
 
 install: $(VENV)/.installed
 

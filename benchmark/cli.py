@@ -92,6 +92,67 @@ def evaluate_cmd(
     typer.echo(f"{r['model']}-{r['input']} on {r['frames']} {split} frames: mean IoU {r['mean_iou']:.3f} ({classes})")
 
 
+@app.command("fuse")
+def fuse_cmd(
+    data: Path = typer.Option(..., help="A scenegen dataset."),
+    scene: str = typer.Option(..., help="Scene name, e.g. scene_0050."),
+    poses: str = typer.Option("icp", help="icp (tracked) or gt (the dataset's)."),
+    labels: str = typer.Option("gt", help="gt (the label pass), none, or a checkpoint.pt to label with."),
+    association: str = typer.Option("frames", help="DA-RNN states carried between frames or through the map."),
+    out: Path = typer.Option(..., help="Folder for trajectory.txt, map.ply, stats.json."),
+    voxel_size: float = typer.Option(0.005, help="Metres."),
+    dims: str = typer.Option("256,256,256", help="Voxels along x, y, z (multiples of 8)."),
+    box_centre: str = typer.Option("scene", help="x,y,z in metres, or 'scene' (the scene's extent) or 'first-frame'."),
+    label_band: float = typer.Option(0.0, help="|sdf| below which labels fuse (0: the truncation, the protocol)."),
+    device: str = typer.Option("auto"),
+    progress: bool = typer.Option(True),
+) -> None:
+    """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label scores."""
+    from darnn.kinfu import KinFuConfig, VolumeConfig
+    from darnn.kinfu.run import fuse_scene
+
+    check_choice(PROG, "--poses", poses, ("icp", "gt"))
+    check_choice(PROG, "--association", association, ("frames", "map"))
+    check_positive(PROG, {"--voxel-size": voxel_size})
+    try:
+        nx, ny, nz = (int(v) for v in dims.split(","))
+        centre = None if box_centre in ("scene", "first-frame") else tuple(float(v) for v in box_centre.split(","))
+        if centre is not None and len(centre) != 3:
+            raise ValueError
+    except ValueError:
+        fail(PROG, f"--dims takes three integers and --box-centre three numbers, scene or first-frame")
+    if min(nx, ny, nz) <= 0 or any(n % 8 for n in (nx, ny, nz)):
+        fail(PROG, f"--dims {dims}: each must be a positive multiple of 8")
+    vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), label_band=label_band or None)
+    cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
+    s = fuse_scene(data, scene, out, cfg, labels, association, device, progress,
+                   box_from_scene=box_centre == "scene")
+    line = (f"{scene}: {s['frames']} frames at {s['fps']:.2f} frames/s, ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm, "
+            f"{len(s['lost_frames'])} lost, map {s['map_bytes'] / 2 ** 20:.0f} MiB")
+    if "points_3d" in s:
+        pr = s["points_3d"]["per_class"]
+        line += "; 3D points " + ", ".join(f"{k} P {v['precision']:.3f} R {v['recall']:.3f}" for k, v in pr.items())
+    typer.echo(line)
+    typer.echo(f"written {out / 'stats.json'}")
+
+
+@app.command("kinfu-vs-open3d")
+def kinfu_vs_open3d(
+    data: Path | None = typer.Option(None, help="A scenegen dataset at 640x480 (default: render --scenes test videos)."),
+    scenes: int = typer.Option(2, help="Test videos to run."),
+    frames: int = typer.Option(100, help="Frames per video."),
+    voxel_size: float = typer.Option(0.005),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for kinfu_vs_open3d.json."),
+    progress: bool = typer.Option(True),
+) -> None:
+    """This KinectFusion against Open3D's tensor SLAM pipeline on the same videos: fps and ATE RMSE."""
+    from .kinfu_vs_open3d import KinfuBenchConfig, report, run
+
+    check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--voxel-size": voxel_size})
+    _run_and_report(lambda: run(KinfuBenchConfig(scenes, frames, voxel_size), data, out, progress), report,
+                    out / "kinfu_vs_open3d.json")
+
+
 @app.callback()
 def _root() -> None:
     """Benchmarks and the DA-RNN paper's experiments."""

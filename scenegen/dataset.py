@@ -118,6 +118,24 @@ class Dataset:
         for name in self.scene_names(split):
             yield self.scene(name)
 
+    def scene_meshes(self, name: str) -> list[tuple[SceneObject, "trimesh.Trimesh"]]:  # noqa: F821
+        """Every object of a scene with its world-space mesh (metres), rebuilt from the asset selection
+        recorded in dataset.json (procedural shapes need nothing else; file sources need their files)."""
+        from .assets.library import SelectedLibrary, Selection
+        from .classes import classes
+
+        try:
+            library = SelectedLibrary(Selection.from_dict(self.header["assets"]), {c.name: c for c in classes()})
+        except (KeyError, TypeError) as e:
+            raise DatasetError(f"{self.root / fmt.DATASET_FILE}: no usable asset selection ({e})") from None
+        out = []
+        for o in self.scene(name).objects:
+            mesh = library.load(o.class_name, o.model_id).mesh()
+            mesh.apply_scale(o.scale)
+            mesh.apply_transform(o.pose)
+            out.append((o, mesh))
+        return out
+
 
 @dataclass
 class ValidationReport:

@@ -1,0 +1,127 @@
+"""This KinectFusion against Open3D's tensor SLAM pipeline (``open3d.t.pipelines.slam``) on the same videos.
+
+Both get the same 640x480 depth frames (preloaded, so file reading is timed for neither), the same voxel
+size, truncation (8 voxels: 0.04 m at 5 mm) and depth range, and start from the dataset's first pose;
+frames/s and ATE RMSE (Horn-aligned, TUM) are measured in one process, one system after the other.
+Open3D is an optional extra (``pip install -e '.[open3d]'``; it needs Debian's libusb-1.0-0).
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from scenegen import format as fmt
+from scenegen import gl
+from scenegen.config import GeneratorConfig
+from scenegen.dataset import Dataset
+from scenegen.errors import UserError
+from scenegen.generate import default_workers, render_dataset
+
+from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
+from darnn.kinfu.trajectory import ate
+
+
+@dataclass
+class KinfuBenchConfig:
+    scenes: int = 2
+    frames: int = 100
+    voxel_size: float = 0.005
+    dims: tuple[int, int, int] = (256, 256, 256)
+    near: float = 0.25
+    far: float = 6.0
+
+
+def _ours(depths, poses, K, cfg: KinfuBenchConfig, centre) -> dict:
+    kcfg = KinFuConfig(volume=VolumeConfig(voxel_size=cfg.voxel_size, dims=cfg.dims), box_centre=centre,
+                       near=cfg.near, far=cfg.far)
+    kf = KinectFusion(kcfg, K, *depths[0].shape)
+    t = time.perf_counter()
+    for d, p in zip(depths, poses):
+        kf.process(torch.from_numpy(d), torch.from_numpy(p))
+    seconds = time.perf_counter() - t
+    est = torch.stack(kf.poses).double().numpy()
+    return {"fps": len(depths) / seconds, "ate": ate(est, poses), "lost": len(kf.lost), "map_bytes": kf.volume.nbytes}
+
+
+def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
+    try:
+        import open3d as o3d
+        import open3d.core as o3c
+    except ImportError as e:
+        raise UserError(f"Open3D is not importable ({e}); pip install -e '.[open3d]' and apt-get install libusb-1.0-0")
+    dev = o3c.Device("CPU:0")
+    intr = o3c.Tensor(K, o3c.Dtype.Float64)
+    h, w = raw_depths[0].shape
+    trunc_mult = 0.04 / cfg.voxel_size
+    T = o3c.Tensor(poses[0], o3c.Dtype.Float64)
+    model = o3d.t.pipelines.slam.Model(cfg.voxel_size, 16, 60000, T, dev)
+    frame = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
+    ray = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
+    est, lost = [], 0
+    t = time.perf_counter()
+    for i, (d, c) in enumerate(zip(raw_depths, colors)):
+        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3c.Tensor(d)))
+        frame.set_data_from_image("color", o3d.t.geometry.Image(o3c.Tensor(c)))  # its integrate wants colour
+        if i > 0:
+            res = model.track_frame_to_model(frame, ray, fmt.DEPTH_SCALE, cfg.far)
+            if np.isfinite(res.fitness) and res.fitness > 0.1:
+                T = T @ res.transformation
+            else:
+                lost += 1
+        model.update_frame_pose(i, T)
+        model.integrate(frame, fmt.DEPTH_SCALE, cfg.far, trunc_mult)
+        model.synthesize_model_frame(ray, fmt.DEPTH_SCALE, cfg.near, cfg.far, trunc_mult, False)
+        est.append(T.cpu().numpy())
+    seconds = time.perf_counter() - t
+    return {"fps": len(raw_depths) / seconds, "ate": ate(np.asarray(est), poses), "lost": lost}
+
+
+def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None, progress: bool = True) -> dict:
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="kinfu-bench-") as tmp:
+        if data is None:  # the protocol's test half: scenes whose objects never appear in training
+            data = Path(tmp) / "data"
+            render_dataset(GeneratorConfig(scenes=2 * cfg.scenes, frames=cfg.frames), data, gl.resolve("auto"),
+                           default_workers(), progress=progress)
+        ds = Dataset(data)
+        names = ds.scene_names("test")[:cfg.scenes]
+        rows = []
+        for name in tqdm(names, desc="kinfu vs open3d", disable=not progress):
+            sc = ds.scene(name)
+            n = min(cfg.frames, len(sc))
+            raw = [fmt.read_png(fmt.frame_file(sc.path, "depth", i)) for i in range(n)]
+            depths = [fmt.decode_depth(r) for r in raw]
+            colors = [np.ascontiguousarray(fmt.read_png(fmt.frame_file(sc.path, "color", i))) for i in range(n)]
+            poses = sc.poses[:n]
+            meshes = ds.scene_meshes(name)
+            centre = tuple(float(v) for v in (np.min([m.bounds[0] for _, m in meshes], 0)
+                                              + np.max([m.bounds[1] for _, m in meshes], 0)) / 2)
+            ours = _ours(depths, poses, ds.K, cfg, centre)
+            o3d_row = _open3d(raw, colors, poses, ds.K, cfg)
+            rows.append({"scene": name, "frames": n, "ours": ours, "open3d": o3d_row,
+                         "fps_ratio": ours["fps"] / o3d_row["fps"]})
+    result = {"config": asdict(cfg), "size": [ds.width, ds.height], "torch_threads": torch.get_num_threads(),
+              "rows": rows}
+    if out is not None:
+        fmt.write_json_atomic(out / "kinfu_vs_open3d.json", result)
+    return result
+
+
+def report(result: dict) -> str:
+    c = result["config"]
+    lines = [f"KinectFusion (this, torch) vs Open3D t.pipelines.slam, {result['size'][0]}x{result['size'][1]}, "
+             f"voxel {c['voxel_size'] * 1000:.1f} mm, depth {c['near']}-{c['far']} m"]
+    for r in result["rows"]:
+        o, d = r["ours"], r["open3d"]
+        lines.append(f"  {r['scene']} ({r['frames']} frames): ours {o['fps']:.2f} frames/s, ATE RMSE "
+                     f"{o['ate']['rmse'] * 1000:.2f} mm, {o['lost']} lost, map {o['map_bytes'] / 2 ** 20:.0f} MiB; "
+                     f"Open3D {d['fps']:.2f} frames/s, ATE RMSE {d['ate']['rmse'] * 1000:.2f} mm, {d['lost']} lost; "
+                     f"fps ratio {r['fps_ratio']:.2f}")
+    return "\n".join(lines)

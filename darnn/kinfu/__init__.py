@@ -1,0 +1,7 @@
+"""KinectFusion in PyTorch with per-voxel class probabilities (the paper's mapping half)."""
+from .fusion import KinectFusion, KinFuConfig
+from .icp import ICPConfig, track
+from .raycast import ModelMaps, raycast
+from .volume import TSDFVolume, VolumeConfig
+
+__all__ = ["KinectFusion", "KinFuConfig", "ICPConfig", "track", "ModelMaps", "raycast", "TSDFVolume", "VolumeConfig"]

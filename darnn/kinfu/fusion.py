@@ -1,0 +1,166 @@
+"""KinectFusion over a video: preprocessing, tracking (or dataset poses), TSDF and label fusion, raycasting.
+
+``KinectFusion.process`` takes one frame at a time; the model maps it keeps (the surface raycast from
+the last pose) serve tracking and the map-based data association of the DA-RNN.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from ..association import Association, associate, relative_pose
+from .icp import ICPConfig, track
+from .preprocess import bilateral_filter, depth_range, pyramid, vertex_map
+from .raycast import ModelMaps, raycast
+from .volume import TSDFVolume, VolumeConfig
+
+POSE_MODES = ("gt", "icp")
+
+
+@dataclass
+class KinFuConfig:
+    volume: VolumeConfig = field(default_factory=VolumeConfig)
+    icp: ICPConfig = field(default_factory=ICPConfig)
+    poses: str = "icp"  # icp: tracked; gt: the dataset's poses
+    box_centre: tuple[float, float, float] | None = None  # world; None: the middle of the first frame's points
+    levels: int = 3
+    bilateral_radius: int = 2
+    sigma_space: float = 4.5  # pixels
+    sigma_depth: float = 0.03  # metres
+    near: float = 0.25  # metres: the protocol's depth range
+    far: float = 6.0
+    constant_velocity: bool = True  # start ICP from the last motion applied again (else from the last pose)
+    raycast_stride: int = 2  # tracking's model maps at 1/stride of the frame's size (every stride-th pixel)
+
+    def validate(self) -> None:
+        if self.poses not in POSE_MODES:
+            raise ValueError(f"unknown pose mode {self.poses!r}; expected gt or icp")
+        if len(self.icp.iterations) != self.levels or len(self.icp.max_distance) != self.levels:
+            raise ValueError(f"ICP iterations and distances need one value per pyramid level ({self.levels})")
+
+
+@dataclass
+class FrameResult:
+    pose: torch.Tensor  # (4, 4) camera to world used for this frame
+    lost: bool
+    reason: str = ""
+    seconds: dict = field(default_factory=dict)  # per stage
+
+
+class KinectFusion:
+    """One video's map. K: (3, 3); frames (H, W) depth in metres."""
+
+    def __init__(self, cfg: KinFuConfig, K: torch.Tensor, height: int, width: int, num_classes: int = 0,
+                 device: torch.device | str = "cpu"):
+        cfg.validate()
+        self.cfg, self.height, self.width, self.num_classes = cfg, height, width, num_classes
+        self.device = torch.device(device)
+        self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device)
+        self.volume: TSDFVolume | None = None
+        self.maps: ModelMaps | None = None  # the model raycast from the last pose
+        self.poses: list[torch.Tensor] = []
+        self.lost: list[int] = []
+        self._velocity = torch.eye(4, dtype=torch.float64, device=self.device)
+        self._pending = None
+
+    def _make_volume(self, depth: torch.Tensor, pose: torch.Tensor) -> TSDFVolume:
+        vc = self.cfg.volume
+        if self.cfg.box_centre is not None:
+            centre = torch.tensor(self.cfg.box_centre, dtype=torch.float32, device=self.device)
+        else:
+            # the middle of what the first frame sees (2-98th percentiles of its points, per axis): for a
+            # table-top orbit, about the table's centre
+            pts = vertex_map(depth, self.K)[depth > 0] @ pose[:3, :3].T + pose[:3, 3]
+            if pts.shape[0]:
+                q = torch.quantile(pts[torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(0))[:100_000]
+                                       .to(pts.device)], torch.tensor([0.02, 0.98], device=pts.device), dim=0)
+                centre = q.mean(0)
+            else:
+                centre = pose[:3, 3] + pose[:3, 2]
+        half = vc.voxel_size * (torch.tensor(vc.dims, dtype=torch.float32, device=self.device) - 1) / 2
+        return TSDFVolume(vc, centre - half, self.num_classes, self.device)
+
+    def track(self, depth: torch.Tensor, pose: torch.Tensor | None = None) -> FrameResult:
+        """Choose the next frame's pose. depth (H, W) metres; pose (4, 4): the dataset's (used for the first
+        frame in every mode, so trajectories share the dataset's world, and for all frames in ``gt``
+        mode). Call ``fuse`` next."""
+        times: dict[str, float] = {}
+        t0 = time.perf_counter()
+        depth = depth_range(torch.as_tensor(depth, dtype=torch.float32, device=self.device), self.cfg.near, self.cfg.far)
+        gt = None if pose is None else torch.as_tensor(pose, dtype=torch.float32, device=self.device)
+        lost, reason = False, ""
+        if self.volume is None:
+            new_pose = gt if gt is not None else torch.eye(4, device=self.device)
+            self.volume = self._make_volume(depth, new_pose)
+        elif self.cfg.poses == "gt":
+            if gt is None:
+                raise ValueError("pose mode gt needs the dataset's pose of every frame")
+            new_pose = gt
+        else:
+            smooth = bilateral_filter(depth, self.cfg.bilateral_radius, self.cfg.sigma_space, self.cfg.sigma_depth)
+            pyr = pyramid(smooth, self.K, self.cfg.levels)
+            times["preprocess"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            last = self.poses[-1]
+            init = last.double() @ self._velocity if self.cfg.constant_velocity else last.double()
+            res = track(pyr, self.maps, last, init.float(), self.cfg.icp)
+            times["track"] = time.perf_counter() - t0
+            lost, reason = res.lost, res.reason
+            new_pose = last if lost else res.pose
+            if not lost:
+                self._velocity = torch.linalg.inv(last.double()) @ new_pose.double()
+        self._pending = FrameResult(new_pose, lost, reason, times), depth
+        return self._pending[0]
+
+    def fuse(self, probs: torch.Tensor | None = None) -> FrameResult:
+        """Integrate the tracked frame (and its class probabilities (C, H, W)) and raycast the model from
+        its pose. A lost frame is not integrated and keeps the last model maps."""
+        result, depth = self._pending
+        t0 = time.perf_counter()
+        if not result.lost:
+            self.volume.integrate(depth, self.K, result.pose, probs)
+        result.seconds["integrate"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if not result.lost:
+            self.maps = self.model_maps(result.pose, depth, self.cfg.raycast_stride)
+            self._last_depth = depth
+        result.seconds["raycast"] = time.perf_counter() - t0
+        if result.lost:
+            self.lost.append(len(self.poses))
+        self.poses.append(result.pose)
+        return result
+
+    def model_maps(self, pose: torch.Tensor, hint: torch.Tensor | None, stride: int = 1) -> ModelMaps:
+        """The map's surface seen from ``pose``, at 1/stride of the frame size (pixels (stride i, stride j),
+        so K keeps its principal point in the same convention: fx/stride, cx/stride)."""
+        K = self.K.clone()
+        K[:2] /= stride
+        h = None if hint is None else hint[::stride, ::stride]
+        return raycast(self.volume, K, pose, -(-self.height // stride), -(-self.width // stride), hint=h,
+                       near=self.cfg.near, far=self.cfg.far)
+
+    def process(self, depth: torch.Tensor, pose: torch.Tensor | None = None,
+                probs: torch.Tensor | None = None) -> FrameResult:
+        """``track`` then ``fuse`` one frame."""
+        self.track(depth, pose)
+        return self.fuse(probs)
+
+    def map_association(self, depth_cur: torch.Tensor, pose_cur: torch.Tensor) -> Association:
+        """The paper's map-based data association of the next frame (tracked, not yet fused) with the
+        last one: its depth back-projected with ``pose_cur`` into the map and projected with the last pose,
+        the depth test made against the map's surface seen from the last pose."""
+        if self.maps is None:
+            raise ValueError("map_association needs a processed frame first")
+        d = torch.as_tensor(depth_cur, dtype=torch.float32, device=self.device)
+        rel = relative_pose(self.poses[-1].double(), torch.as_tensor(pose_cur, device=self.device).double()).float()
+        return associate(d[None], self.surface_depth()[None], self.K, rel)
+
+    def surface_depth(self) -> torch.Tensor:
+        """(H, W) depth of the map's surface seen from the last pose, at the frame's full size."""
+        if self.cfg.raycast_stride == 1:
+            return self.maps.depth
+        if getattr(self, "_full", (None,))[0] is not self.maps:  # cast once per frame, on demand
+            self._full = (self.maps, self.model_maps(self.poses[-1], self._last_depth).depth)
+        return self._full[1]

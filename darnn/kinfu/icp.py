@@ -1,0 +1,134 @@
+"""Camera tracking: projective point-to-plane ICP, frame to model, coarse to fine (torch, any device).
+
+The model is the TSDF surface raycast from the previous pose (``raycast.ModelMaps``, world frame);
+the frame is a depth pyramid. Correspondences are found by projecting the frame's points, moved by the
+current estimate, into the model's image; pairs farther apart than the level's distance or with normals
+more than ``max_angle_deg`` apart are rejected. Each iteration solves the 6x6 normal equations of the
+linearised point-to-plane residuals for a left-multiplied increment.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from .preprocess import normal_map, vertex_map
+from .raycast import ModelMaps
+
+
+@dataclass
+class ICPConfig:
+    iterations: tuple[int, ...] = (10, 5, 4)  # per level, finest first (processed coarse to fine)
+    max_distance: tuple[float, ...] = (0.02, 0.04, 0.08)  # metres per level: the protocol's 2 cm cap at full size
+    max_angle_deg: float = 20.0
+    min_inliers: float = 0.05  # fraction of the frame's valid pixels needed at every level
+    max_condition: float = 1e6  # of the 6x6 system: above it the motion is unconstrained
+    max_rms: float = 0.01  # metres, final point-to-plane RMS above which the frame is lost
+    min_update: float = 5e-5  # a level ends early once an increment moves less (radians + metres)
+
+
+@dataclass
+class TrackResult:
+    pose: torch.Tensor  # (4, 4) camera to world (the initial pose when lost)
+    lost: bool
+    reason: str = ""
+    inliers: int = 0
+    rms: float = float("nan")
+    condition: float = float("nan")
+    levels: list = field(default_factory=list)
+
+
+def se3_exp(xi: torch.Tensor) -> torch.Tensor:
+    """(6,) twist (rotation vector, translation) -> (4, 4) rigid transform (Rodrigues; the translation
+    applied after the rotation, which is what the linearisation solves for)."""
+    w, t = xi[:3], xi[3:]
+    theta = float(w.norm())
+    T = torch.eye(4, dtype=xi.dtype, device=xi.device)
+    if theta > 1e-12:
+        k = w / theta
+        Kx = torch.tensor([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]], dtype=xi.dtype, device=xi.device)
+        T[:3, :3] = torch.eye(3, dtype=xi.dtype, device=xi.device) + math.sin(theta) * Kx + (1 - math.cos(theta)) * Kx @ Kx
+    T[:3, 3] = t
+    return T
+
+
+def track(frame: list[tuple[torch.Tensor, torch.Tensor]], model: ModelMaps, model_pose: torch.Tensor,
+          init_pose: torch.Tensor, cfg: ICPConfig = ICPConfig()) -> TrackResult:
+    """Pose of the frame (camera to world). frame: its depth pyramid [(depth (H_l, W_l), K_l)], finest
+    first; model: maps raycast from ``model_pose`` (any resolution: every level looks its points up in
+    them with the model's own intrinsics; point-to-plane residuals tolerate a correspondence that is
+    off along the plane); init_pose: the starting estimate."""
+    dev = model.depth.device
+    M = model_pose.to(dev, torch.float64)
+    # Solved in the model camera's frame: C = M^-1 T maps the frame's points there, where they are also
+    # projected, so one transform per iteration serves both; T = M C at the end.
+    C = torch.linalg.inv(M) @ init_pose.to(dev, torch.float64)
+    cos_max = math.cos(math.radians(cfg.max_angle_deg))
+    result = TrackResult(init_pose.clone(), lost=True)
+    h, w = model.depth.shape
+    Km = model.K.to(dev, torch.float32)
+    Mi = torch.linalg.inv(M).float()
+    # Model points and normals in its camera, as rows (6, HW): per-point work is done on (3, P) rows,
+    # where the dot products are row sums and gathers are index_select, several times faster on the CPU
+    # than (P, 3) layouts and advanced indexing.
+    table = torch.cat([Mi[:3, :3] @ model.vertices.reshape(-1, 3).T + Mi[:3, 3:],
+                       Mi[:3, :3] @ model.normals.reshape(-1, 3).T], 0)
+    mvalid = (model.valid & (model.normals.abs().sum(-1) > 0)).reshape(-1)
+    last = None
+    for level in reversed(range(len(frame))):
+        depth, K = frame[level]
+        verts = vertex_map(depth, K)
+        norms = normal_map(verts)
+        keep = (norms.abs().sum(-1) > 0).reshape(-1).nonzero().squeeze(1)
+        src = verts.reshape(-1, 3).index_select(0, keep).T.contiguous()  # (3, P)
+        src_n = norms.reshape(-1, 3).index_select(0, keep).T.contiguous()
+        need = max(int(cfg.min_inliers * int((depth > 0).sum())), 6)
+        dmax2 = cfg.max_distance[level] ** 2
+        done = 0
+        for _ in range(cfg.iterations[level]):
+            done += 1
+            Cf = C.float()
+            q = torch.addmm(Cf[:3, 3:], Cf[:3, :3], src)  # the frame's points in the model camera (3, P)
+            z = q[2].clamp_min(1e-9)
+            u = torch.round(q[0] / z * Km[0, 0] + Km[0, 2]).long()
+            v = torch.round(q[1] / z * Km[1, 1] + Km[1, 2]).long()
+            inside = (q[2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
+            VN = table.index_select(1, pix)
+            N = VN[3:]
+            diff = q - VN[:3]
+            good = inside & mvalid.index_select(0, pix) & (diff.square().sum(0) < dmax2)
+            good &= ((Cf[:3, :3] @ src_n) * N).sum(0) > cos_max
+            count = int(good.sum())
+            if count < need:
+                result.reason = f"{count} correspondences at level {level} (need {need})"
+                return result
+            # rejected pairs get zero columns (N and r masked; the cross product is linear in N): one
+            # (7, P) product then gives A, b and the squared residual sum
+            Jr = torch.empty(7, q.shape[1], device=dev)  # rows: q x Ng, Ng, r (row ops; no cat)
+            Ng = torch.mul(N, good, out=Jr[3:6])
+            for i, (j, k) in enumerate(((1, 2), (2, 0), (0, 1))):
+                torch.mul(q[j], Ng[k], out=Jr[i]).addcmul_(q[k], Ng[j], value=-1)
+            torch.mul(diff[0], Ng[0], out=Jr[6]).addcmul_(diff[1], Ng[1]).addcmul_(diff[2], Ng[2])
+            H = (Jr @ Jr.T).double()
+            A, b = H[:6, :6], -H[:6, 6]
+            eig = torch.linalg.eigvalsh(A)
+            cond = float(eig[-1] / eig[0].clamp_min(1e-30))
+            if cond > cfg.max_condition:
+                result.reason = f"ill-conditioned at level {level} (condition {cond:.3g})"
+                return result
+            xi = torch.linalg.solve(A, b)
+            C = se3_exp(xi) @ C
+            last = (count, float((H[6, 6] / count).sqrt()), cond)
+            if float(xi.abs().max()) < cfg.min_update:
+                break
+        result.levels.append({"level": level, "iterations": done, "inliers": last[0], "rms": last[1]})
+    T = M @ C
+    count, rms, cond = last
+    result.inliers, result.rms, result.condition = count, rms, cond
+    if rms > cfg.max_rms:
+        result.reason = f"residual {rms * 1000:.1f} mm above {cfg.max_rms * 1000:.1f} mm"
+        return result
+    result.pose, result.lost, result.reason = T.to(init_pose.dtype), False, ""
+    return result

@@ -1,0 +1,85 @@
+"""Depth preprocessing for KinectFusion (torch, any device): bilateral filter, pyramid, vertex and normal maps.
+
+Depth (H, W) in metres with 0 = no measurement; K (3, 3) pinhole intrinsics with pixel centres at
+integer coordinates (OpenCV); vertex and normal maps are (H, W, 3) in the camera frame, zero where invalid.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+
+def bilateral_filter(depth: torch.Tensor, radius: int = 2, sigma_space: float = 4.5,
+                     sigma_depth: float = 0.03) -> torch.Tensor:
+    """Edge-preserving smoothing of depth (H, W): a (2r+1)^2 window weighted by pixel distance and depth
+    difference; holes stay holes and take no part in their neighbours' averages. (PCL's KinFu uses a
+    radius of 6 on the GPU; 2 keeps this within the CPU budget.)"""
+    h, w = depth.shape
+    padded = F.pad(depth[None, None], (radius,) * 4)[0, 0]
+    num = torch.zeros_like(depth)
+    den = torch.zeros_like(depth)
+    c = -0.5 / sigma_depth ** 2
+    # One shifted view per window offset, accumulated in place: no (2r+1)^2-fold copy of the image.
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            nb = padded[dy:dy + h, dx:dx + w]
+            spatial = math.exp(-((dy - radius) ** 2 + (dx - radius) ** 2) / (2 * sigma_space ** 2))
+            wgt = (nb - depth).square_().mul_(c).exp_().mul_(spatial * (nb > 0))
+            num.addcmul_(wgt, nb)
+            den.add_(wgt)
+    return torch.where(depth > 0, num / den.clamp_min(1e-12), torch.zeros_like(depth))
+
+
+def downsample(depth: torch.Tensor, K: torch.Tensor, max_diff: float = 0.09) -> tuple[torch.Tensor, torch.Tensor]:
+    """Half resolution: pixel (i, j) averages the valid pixels of block (2i..2i+1, 2j..2j+1) within
+    ``max_diff`` (3 sigma_depth) of its top-left pixel, which fixes its position, so K halves exactly
+    (fx/2, cx/2). depth (H, W) -> (H//2, W//2); K (3, 3) -> (3, 3)."""
+    h, w = depth.shape[0] // 2 * 2, depth.shape[1] // 2 * 2
+    blocks = depth[:h, :w].reshape(h // 2, 2, w // 2, 2).permute(0, 2, 1, 3).reshape(h // 2, w // 2, 4)
+    ref = blocks[..., :1]
+    ok = (blocks > 0) & ((blocks - ref).abs() < max_diff) & (ref > 0)
+    out = (blocks * ok).sum(-1) / ok.sum(-1).clamp_min(1)
+    Kd = K.clone()
+    Kd[:2] = K[:2] / 2
+    return out, Kd
+
+
+def pyramid(depth: torch.Tensor, K: torch.Tensor, levels: int = 3) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """[(depth, K)] from full resolution (level 0) down, each half the size of the one before."""
+    out = [(depth, K)]
+    for _ in range(levels - 1):
+        out.append(downsample(*out[-1]))
+    return out
+
+
+def vertex_map(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """depth (H, W) -> back-projected points (H, W, 3) in the camera frame (0 where depth is 0)."""
+    h, w = depth.shape
+    v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
+                          torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
+    return torch.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], -1)
+
+
+def normal_map(vertices: torch.Tensor) -> torch.Tensor:
+    """(H, W, 3) points -> unit normals (H, W, 3) from the cross product of the differences to the right
+    and lower neighbours, oriented towards the camera; 0 where a neighbour is missing (and on the
+    last row and column)."""
+    v = vertices.permute(2, 0, 1)  # (3, H, W) view: the cross product on whole rows is much faster
+    valid = v[2] > 0
+    dx = v[:, :-1, 1:] - v[:, :-1, :-1]
+    dy = v[:, 1:, :-1] - v[:, :-1, :-1]
+    c = torch.stack([dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]])
+    norm = c.square().sum(0).sqrt()
+    ok = valid[:-1, :-1] & valid[:-1, 1:] & valid[1:, :-1] & (norm > 1e-12)
+    facing = (c * v[:, :-1, :-1]).sum(0) > 0
+    scale = torch.where(ok, torch.where(facing, -1.0, 1.0) / norm.clamp_min(1e-12), torch.zeros_like(norm))
+    n = torch.zeros_like(v)
+    n[:, :-1, :-1] = c * scale
+    return n.permute(1, 2, 0)
+
+
+def depth_range(depth: torch.Tensor, near: float = 0.25, far: float = 6.0) -> torch.Tensor:
+    """Depth with measurements outside [near, far] removed (the protocol's 0.25-6 m)."""
+    return torch.where((depth >= near) & (depth <= far), depth, torch.zeros_like(depth))

@@ -1,0 +1,170 @@
+"""``darnn-bench fuse``: one scenegen video through KinectFusion with label fusion, evaluated and exported.
+
+Writes ``trajectory.txt`` (TUM), ``map.ply`` (the semantic mesh), ``stats.json`` (fps per stage, ATE and
+RPE against the dataset's poses, lost frames, memory, 2D label IoU from the map, 3D point precision and
+recall) and ``fuse_config.json`` into ``out``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from scenegen import format as fmt
+from scenegen.dataset import Dataset
+from scenegen.errors import UserError
+
+from ..association import associate, carry, relative_pose
+from ..data import load_sample
+from ..device import pick_device
+from ..metrics import ConfusionMatrix
+from ..train import RECURRENT, load_checkpoint, pad_to_grid, recurrent_step
+from .fusion import KinectFusion, KinFuConfig
+from .semantic import point_labels, precision_recall, sample_surface_points, semantic_mesh, visible
+from .trajectory import ate, rpe, write_tum
+
+ASSOCIATIONS = ("frames", "map")
+
+
+class _Labeller:
+    """Class probabilities (C, H, W) per frame: one-hot ground truth, or a network (recurrent ones carry
+    their states by data association with the poses KinectFusion uses, between frames or through the map)."""
+
+    def __init__(self, source: str, ds: Dataset, association: str, device: torch.device):
+        self.source, self.ds, self.association = source, ds, association
+        self.model = self.cfg = None
+        if source not in ("gt", "none"):
+            self.model, self.cfg = load_checkpoint(source, str(device))
+            self.device = next(self.model.parameters()).device
+            self.K = torch.as_tensor(ds.K, dtype=torch.float32, device=self.device)
+        self.h = self.w = self.prev = None
+
+    @torch.no_grad()
+    def __call__(self, scene, index: int, pose: torch.Tensor, kf: KinectFusion) -> torch.Tensor | None:
+        if self.source == "none":
+            return None
+        if self.source == "gt":
+            label = torch.from_numpy(scene.frame(index).label.astype(np.int64))
+            return F.one_hot(label, len(self.ds.classes)).permute(2, 0, 1).float()
+        s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
+        if self.cfg.model not in RECURRENT:
+            logits = self.model(s.x[None].to(self.device))
+        elif self.association == "frames" or self.prev is None:
+            logits, self.h, self.w, _ = recurrent_step(self.model, s, self.prev, self.h, self.w, self.K, self.device)
+        else:  # through the map: frame t+1 back-projected with its pose, tested against the map seen from t
+            self.h, self.w = carry(_map_association_on_grid(kf, s, self.model), self.h, self.w)
+            logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
+        self.prev = s
+        return torch.softmax(logits[0], 0).cpu()
+
+
+def _map_association_on_grid(kf: KinectFusion, s, model):
+    """``KinectFusion.map_association`` on the network's padded grid (zero depth in the padding)."""
+    cur = pad_to_grid(model, s.depth.float())[0]
+    prev = pad_to_grid(model, kf.surface_depth().cpu())
+    rel = relative_pose(kf.poses[-1].double().cpu(), s.pose.double()).float()
+    return associate(cur[None].to(kf.device), prev.to(kf.device), kf.K, rel)
+
+
+def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuConfig | None = None,
+               labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
+               point_spacing: float = 0.005, box_from_scene: bool = True) -> dict:
+    """Fuse one video; ``box_from_scene``: centre the volume on the scene's extent unless cfg names a
+    centre (otherwise KinectFusion centres it on the first frame's points)."""
+    cfg = cfg or KinFuConfig()
+    if association not in ASSOCIATIONS:
+        raise UserError(f"unknown association {association!r}; expected frames or map")
+    try:
+        cfg.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    ds = Dataset(data)
+    if scene_name not in ds.scene_names():
+        raise UserError(f"{data} has no scene {scene_name!r} (it has {', '.join(ds.scene_names()[:4])}, ...)")
+    if labels not in ("gt", "none") and not Path(labels).is_file():
+        raise UserError(f"--labels must be gt, none or a checkpoint file; {labels} is none of these")
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot write to {out}: {e.strerror}") from None
+    dev = pick_device(device)
+    scene = ds.scene(scene_name)
+    meshes = ds.scene_meshes(scene_name)
+    if cfg.box_centre is None and box_from_scene:  # the scene's extent (what "sized for the table-top scene" rests on)
+        lo = np.min([m.bounds[0] for _, m in meshes], axis=0)
+        hi = np.max([m.bounds[1] for _, m in meshes], axis=0)
+        cfg = dataclasses.replace(cfg, box_centre=tuple(float(v) for v in (lo + hi) / 2))
+    classes = ds.classes
+    kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
+    labeller = _Labeller(labels, ds, association, dev)
+    stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "integrate": 0.0, "raycast": 0.0}
+    t_start = time.perf_counter()
+    depths = []
+    for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
+        f = scene.frame(i)
+        depths.append(f.depth)
+        res = kf.track(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
+        t0 = time.perf_counter()
+        probs = labeller(scene, i, res.pose, kf)
+        stage["network"] += time.perf_counter() - t0
+        kf.fuse(probs)
+        for k, v in res.seconds.items():
+            stage[k] += v
+    total = time.perf_counter() - t_start
+    n = len(scene)
+    est = torch.stack(kf.poses).double().cpu().numpy()
+    write_tum(out / "trajectory.txt", est)
+    box_lo = kf.volume.origin.cpu().numpy()
+    stats = {
+        "box": {"min": box_lo.tolist(), "max": kf.volume.extent.cpu().numpy().tolist()},
+        "scene": scene_name, "frames": n, "poses": cfg.poses, "labels": labels, "association": association,
+        "device": str(dev), "lost_frames": kf.lost,
+        "seconds": total, "fps": n / total if total else 0.0,
+        "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},
+        "ate": ate(est, scene.poses), "rpe": rpe(est, scene.poses),
+        "map_bytes": kf.volume.nbytes, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+    }
+    if labels != "none":
+        stats["map_labels_2d"] = _map_iou(kf, scene, est, ds)
+        stats["points_3d"] = _points(ds, meshes, kf, depths, scene.poses, point_spacing)
+    colours = np.asarray([c["color"] for c in classes], dtype=np.uint8)
+    mesh = semantic_mesh(kf.volume, colours if labels != "none" else None)
+    tmp = out / ".map.ply.tmp"
+    mesh.export(tmp, file_type="ply")
+    tmp.replace(out / "map.ply")
+    fmt.write_json_atomic(out / "fuse_config.json", dataclasses.asdict(cfg))
+    fmt.write_json_atomic(out / "stats.json", stats)
+    return stats
+
+
+def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, ds: Dataset) -> dict:
+    """2D labels read from the final map for every frame (with the poses the map was built with) against
+    the label pass, over the pixels with depth; pixels the map has no label for count as background."""
+    cm = ConfusionMatrix(len(ds.classes))
+    for i, pose in enumerate(poses):
+        f = scene.frame(i)
+        lab = kf.volume.labels_for_frame(torch.from_numpy(f.depth), kf.K, torch.from_numpy(pose).float())
+        cm.update(f.label, lab.clamp_min(0).cpu().numpy(), mask=f.depth > 0)
+    iou = cm.iou()
+    return {"per_class_iou": {c["name"]: (None if np.isnan(v) else float(v)) for c, v in zip(ds.classes, iou)},
+            "mean_iou": cm.mean_iou(), "pixel_accuracy": cm.pixel_accuracy()}
+
+
+def _points(ds: Dataset, meshes, kf: KinectFusion, depths, poses, spacing: float) -> dict:
+    """3D point precision and recall per class (the paper's Table 4) of the final map."""
+    pts, truth = sample_surface_points([(o.class_id, m) for o, m in meshes], spacing)
+    seen = visible(pts, depths, poses, ds.K)
+    pred = point_labels(kf.volume, pts[seen])
+    present = sorted(set(truth[seen].tolist()))
+    pr = precision_recall(truth[seen], pred, present)
+    names = {c["id"]: c["name"] for c in ds.classes}
+    return {"sampled": int(len(pts)), "visible": int(seen.sum()), "unlabelled": int((pred < 0).sum()),
+            "per_class": {names[c]: v for c, v in pr.items()}}

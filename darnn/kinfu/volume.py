@@ -1,0 +1,192 @@
+"""A dense TSDF voxel grid with per-voxel class probabilities (torch, CPU or CUDA).
+
+The grid covers a box: voxel (i, j, k) of the (nz, ny, nx) arrays has its centre at
+``origin + voxel_size * (k, j, i)`` (x, y, z, metres, world frame). TSDF values are distances to the
+surface divided by the truncation, in [-1, 1]; unobserved voxels hold 1 with weight 0.
+Poses are camera-to-world (4, 4), OpenCV axes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .preprocess import vertex_map
+
+BLOCK = 8  # voxels per block side: integration touches only the blocks near the measured surface
+
+
+@dataclass
+class VolumeConfig:
+    voxel_size: float = 0.005  # metres
+    dims: tuple[int, int, int] = (256, 256, 256)  # nx, ny, nz
+    truncation: float = 0.04  # metres (PROTOCOL.md)
+    max_weight: float = 50.0  # TSDF weight cap (PROTOCOL.md)
+    label_max_weight: float = 100.0  # class-probability weight cap (PROTOCOL.md)
+    bilinear_depth: bool = True  # depth at a voxel's projection: bilinear (see _depth_at) or nearest pixel
+    label_band: float | None = None  # |sdf| below which labels are fused; None: the truncation (PROTOCOL.md)
+
+
+class TSDFVolume:
+    """TSDF, weights and (optionally) class probabilities over a box.
+
+    origin: (3,) world position of voxel (0, 0, 0)'s centre; num_classes 0 keeps no labels.
+    """
+
+    def __init__(self, cfg: VolumeConfig, origin, num_classes: int = 0, device="cpu"):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.origin = torch.as_tensor(origin, dtype=torch.float32, device=self.device).reshape(3)
+        nx, ny, nz = cfg.dims
+        if any(n % BLOCK for n in cfg.dims):
+            raise ValueError(f"volume dims {cfg.dims} must be multiples of {BLOCK}")
+        # TSDF and weight as the two channels of one tensor: ray marching samples both at once.
+        self.grid = torch.zeros(2, nz, ny, nx, device=self.device)
+        self.grid[0] = 1.0
+        self.num_classes = num_classes
+        self.probs = torch.zeros(num_classes, nz, ny, nx, device=self.device) if num_classes else None
+        self.label_weight = torch.zeros(nz, ny, nx, device=self.device) if num_classes else None
+        b = torch.arange(BLOCK, device=self.device)
+        z, y, x = torch.meshgrid(b, b, b, indexing="ij")
+        self._block_xyz = torch.stack([x, y, z], -1).reshape(-1, 3).float()  # (512, 3) voxel offsets in a block
+        self._block_flat = ((z * ny + y) * nx + x).reshape(-1)  # and their flat offsets
+
+    @property
+    def tsdf(self) -> torch.Tensor:
+        return self.grid[0]
+
+    @property
+    def weight(self) -> torch.Tensor:
+        return self.grid[1]
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the map's tensors."""
+        return sum(t.numel() * t.element_size() for t in (self.grid, self.probs, self.label_weight) if t is not None)
+
+    @property
+    def extent(self) -> torch.Tensor:
+        """(3,) world position of the last voxel's centre."""
+        return self.origin + self.cfg.voxel_size * (torch.tensor(self.cfg.dims, device=self.device) - 1)
+
+    def to_normalized(self, points: torch.Tensor) -> torch.Tensor:
+        """World points (..., 3) -> grid_sample coordinates in [-1, 1] (align_corners=True)."""
+        return 2 * (points - self.origin) / (self.extent - self.origin) - 1
+
+    def sample(self, points: torch.Tensor, what: str = "grid", mode: str = "bilinear") -> torch.Tensor:
+        """Trilinear samples at world points (P, 3): (P, C) of ``grid`` (tsdf, weight), ``tsdf`` or
+        ``probs``. Outside the box: zeros (so weight 0, unobserved)."""
+        vol = {"grid": self.grid, "tsdf": self.grid[:1], "probs": self.probs}[what]
+        g = self.to_normalized(points).reshape(1, 1, 1, -1, 3)
+        return F.grid_sample(vol[None], g, mode=mode, padding_mode="zeros", align_corners=True)[0, :, 0, 0].T
+
+    def _active_blocks(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, stride: int = 2) -> torch.Tensor:
+        """(M, 3) x, y, z indices of the blocks that the truncation band of the depth image passes through:
+        every ``stride``-th pixel's ray sampled at 5 points over [d - trunc, d + trunc] (spacing half a
+        truncation, at most half a block), as voxel-hashing systems allocate blocks."""
+        nx, ny, nz = self.cfg.dims
+        nb = torch.tensor([nx, ny, nz], device=self.device) // BLOCK
+        d = depth[::stride, ::stride]
+        Ks = K.clone()
+        Ks[:2] /= stride
+        rays = vertex_map(torch.ones_like(d), Ks)[d > 0]  # (P, 3) with z = 1
+        trunc = self.cfg.truncation
+        s = d[d > 0][None, :, None] + torch.linspace(-trunc, trunc, 5, device=self.device)[:, None, None]
+        world = (rays[None] * s).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
+        blk = torch.round((world - self.origin) / self.cfg.voxel_size).long().div(BLOCK, rounding_mode="floor")
+        blk = blk[((blk >= 0) & (blk < nb)).all(-1)]
+        occ = torch.zeros(int(nb.prod()), dtype=torch.bool, device=self.device)
+        occ[(blk[:, 2] * nb[1] + blk[:, 1]) * nb[0] + blk[:, 0]] = True
+        flat = occ.nonzero().squeeze(1)
+        return torch.stack([flat % nb[0], (flat // nb[0]) % nb[1], flat // (nb[0] * nb[1])], -1)
+
+    def _depth_at(self, depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
+        """Depth at continuous pixel positions (V,): bilinear between the 4 neighbours where all four are
+        measured and within half a truncation of each other (else the nearest pixel's): with pixels
+        larger than voxels, the nearest pixel's depth on a slanted surface is off by up to half a pixel
+        times the slope, which shifts the zero crossing."""
+        flat = depth.reshape(-1)
+        nearest = flat.index_select(0, pix)
+        if not self.cfg.bilinear_depth:
+            return nearest
+        h, w = depth.shape
+        u0 = uf.floor().clamp(0, w - 2)
+        v0 = vf.floor().clamp(0, h - 2)
+        fu, fv = (uf - u0).clamp(0, 1), (vf - v0).clamp(0, 1)
+        i00 = (v0 * w + u0).long()
+        d00, d01 = flat.index_select(0, i00), flat.index_select(0, i00 + 1)
+        d10, d11 = flat.index_select(0, i00 + w), flat.index_select(0, i00 + w + 1)
+        lo = torch.minimum(torch.minimum(d00, d01), torch.minimum(d10, d11))
+        hi = torch.maximum(torch.maximum(d00, d01), torch.maximum(d10, d11))
+        top, bottom = torch.lerp(d00, d01, fu), torch.lerp(d10, d11, fu)
+        smooth = (lo > 0) & (hi - lo < 0.5 * self.cfg.truncation)
+        return torch.where(smooth, torch.lerp(top, bottom, fv), nearest)
+
+    def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
+                  probs: torch.Tensor | None = None) -> int:
+        """Fuse one depth image (H, W) seen from ``pose``; with ``probs`` (C, H, W) also fuse class
+        probabilities into the voxels within one truncation of the surface. Only voxels in blocks the
+        truncation band passes through are visited (as voxel-hashing systems do; free space farther away
+        is not carved),
+        and of those only the ones that project into the image with a measurement. Returns the number of
+        voxels updated."""
+        K = K.to(self.device, torch.float32)
+        pose = pose.to(self.device, torch.float32)
+        depth = depth.to(self.device, torch.float32)
+        R, t = pose[:3, :3], pose[:3, 3]
+        if not (depth > 0).any():
+            return 0
+        blocks = self._active_blocks(depth, K, pose)  # (M, 3) x, y, z
+        nx, ny, _ = self.cfg.dims
+        # Voxels as block + offset: their flat indices and camera coordinates by one broadcast add each.
+        first = blocks * BLOCK
+        idx = (((first[:, 2] * ny + first[:, 1]) * nx + first[:, 0])[:, None] + self._block_flat).reshape(-1)
+        # camera coordinates as rows (3, V): row arithmetic and index_select are the fast paths on a CPU
+        corner = R.T @ (self.origin + self.cfg.voxel_size * first.float() - t).T  # (3, M) first voxels
+        cam = (corner[:, :, None] + (self.cfg.voxel_size * R.T @ self._block_xyz.T)[:, None, :]).reshape(3, -1)
+        z = cam[2]
+        h, w = depth.shape
+        zs = z.clamp_min(1e-6)
+        uf, vf = cam[0] / zs * K[0, 0] + K[0, 2], cam[1] / zs * K[1, 1] + K[1, 2]
+        u, v = torch.round(uf).long(), torch.round(vf).long()
+        seen = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
+        d = self._depth_at(depth, uf, vf, pix)
+        sdf = d - z  # projective distance along the optical axis
+        trunc = self.cfg.truncation
+        sel = (seen & (d > 0) & (sdf >= -trunc)).nonzero().squeeze(1)
+        idx, sdf, pix = idx.index_select(0, sel), sdf.index_select(0, sel), pix.index_select(0, sel)
+        tsdf = self.grid[0].view(-1)
+        wgt = self.grid[1].view(-1)
+        w_old = wgt.index_select(0, idx)
+        new = (tsdf.index_select(0, idx) * w_old + (sdf / trunc).clamp(max=1.0)) / (w_old + 1)
+        tsdf.index_copy_(0, idx, new)
+        wgt.index_copy_(0, idx, (w_old + 1).clamp(max=self.cfg.max_weight))
+        if probs is not None and self.probs is not None:
+            band = trunc if self.cfg.label_band is None else self.cfg.label_band
+            near = (sdf.abs() < band).nonzero().squeeze(1)
+            li, lp = idx.index_select(0, near), pix.index_select(0, near)
+            lw = self.label_weight.view(-1)
+            lw_old = lw.index_select(0, li)
+            flat = self.probs.view(self.num_classes, -1)
+            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
+            flat.index_copy_(1, li, (flat.index_select(1, li) * lw_old + obs) / (lw_old + 1))
+            lw.index_copy_(0, li, (lw_old + 1).clamp(max=self.cfg.label_max_weight))
+        return int(idx.numel())
+
+    def labels_at(self, points: torch.Tensor) -> torch.Tensor:
+        """Class of the map at world points (P, 3): argmax of the trilinearly interpolated probabilities;
+        -1 where no label was fused nearby (or outside the box)."""
+        p = self.sample(points, "probs")
+        lab = p.argmax(-1)
+        return torch.where(p.sum(-1) > 1e-6, lab, torch.full_like(lab, -1))
+
+    def labels_for_frame(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """2D labels from the map (H, W) long: each pixel's back-projection with ``pose`` looked up in the
+        map; -1 where the pixel has no depth or the map has no label there."""
+        depth = depth.to(self.device, torch.float32)
+        pose = pose.to(self.device, torch.float32)
+        pts = vertex_map(depth, K.to(self.device, torch.float32)).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
+        lab = self.labels_at(pts).reshape(depth.shape)
+        return torch.where(depth > 0, lab, torch.full_like(lab, -1))

@@ -1,0 +1,223 @@
+"""KinectFusion and label fusion on analytic shapes and real (small) scenegen renders."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import ROOT, run_cli
+from darnn.kinfu import ICPConfig, KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
+from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex_map
+from darnn.kinfu.run import fuse_scene
+from darnn.kinfu.trajectory import ate, horn_alignment, read_tum, rpe, write_tum
+from darnn.association import association_quality
+from scenegen.dataset import Dataset
+from scenegen.errors import UserError
+from scenegen.geometry import intrinsics_matrix, look_at
+
+W, H = 96, 72
+K = intrinsics_matrix(90.0, 90.0, 47.5, 35.5)
+
+
+def sphere_depth(pose, centre, radius):
+    """Analytic depth (H, W) of a sphere seen from ``pose`` (camera to world, OpenCV axes)."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ pose[:3, :3].T
+    oc = pose[:3, 3] - centre
+    a = (rays ** 2).sum(-1)
+    b = 2 * rays @ oc
+    disc = b ** 2 - 4 * a * (oc @ oc - radius ** 2)
+    s = (-b - np.sqrt(np.clip(disc, 0, None))) / (2 * a)  # parameter along rays with z = 1: the depth
+    return np.where(disc > 0, s, 0.0).astype(np.float32)
+
+
+def crossings(vol: TSDFVolume) -> np.ndarray:
+    """World points where the TSDF changes sign between observed neighbours along x, y and z."""
+    t, w = vol.tsdf.numpy(), vol.weight.numpy() > 0
+    pts = []
+    for axis in range(3):  # array axes z, y, x
+        a, b = np.take(t, range(t.shape[axis] - 1), axis), np.take(t, range(1, t.shape[axis]), axis)
+        ok = np.take(w, range(t.shape[axis] - 1), axis) & np.take(w, range(1, t.shape[axis]), axis)
+        ok &= (a > 0) & (b <= 0) | (a <= 0) & (b > 0)
+        idx = np.argwhere(ok).astype(np.float64)
+        frac = a[ok] / (a[ok] - b[ok])
+        idx[:, axis] += frac
+        pts.append(vol.origin.numpy() + vol.cfg.voxel_size * idx[:, ::-1])
+    return np.concatenate(pts)
+
+
+def test_tsdf_of_a_sphere_and_a_plane_has_its_zero_crossing_within_half_a_voxel():
+    vs = 0.01
+    centre, radius = np.array([0.0, 0.0, 0.0]), 0.25
+    vol = TSDFVolume(VolumeConfig(voxel_size=vs, dims=(64, 64, 64)), -0.315 * np.ones(3))
+    for az in np.radians(np.arange(0, 360, 45)):
+        pose = look_at(np.array([np.cos(az), np.sin(az), 0.5]) * 1.2, centre)
+        vol.integrate(torch.from_numpy(sphere_depth(pose, centre, radius)), torch.tensor(K), torch.tensor(pose))
+    # the surface along rays of new views (where the raycast finds the zero crossing) ...
+    for az in (20.0, 200.0):
+        pose = look_at(np.array([np.cos(np.radians(az)), np.sin(np.radians(az)), 0.3]) * 1.3, centre)
+        m = raycast(vol, torch.tensor(K), torch.tensor(pose), H, W, fill=True)
+        err = np.abs(np.linalg.norm(m.vertices[m.valid].double().numpy() - centre, axis=1) - radius)
+        assert len(err) > 0.9 * (sphere_depth(pose, centre, radius) > 0).sum()
+        assert np.percentile(err, 99) < vs / 2 and err.max() < vs and np.median(err) < vs / 10, err.max()
+    # ... and along the grid's axes: projective distances averaged over views bend it only at grazing
+    # incidence, the sphere's rim in every view
+    err = np.abs(np.linalg.norm(crossings(vol) - centre, axis=1) - radius)
+    assert len(err) > 2000 and np.percentile(err, 95) < vs / 2 and np.median(err) < vs / 5
+    # a plane z = 0.05 seen obliquely: every crossing lies within half a voxel of it
+    plane = TSDFVolume(VolumeConfig(voxel_size=vs, dims=(64, 64, 64)), -0.315 * np.ones(3))
+    pose = look_at(np.array([0.3, -0.2, 1.0]), np.array([0.0, 0.0, 0.05]))
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ pose[:3, :3].T
+    depth = ((0.05 - pose[2, 3]) / rays[..., 2]).astype(np.float32)
+    plane.integrate(torch.from_numpy(depth), torch.tensor(K), torch.tensor(pose))
+    z = crossings(plane)[:, 2]
+    assert len(z) > 1000 and np.abs(z - 0.05).max() < vs / 2
+
+
+def test_bilateral_filter_keeps_holes_and_edges_and_the_pyramid_halves_K():
+    d = torch.full((H, W), 1.0)
+    d[:, W // 2:] = 1.5  # a depth edge
+    d[10:14, 10:14] = 0  # a hole
+    noisy = d + 0.002 * torch.randn(H, W) * (d > 0)
+    f = bilateral_filter(noisy)
+    assert (f[10:14, 10:14] == 0).all() and (f[d > 0] > 0).all()
+    assert (f[:, W // 2 - 1] - 1.0).abs().max() < 0.01 and (f[:, W // 2] - 1.5).abs().max() < 0.01  # edge kept
+    assert (f - d)[d > 0].std() < (noisy - d)[d > 0].std() / 2  # noise reduced
+    levels = pyramid(f, torch.tensor(K, dtype=torch.float32))
+    assert [lv[0].shape for lv in levels] == [(72, 96), (36, 48), (18, 24)]
+    assert torch.allclose(levels[1][1][:2], torch.tensor(K, dtype=torch.float32)[:2] / 2)
+    n = normal_map(vertex_map(torch.full((H, W), 2.0), torch.tensor(K, dtype=torch.float32)))
+    assert torch.allclose(n[:-1, :-1], torch.tensor([0.0, 0.0, -1.0]).expand(H - 1, W - 1, 3), atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    out = tmp_path_factory.mktemp("kinfu") / "ds"
+    proc = run_cli("render", "--scenes", "2", "--frames", "30", "--width", "160", "--height", "120",
+                   "--no-progress", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    out = tmp_path_factory.mktemp("kinfu") / "pair"
+    proc = run_cli("render", "--scenes", "1", "--frames", "2", "--width", "320", "--height", "240",
+                   "--no-progress", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return Dataset(out)
+
+
+def _fused(ds, scene, frames, poses="gt", stride=1):
+    kf = KinectFusion(KinFuConfig(poses=poses, raycast_stride=stride), ds.K, ds.height, ds.width)
+    for i in frames:
+        f = scene.frame(i)
+        kf.process(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
+    return kf
+
+
+def test_raycasting_the_fused_volume_reproduces_the_input_depth(pair):
+    scene = pair.scene(pair.scene_names()[0])
+    kf = _fused(pair, scene, [0, 1])
+    f = scene.frame(1)
+    maps = raycast(kf.volume, kf.K, torch.from_numpy(f.pose).float(), pair.height, pair.width, fill=True)
+    d = torch.from_numpy(f.depth)
+    both = (d > 0) & (maps.depth > 0)
+    assert both.sum() > 0.95 * (d > 0).sum()
+    err = (maps.depth - d)[both].abs()
+    assert err.median() < kf.cfg.volume.voxel_size, err.median()
+    # model normals face the camera
+    rays = maps.vertices[both] - torch.from_numpy(f.pose[:3, 3]).float()
+    assert ((maps.normals[both] * rays).sum(-1) < 0).float().mean() > 0.98
+
+
+def test_icp_recovers_a_known_motion_and_flags_a_frame_without_depth(pair):
+    scene = pair.scene(pair.scene_names()[0])
+    kf = _fused(pair, scene, [0], poses="icp")
+    f1 = scene.frame(1)
+    p0, p1 = torch.from_numpy(scene.poses[0]).float(), torch.from_numpy(f1.pose).float()
+    levels = pyramid(bilateral_filter(torch.from_numpy(f1.depth)), kf.K)
+    res = track(levels, kf.maps, p0, p0)  # from the previous pose: the whole motion to find
+    assert not res.lost, res.reason
+    moved = float(torch.linalg.norm(p1[:3, 3] - p0[:3, 3]))
+    assert moved > 0.03  # the orbit's 2.5 degree step
+    dT = torch.linalg.inv(p1.double()) @ res.pose.double()
+    angle = float(torch.rad2deg(torch.arccos(((torch.trace(dT[:3, :3]) - 1) / 2).clamp(-1, 1))))
+    assert float(dT[:3, 3].norm()) < 1e-3 and angle < 0.1, (float(dT[:3, 3].norm()), angle)
+    empty = pyramid(torch.zeros_like(torch.from_numpy(f1.depth)), kf.K)
+    lost = track(empty, kf.maps, p0, p0)
+    assert lost.lost and torch.equal(lost.pose, p0) and "correspondences" in lost.reason
+    kf.process(torch.zeros_like(torch.from_numpy(f1.depth)), p1)  # KinectFusion keeps the last pose
+    assert kf.lost == [1] and torch.equal(kf.poses[-1], kf.poses[0])
+
+
+def test_fusing_ground_truth_labels_gives_3d_points_above_95_percent(tmp_path, video):
+    stats = fuse_scene(video, "scene_0001", tmp_path / "gt", KinFuConfig(poses="gt"), "gt", progress=False)
+    per_class = stats["points_3d"]["per_class"]
+    assert len(per_class) >= 4
+    for name, pr in per_class.items():
+        assert pr["precision"] > 0.95 and pr["recall"] > 0.95, (name, pr)
+    assert stats["map_labels_2d"]["pixel_accuracy"] > 0.95
+    # tracked poses on the same video: on the dataset's trajectory within millimetres, nothing lost
+    icp = fuse_scene(video, "scene_0001", tmp_path / "icp", KinFuConfig(poses="icp"), "none", progress=False)
+    assert icp["lost_frames"] == [] and icp["ate"]["rmse"] < 0.005, icp["ate"]
+    _, poses = read_tum(tmp_path / "icp" / "trajectory.txt")
+    assert poses.shape == (30, 4, 4)
+    assert (tmp_path / "gt" / "map.ply").stat().st_size > 1000
+
+
+def test_map_association_agrees_with_the_instances(video):
+    ds = Dataset(video)
+    scene = ds.scene("scene_0001")
+    kf = _fused(ds, scene, range(5), poses="icp")
+    f = scene.frame(5)
+    res = kf.track(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
+    a = kf.map_association(torch.from_numpy(f.depth), res.pose)
+    prev = scene.frame(4)
+    q = association_quality(a, torch.from_numpy(f.depth)[None], torch.from_numpy(f.instance.astype(np.int64))[None],
+                            torch.from_numpy(prev.instance.astype(np.int64))[None])
+    assert q["associated_fraction"] > 0.9 and q["instance_agreement"] > 0.9, q
+
+
+def test_ate_is_horn_aligned_and_rpe_measures_steps(tmp_path):
+    n, d = 40, 0.003
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    gt = np.tile(np.eye(4), (n, 1, 1))
+    gt[:, :3, 3] = np.stack([np.cos(ang), np.sin(ang), np.zeros(n)], 1)
+    est = gt.copy()
+    est[:, 2, 3] += d * (-1.0) ** np.arange(n)  # zero-mean, uncorrelated with the positions: RMSE d
+    offset = look_at(np.array([0.3, -2.0, 0.7]), np.zeros(3))  # a known rigid offset of the whole estimate
+    moved = offset @ est
+    assert abs(ate(moved, gt)["rmse"] - d) < 1e-9
+    assert ate(offset @ gt, gt)["rmse"] < 1e-9
+    R, t = horn_alignment(moved[:, :3, 3], gt[:, :3, 3])
+    assert np.allclose(R @ offset[:3, :3], np.eye(3), atol=1e-6)
+    step = rpe(moved, gt)
+    assert abs(step["trans_rmse"] - 2 * d) < 1e-9 and step["rot_rmse_deg"] < 1e-6
+    write_tum(tmp_path / "t.txt", moved)
+    stamps, back = read_tum(tmp_path / "t.txt")
+    assert np.allclose(back, moved, atol=1e-8) and np.array_equal(stamps, np.arange(n))
+
+
+def test_fuse_cli_writes_its_files_and_rejects_bad_input(tmp_path, video):
+    import subprocess
+    import sys
+
+    def bench(*args):
+        return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
+                              capture_output=True, text=True, cwd=ROOT, timeout=600)
+
+    out = tmp_path / "fuse"
+    proc = bench("fuse", "--data", str(video), "--scene", "scene_0001", "--poses", "icp", "--labels", "gt",
+                 "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    stats = json.loads((out / "stats.json").read_text())
+    assert {"trajectory.txt", "map.ply", "stats.json", "fuse_config.json"} <= {p.name for p in out.iterdir()}
+    assert set(stats["stage_fps"]) >= {"track", "integrate", "raycast"} and stats["peak_rss_bytes"] > 0
+    for args in (["--scene", "scene_9999"], ["--scene", "scene_0001", "--poses", "slam"],
+                 ["--scene", "scene_0001", "--labels", str(tmp_path / "missing.pt")]):
+        bad = bench("fuse", "--data", str(video), "--out", str(tmp_path / "bad"), "--no-progress", *args)
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    with pytest.raises(UserError):
+        fuse_scene(tmp_path / "nothing", "scene_0001", tmp_path / "x", progress=False)
