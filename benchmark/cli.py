@@ -153,6 +153,48 @@ def kinfu_vs_open3d(
                     out / "kinfu_vs_open3d.json")
 
 
+@app.command("run")
+def run_cmd(
+    input_: str = typer.Option("depth", "--input", help="rgb, depth, normal, rgbd or all (Table 3's columns)."),
+    experiment: str = typer.Option("inputs", help="inputs (Table 3), architectures (Table 1), mapping (Table 4) or all."),
+    preset: str | None = typer.Option(None, help="smoke, cpu or paper (default: paper on CUDA, cpu otherwise)."),
+    data: Path | None = typer.Option(None, help="Dataset folder (default data/<preset>/; rendered when missing)."),
+    out: Path | None = typer.Option(None, help="Results folder (default results/<preset>/)."),
+    seed: int = typer.Option(0),
+    device: str = typer.Option("auto"),
+    progress: bool = typer.Option(True),
+) -> None:
+    """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable."""
+    from darnn.device import pick_device
+    from darnn.inputs import MODALITIES
+
+    from .experiments import EXPERIMENTS, RunConfig, run
+    from .presets import get_preset
+    from .tables import build
+
+    inputs = MODALITIES if input_ == "all" else (input_,)
+    if input_ != "all":
+        check_choice(PROG, "--input", input_, MODALITIES + ("all",))
+    check_choice(PROG, "--experiment", experiment, EXPERIMENTS)
+    p = get_preset(preset, pick_device(device).type)
+    typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
+               f"{p.vgg_width}, iterations {p.iterations}")
+    cfg = RunConfig(p, tuple(inputs), experiment, data or Path("data") / p.name, out or Path("results") / p.name,
+                    seed, device)
+    run(cfg, progress)
+    written = build(cfg.out)
+    typer.echo(f"written {cfg.out / 'results.json'} and {len(written)} tables, plots and report.md in {cfg.out}")
+
+
+@app.command("tables")
+def tables_cmd(results: Path = typer.Argument(..., help="A results folder written by darnn-bench run.")) -> None:
+    """Rebuild every table, plot and report.md from results.json, without training."""
+    from .tables import build
+
+    written = build(results)
+    typer.echo(f"written {len(written)} files in {results}")
+
+
 @app.callback()
 def _root() -> None:
     """Benchmarks and the DA-RNN paper's experiments."""

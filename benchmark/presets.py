@@ -1,0 +1,58 @@
+"""``darnn-bench run`` presets: every size and schedule choice of an experiment, recorded with its results."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from scenegen.errors import UserError
+
+PRESET_NAMES = ("smoke", "cpu", "paper")
+
+
+@dataclass
+class Preset:
+    name: str
+    width: int  # image size rendered and trained at
+    height: int
+    scenes: int  # rendered; the protocol's 50/50 train/test split by scene
+    frames: int  # per scene
+    vgg_width: float  # VGG channel multiplier (1.0 = VGG16)
+    dim: int  # embedding / recurrent state size
+    iterations: dict = field(default_factory=dict)  # per model: fcn, fcn8s, darnn, gru
+    lr: float = 1e-4
+    lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
+    checkpoint_every: int = 1000
+    jitter: bool = True
+    test_scenes: int | None = None  # evaluate on the first N test scenes (None: all)
+    mapping_scenes: int = 1  # test videos fused for the 3D point table
+    voxel_size: float = 0.005
+    volume_dims: tuple[int, int, int] = (256, 256, 256)
+    runtime_frames: int = 10  # frames timed for the runtime table's inference rows
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PRESETS = {
+    # seconds: for the tests
+    "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
+                    iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
+                    jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
+    # about 15 minutes for `--input depth` on 2 CPU cores (FCN and DA-RNN trained and evaluated, data rendered)
+    "cpu": Preset("cpu", 160, 120, scenes=20, frames=30, vgg_width=0.25, dim=32,
+                  iterations={"fcn": 3000, "fcn8s": 3000, "darnn": 1000, "gru": 1000}, lr=0.01, checkpoint_every=250,
+                  mapping_scenes=2, voxel_size=0.005, volume_dims=(256, 256, 256)),
+    # the paper's settings (PROTOCOL.md), for a GPU
+    "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,
+                    iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4,
+                    checkpoint_every=1000, mapping_scenes=50, voxel_size=0.005, volume_dims=(256, 256, 256),
+                    runtime_frames=100),
+}
+
+
+def get_preset(name: str | None, device_type: str) -> Preset:
+    """The named preset; None picks by device: paper on CUDA, cpu otherwise."""
+    if name is None:
+        name = "paper" if device_type == "cuda" else "cpu"
+    if name not in PRESETS:
+        raise UserError(f"unknown --preset {name!r}; expected one of {', '.join(PRESET_NAMES)}")
+    return PRESETS[name]

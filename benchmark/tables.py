@@ -1,0 +1,361 @@
+"""Tables (CSV and LaTeX), plots and report.md from a ``results.json`` written by ``darnn-bench run``.
+
+``build(results_dir)`` needs nothing but that folder (and, for the qualitative strip, the dataset named
+in results.json): ``darnn-bench tables RESULTS`` rebuilds everything without training.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from scenegen import format as fmt
+from scenegen.errors import UserError
+
+from . import paper_numbers as paper
+
+INPUT_NAMES = {"rgb": "RGB", "depth": "Depth", "normal": "Normal", "rgbd": "RGB-D"}
+MODEL_NAMES = {"fcn": "FCN", "darnn": "DA-RNN", "fcn8s": "FCN-8s", "gru": "GRU-RNN"}
+
+
+class Table:
+    """A small table: header, rows of cells (numbers or text), which cells to bold."""
+
+    def __init__(self, name: str, header: list[str], rows: list[list], bold: set | None = None, note: str = ""):
+        self.name, self.header, self.rows, self.bold, self.note = name, header, rows, bold or set(), note
+
+    @staticmethod
+    def fmt(v, digits: int = 1) -> str:
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.{digits}f}"
+        return str(v)
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.header)
+        for r in self.rows:
+            w.writerow(["" if v is None or (isinstance(v, float) and math.isnan(v)) else
+                        (f"{v:.4f}" if isinstance(v, float) else v) for v in r])
+        return buf.getvalue()
+
+    def latex(self) -> str:
+        esc = lambda s: str(s).replace("\\", r"\textbackslash{}").replace("&", r"\&").replace("%", r"\%") \
+            .replace("_", r"\_").replace("#", r"\#")  # noqa: E731
+        lines = [r"\begin{tabular}{|l||" + "c|" * (len(self.header) - 1) + "}", r"\hline",
+                 " & ".join(esc(h) for h in self.header) + r" \\", r"\hline\hline"]
+        for i, r in enumerate(self.rows):
+            cells = []
+            for j, v in enumerate(r):
+                s = esc(self.fmt(v))
+                cells.append(rf"\textbf{{{s}}}" if (i, j) in self.bold else s)
+            lines.append(" & ".join(cells) + r" \\ \hline")
+        lines.append(r"\end{tabular}")
+        return "\n".join(lines) + "\n"
+
+    def markdown(self) -> str:
+        out = ["| " + " | ".join(self.header) + " |", "|" + "---|" * len(self.header)]
+        for i, r in enumerate(self.rows):
+            out.append("| " + " | ".join(f"**{self.fmt(v)}**" if (i, j) in self.bold else self.fmt(v)
+                                         for j, v in enumerate(r)) + " |")
+        return "\n".join(out) + "\n"
+
+
+def _bold_max(rows: list[list], first_col: int = 1) -> set:
+    bold = set()
+    for i, r in enumerate(rows):
+        vals = [(v, j) for j, v in enumerate(r) if j >= first_col and isinstance(v, float) and not math.isnan(v)]
+        if vals:
+            top = max(v for v, _ in vals)
+            bold |= {(i, j) for v, j in vals if v == top}
+    return bold
+
+
+def _pct(v):
+    return None if v is None else 100.0 * v
+
+
+def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> Table | None:
+    cells = [c for c in cells if c in results["cells"]]
+    if not cells:
+        return None
+    classes = results["classes"]
+    header = ["Methods"] + [f"{MODEL_NAMES[results['cells'][c]['model']]} {INPUT_NAMES[results['cells'][c]['input']]}"
+                            for c in cells]
+    rows = []
+    for cls in classes:
+        rows.append([cls.capitalize()] + [_pct(results["cells"][c]["eval"]["per_class_iou"].get(cls)) for c in cells])
+    rows.append(["MEAN"] + [_pct(results["cells"][c]["eval"]["mean_iou"]) for c in cells])
+    bold = _bold_max(rows)
+    if improvement:
+        row = ["Improvement of DA-RNN over FCN"]
+        for c in cells:
+            m, i = results["cells"][c]["model"], results["cells"][c]["input"]
+            other = f"fcn-{i}"
+            if m == "darnn" and other in results["cells"]:
+                d = results["cells"][c]["eval"]["mean_iou"] - results["cells"][other]["eval"]["mean_iou"]
+                row.append(f"{100 * d:+.1f}")
+            else:
+                row.append("")
+        rows.append(row)
+    return Table(name, header, rows, bold)
+
+
+def points_table(results: dict) -> Table | None:
+    mapping = results.get("mapping") or {}
+    if not mapping:
+        return None
+    header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping]
+    classes = [c for c in results["classes"] if c != "background"]
+    rows, means = [], {p: ([], []) for p in mapping}
+    for cls in classes:
+        row = [cls.capitalize()]
+        for p, scenes in mapping.items():
+            tp = pred = true = 0.0
+            for st in scenes.values():
+                pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
+                if pc and pc["points"]:
+                    true += pc["points"]
+                    tp += pc["recall"] * pc["points"]
+                    if pc["precision"] == pc["precision"] and pc["precision"] > 0:
+                        pred += pc["recall"] * pc["points"] / pc["precision"]
+            if true:
+                P, R = (tp / pred if pred else float("nan")), tp / true
+                means[p][0].append(P)
+                means[p][1].append(R)
+                row.append(f"{100 * P:.1f} / {100 * R:.1f}")
+            else:
+                row.append("-")
+        rows.append(row)
+    rows.append(["MEAN"] + [f"{100 * np.nanmean(m[0]):.1f} / {100 * np.nanmean(m[1]):.1f}" if m[0] else "-"
+                            for m in means.values()])
+    return Table("points", header, rows)
+
+
+def ablation_table(results: dict) -> Table | None:
+    rows = []
+    for key, c in results["cells"].items():
+        if c["model"] != "darnn":
+            continue
+        fcn = results["cells"].get(f"fcn-{c['input']}")
+        q = c["eval"].get("association", {})
+        rows.append([f"DA-RNN {INPUT_NAMES[c['input']]}", _pct(c["eval"]["mean_iou"]),
+                     _pct(c.get("no_association", {}).get("mean_iou")), _pct(c.get("icp_poses", {}).get("mean_iou")),
+                     _pct(fcn["eval"]["mean_iou"]) if fcn else None, _pct(q.get("associated_fraction")),
+                     _pct(q.get("instance_agreement"))])
+    if not rows:
+        return None
+    header = ["Network", "mean IoU (dataset poses)", "without association", "KinectFusion poses", "FCN, same input",
+              "pixels associated (%)", "pairs on the same instance (%)"]
+    return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]))
+
+
+def runtime_table(results: dict) -> Table:
+    rows = []
+    for key, c in results["cells"].items():
+        rows.append([f"{MODEL_NAMES[c['model']]} {INPUT_NAMES[c['input']]}", c["train"]["frames_per_second"],
+                     c["eval"]["frames_per_second"]])
+    header = ["Method", "training frames/s", "inference frames/s"]
+    t = Table("runtime", header, rows)
+    for poses, scenes in (results.get("mapping") or {}).items():
+        for name, st in scenes.items():
+            sf = st["stage_fps"]
+            fusion = 1.0 / sum(1.0 / sf[k] for k in ("integrate", "raycast") if sf.get(k))
+            t.rows.append([f"system, {poses} poses, {name}: network {sf['network']:.1f}, tracking "
+                           f"{Table.fmt(sf.get('track'))}, fusion {fusion:.1f} frames/s", st["fps"], None])
+    t.note = (f"peak memory {results.get('peak_rss_bytes', 0) / 2 ** 30:.2f} GiB (the run's largest process); "
+              f"device {results.get('device')}, {results.get('torch_threads')} threads")
+    return t
+
+
+def build_tables(results: dict) -> list[Table]:
+    cells = list(results["cells"])
+    inputs = [c for m in ("fcn", "darnn") for c in cells if results["cells"][c]["model"] == m]
+    order = {i: n for n, i in enumerate(INPUT_NAMES)}
+    inputs.sort(key=lambda c: (results["cells"][c]["model"] != "fcn", order[results["cells"][c]["input"]]))
+    tables = [iou_table(results, inputs, "iou", True),
+              iou_table(results, [f"{m}-rgb" for m in ("fcn8s", "fcn", "gru", "darnn")], "architectures", False),
+              points_table(results), ablation_table(results), runtime_table(results)]
+    return [t for t in tables if t is not None]
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _colours(results: dict) -> np.ndarray:
+    from scenegen.classes import classes
+
+    by_name = {c.name: c.color for c in classes()}
+    return np.asarray([by_name.get(n, (128, 128, 128)) for n in results["classes"]], dtype=np.uint8)
+
+
+def plot_losses(results: dict, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, c in results["cells"].items():
+        loss = np.asarray(c["train"]["losses"], dtype=np.float64)
+        k = max(1, len(loss) // 50)
+        smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
+        ax.plot(np.arange(len(smooth)) + k, smooth, label=key)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("training loss (running mean)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_iou_bars(results: dict, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    cells = list(results["cells"])
+    classes = results["classes"]
+    fig, ax = plt.subplots(figsize=(max(7, 1.2 * len(classes)), 4))
+    width = 0.8 / max(1, len(cells))
+    for j, key in enumerate(cells):
+        iou = [results["cells"][key]["eval"]["per_class_iou"].get(c) for c in classes]
+        ax.bar(np.arange(len(classes)) + j * width, [100 * v if v is not None else 0 for v in iou], width, label=key)
+    ax.set_xticks(np.arange(len(classes)) + 0.4 - width / 2, classes, rotation=30)
+    ax.set_ylabel("IoU (%)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3) -> bool:
+    """RGB, depth, ground truth, FCN and DA-RNN labels for a few test frames (one input with both)."""
+    import matplotlib.pyplot as plt
+
+    from scenegen.dataset import Dataset
+
+    pairs = [c["input"] for c in results["cells"].values() if c["model"] == "fcn"
+             and f"darnn-{c['input']}" in results["cells"]]
+    try:
+        ds = Dataset(results["data"])
+    except UserError:
+        return False
+    if not pairs:
+        return False
+    inp = pairs[0]
+    scene_name = results["cells"][f"fcn-{inp}"]["test_scenes"][0]
+    scene = ds.scene(scene_name)
+    idx = np.linspace(0, len(scene) - 1, frames).astype(int)
+    colours = _colours(results)
+    cols = ["RGB", "depth", "ground truth", f"FCN {INPUT_NAMES[inp]}", f"DA-RNN {INPUT_NAMES[inp]}"]
+    fig, axes = plt.subplots(frames, 5, figsize=(12, 2.2 * frames), squeeze=False)
+    for r, i in enumerate(idx):
+        f = scene.frame(int(i))
+        preds = [fmt.read_png(root / "predictions" / f"{m}-{inp}" / scene_name / f"{i:06d}.png") for m in ("fcn", "darnn")]
+        for c, img in enumerate([f.color, f.depth, colours[f.label], colours[preds[0]], colours[preds[1]]]):
+            axes[r, c].imshow(img, cmap="viridis" if c == 1 else None)
+            axes[r, c].set_axis_off()
+            if r == 0:
+                axes[r, c].set_title(cols[c], fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _paper_iou_table(results: dict) -> Table | None:
+    keys = [(c["model"], c["input"]) for c in results["cells"].values() if c["model"] in ("fcn", "darnn")]
+    keys = sorted(set(keys), key=lambda k: (k[0] != "fcn", list(INPUT_NAMES).index(k[1])))
+    if not keys:
+        return None
+    header = ["mean IoU (%)"] + [f"{MODEL_NAMES[m]} {INPUT_NAMES[i]}" for m, i in keys]
+    ours = ["ours"] + [_pct(results["cells"][f"{m}-{i}"]["eval"]["mean_iou"]) for m, i in keys]
+    theirs = ["paper (Table 3)"] + [paper.TABLE3[k]["mean"] for k in keys]
+    return Table("iou-vs-paper", header, [ours, theirs])
+
+
+def _paragraphs(results: dict) -> dict[str, str]:
+    cells = results["cells"]
+    text = {}
+    lines = []
+    for i in INPUT_NAMES:
+        if f"fcn-{i}" in cells and f"darnn-{i}" in cells:
+            d = 100 * (cells[f"darnn-{i}"]["eval"]["mean_iou"] - cells[f"fcn-{i}"]["eval"]["mean_iou"])
+            pd = paper.TABLE3[("darnn", i)]["mean"] - paper.TABLE3[("fcn", i)]["mean"]
+            verdict = "agrees with" if (d > 0) == (pd > 0) else "does not agree with"
+            lines.append(f"{INPUT_NAMES[i]}: DA-RNN minus FCN is {d:+.1f} points here against {pd:+.1f} in the "
+                         f"paper, which {verdict} the paper's sign")
+    if lines:
+        p = results["preset"]
+        text["iou"] = ("; ".join(lines) + f". Absolute values are not comparable with the paper's at the "
+                       f"{p['name']} preset ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, from scratch, "
+                       f"{p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} DA-RNN iterations; the "
+                       f"paper: 640x480, ImageNet VGG16, 40k iterations).")
+    arch = [k for k in ("fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb") if k in cells]
+    if arch:
+        order = sorted(arch, key=lambda k: cells[k]["eval"]["mean_iou"])
+        text["architectures"] = ("Ordered by mean IoU here: " + " < ".join(MODEL_NAMES[k.split("-")[0]] for k in order)
+                                 + "; the paper (Table 1, on real RGB-D Scene data) has FCN-8s < FCN < GRU-RNN < DA-RNN "
+                                 f"({', '.join(f'{v}' for v in paper.TABLE1_MEAN.values())}).")
+    if results.get("mapping"):
+        text["points"] = ("3D points sampled on the scenes' meshes, kept when a frame sees them, labelled from the "
+                          f"map; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "
+                          f"{paper.TABLE4_MEAN['recall']} for DA-RNN RGB-D. Fusing over a video corrects single-frame "
+                          "errors, so these are higher than the pixel IoU of the same network.")
+    return text
+
+
+def build(root: Path | str) -> list[Path]:
+    """Write every table (CSV, LaTeX), plot and report.md into ``root`` from its results.json."""
+    root = Path(root)
+    path = root / "results.json"
+    if not path.is_file():
+        raise UserError(f"{root} has no results.json (run darnn-bench run first)")
+    try:
+        results = fmt.read_json(path)
+        tables = build_tables(results)
+    except (ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{path} is malformed: {e}") from None
+    written = []
+    for t in tables:
+        for ext, text in (("csv", t.csv()), ("tex", t.latex())):
+            _write(root / f"{t.name}.{ext}", text)
+            written.append(root / f"{t.name}.{ext}")
+    plots = []
+    if results["cells"]:
+        plot_losses(results, root / "loss.png")
+        plot_iou_bars(results, root / "iou_bars.png")
+        plots += ["loss.png", "iou_bars.png"]
+        if plot_qualitative(results, root / "qualitative.png", root):
+            plots.append("qualitative.png")
+    written += [root / p for p in plots]
+    paras = _paragraphs(results)
+    p = results["preset"]
+    md = [f"# DA-RNN experiments, preset `{p['name']}`", "",
+          f"{p['width']}x{p['height']}, {p['scenes']} scenes x {p['frames']} frames (50/50 train/test), VGG width "
+          f"{p['vgg_width']}, state size {p['dim']}, seed {results['seed']}, device {results['device']}, git "
+          f"{results.get('git_revision')}. Every number is in `results.json`; predictions in `predictions/`.", ""]
+    titles = {"iou": "Pixel IoU by network input (the paper's Table 3)", "architectures":
+              "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
+              "ablations": "Ablations", "runtime": "Runtime"}
+    for t in tables:
+        md += [f"## {titles.get(t.name, t.name)}", "", t.markdown()]
+        if t.name == "iou":
+            pt = _paper_iou_table(results)
+            if pt:
+                md += ["Mean IoU beside the paper's:", "", pt.markdown()]
+        if t.note:
+            md += [t.note, ""]
+        if t.name in paras:
+            md += [paras[t.name], ""]
+    for pl in plots:
+        md += [f"![{pl}]({pl})", ""]
+    _write(root / "report.md", "\n".join(md))
+    written.append(root / "report.md")
+    return written
