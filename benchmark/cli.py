@@ -120,7 +120,7 @@ def fuse_cmd(
         if centre is not None and len(centre) != 3:
             raise ValueError
     except ValueError:
-        fail(PROG, f"--dims takes three integers and --box-centre three numbers, scene or first-frame")
+        fail(PROG, "--dims takes three integers and --box-centre three numbers, scene or first-frame")
     if min(nx, ny, nz) <= 0 or any(n % 8 for n in (nx, ny, nz)):
         fail(PROG, f"--dims {dims}: each must be a positive multiple of 8")
     vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), label_band=label_band or None)

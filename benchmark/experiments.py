@@ -16,7 +16,6 @@ import subprocess
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -126,6 +125,7 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool) 
 def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     """KinectFusion (icp) poses of the test videos, computed once and kept in ``kinfu/<scene>.txt``."""
     from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
+    from darnn.kinfu.semantic import scene_centre
     from darnn.kinfu.trajectory import ate, read_tum, write_tum
 
     out, stats = {}, {}
@@ -133,11 +133,8 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
         path = cfg.out / "kinfu" / f"{name}.txt"
         scene = ds.scene(name)
         if not path.is_file():
-            meshes = ds.scene_meshes(name)
-            lo = np.min([m.bounds[0] for _, m in meshes], 0)
-            hi = np.max([m.bounds[1] for _, m in meshes], 0)
             kc = KinFuConfig(volume=VolumeConfig(cfg.preset.voxel_size, cfg.preset.volume_dims),
-                             box_centre=tuple(float(v) for v in (lo + hi) / 2))
+                             box_centre=scene_centre(ds.scene_meshes(name)))
             kf = KinectFusion(kc, ds.K, ds.height, ds.width, device=pick_device(cfg.device))
             for i in range(len(scene)):
                 f = scene.frame(i)

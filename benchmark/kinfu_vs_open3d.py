@@ -24,6 +24,7 @@ from scenegen.errors import UserError
 from scenegen.generate import default_workers, render_dataset
 
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
+from darnn.kinfu.semantic import scene_centre
 from darnn.kinfu.trajectory import ate
 
 
@@ -100,9 +101,7 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
             depths = [fmt.decode_depth(r) for r in raw]
             colors = [np.ascontiguousarray(fmt.read_png(fmt.frame_file(sc.path, "color", i))) for i in range(n)]
             poses = sc.poses[:n]
-            meshes = ds.scene_meshes(name)
-            centre = tuple(float(v) for v in (np.min([m.bounds[0] for _, m in meshes], 0)
-                                              + np.max([m.bounds[1] for _, m in meshes], 0)) / 2)
+            centre = scene_centre(ds.scene_meshes(name))
             ours = _ours(depths, poses, ds.K, cfg, centre)
             o3d_row = _open3d(raw, colors, poses, ds.K, cfg)
             rows.append({"scene": name, "frames": n, "ours": ours, "open3d": o3d_row,

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from conftest import ROOT, run_cli
-from darnn.kinfu import ICPConfig, KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
+from darnn.kinfu import KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
 from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex_map
 from darnn.kinfu.run import fuse_scene
 from darnn.kinfu.trajectory import ate, horn_alignment, read_tum, rpe, write_tum
@@ -91,22 +91,21 @@ def test_bilateral_filter_keeps_holes_and_edges_and_the_pyramid_halves_K():
     assert torch.allclose(n[:-1, :-1], torch.tensor([0.0, 0.0, -1.0]).expand(H - 1, W - 1, 3), atol=1e-5)
 
 
-@pytest.fixture(scope="module")
-def video(tmp_path_factory):
-    out = tmp_path_factory.mktemp("kinfu") / "ds"
-    proc = run_cli("render", "--scenes", "2", "--frames", "30", "--width", "160", "--height", "120",
-                   "--no-progress", "--out", str(out))
+def _render(tmp_path_factory, name, *args):
+    out = tmp_path_factory.mktemp("kinfu") / name
+    proc = run_cli("render", *args, "--no-progress", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out
 
 
 @pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    return _render(tmp_path_factory, "ds", "--scenes", "2", "--frames", "30", "--width", "160", "--height", "120")
+
+
+@pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    out = tmp_path_factory.mktemp("kinfu") / "pair"
-    proc = run_cli("render", "--scenes", "1", "--frames", "2", "--width", "320", "--height", "240",
-                   "--no-progress", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    return Dataset(out)
+    return Dataset(_render(tmp_path_factory, "pair", "--scenes", "1", "--frames", "2", "--width", "320", "--height", "240"))
 
 
 def _fused(ds, scene, frames, poses="gt", stride=1):

@@ -7,7 +7,6 @@ recall) and ``fuse_config.json`` into ``out``.
 from __future__ import annotations
 
 import dataclasses
-import json
 import resource
 import time
 from pathlib import Path
@@ -27,7 +26,7 @@ from ..device import pick_device
 from ..metrics import ConfusionMatrix
 from ..train import RECURRENT, load_checkpoint, pad_to_grid, recurrent_step
 from .fusion import KinectFusion, KinFuConfig
-from .semantic import point_labels, precision_recall, sample_surface_points, semantic_mesh, visible
+from .semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
 from .trajectory import ate, rpe, write_tum
 
 ASSOCIATIONS = ("frames", "map")
@@ -99,9 +98,7 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     scene = ds.scene(scene_name)
     meshes = ds.scene_meshes(scene_name)
     if cfg.box_centre is None and box_from_scene:  # the scene's extent (what "sized for the table-top scene" rests on)
-        lo = np.min([m.bounds[0] for _, m in meshes], axis=0)
-        hi = np.max([m.bounds[1] for _, m in meshes], axis=0)
-        cfg = dataclasses.replace(cfg, box_centre=tuple(float(v) for v in (lo + hi) / 2))
+        cfg = dataclasses.replace(cfg, box_centre=scene_centre(meshes))
     classes = ds.classes
     kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
     labeller = _Labeller(labels, ds, association, dev)

@@ -34,6 +34,13 @@ def sample_surface_points(meshes: list[tuple[int, trimesh.Trimesh]], spacing: fl
     return np.concatenate(pts), np.concatenate(cls)
 
 
+def scene_centre(meshes: list) -> tuple[float, float, float]:
+    """Centre of the union of the meshes' bounding boxes ([(anything, mesh)]): the default TSDF box centre."""
+    lo = np.min([m.bounds[0] for _, m in meshes], axis=0)
+    hi = np.max([m.bounds[1] for _, m in meshes], axis=0)
+    return tuple(float(v) for v in (lo + hi) / 2)
+
+
 def visible(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
             tolerance: float = 0.005) -> np.ndarray:
     """(P,) bool: the point projects into some frame where the frame's depth is within ``tolerance``

@@ -1,0 +1,86 @@
+"""`darnn-bench run --preset smoke` end to end, the tables rebuilt from results.json, and bad input."""
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+from darnn.evaluate import iou_from_predictions
+
+
+def bench(*args, timeout=900):
+    return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
+                          capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    data, out = root / "data", root / "results"
+    proc = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert "preset smoke" in proc.stdout and "does not exist: rendering" in proc.stdout
+    return data, out
+
+
+def test_smoke_run_writes_every_output(smoke):
+    data, out = smoke
+    for name in ("results.json", "iou.csv", "iou.tex", "ablations.csv", "ablations.tex", "runtime.csv", "runtime.tex",
+                 "loss.png", "iou_bars.png", "qualitative.png", "report.md", "run_config.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["cells"]) == {"fcn-depth", "darnn-depth"}
+    assert results["preset"]["name"] == "smoke" and results["seed"] == 0 and "torch" in results["versions"]
+    assert results["git_revision"]
+    tex = (out / "iou.tex").read_text()
+    assert tex.startswith(r"\begin{tabular}") and tex.rstrip().endswith(r"\end{tabular}") and r"\textbf{" in tex
+    assert "Improvement of DA-RNN over FCN" in tex
+    report = (out / "report.md").read_text()
+    assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report
+    c = results["cells"]["darnn-depth"]
+    assert "no_association" in c and "icp_poses" in c and c["eval"]["association"]["associated_fraction"] > 0.9
+    # predictions for every test frame
+    test = json.loads((data / "dataset.json").read_text())["splits"]["test"]
+    pngs = list((out / "predictions" / "darnn-depth").rglob("*.png"))
+    assert len(pngs) == 6 * len(test)
+
+
+def test_table_numbers_are_recomputed_from_the_saved_predictions(smoke):
+    data, out = smoke
+    rows = list(csv.reader((out / "iou.csv").open()))
+    header, body = rows[0], {r[0]: r[1:] for r in rows[1:]}
+    for col, cell in ((header.index("FCN Depth") - 1, "fcn-depth"), (header.index("DA-RNN Depth") - 1, "darnn-depth")):
+        iou = iou_from_predictions(out / "predictions" / cell, data)
+        for cls, v in iou.items():
+            table = body[cls.capitalize()][col]
+            assert (table == "" and v is None) or abs(float(table) - 100 * v) < 1e-3, (cell, cls, table, v)
+
+
+def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_path):
+    data, out = smoke
+    before = (out / "iou.csv").read_text()
+    (out / "iou.csv").unlink()
+    (out / "report.md").unlink()
+    proc = bench("tables", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "iou.csv").read_text() == before and (out / "report.md").is_file()
+    again = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress")
+    assert again.returncode == 0 and (out / "iou.csv").read_text() == before  # finished cells are kept
+
+
+def test_bad_input_is_a_one_line_error(smoke, tmp_path):
+    data, out = smoke
+    (tmp_path / "file").write_text("")
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "dataset.json").write_text("{not json")
+    for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"],
+                 ["--data", str(broken), "--out", str(tmp_path / "o")],
+                 ["--data", str(data), "--out", str(tmp_path / "file" / "x")]):
+        proc = bench("run", "--preset", "smoke", "--no-progress", *args) if "--preset" not in args else \
+            bench("run", "--no-progress", *args)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
+    proc = bench("tables", str(tmp_path))
+    assert proc.returncode == 2 and "results.json" in proc.stderr
