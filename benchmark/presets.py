@@ -37,9 +37,10 @@ PRESETS = {
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
-    # about 15 minutes for `--input depth` on 2 CPU cores (FCN and DA-RNN trained and evaluated, data rendered)
+    # about 15 minutes for `--input depth` on 2 CPU cores (FCN and DA-RNN trained and evaluated, data
+    # rendered); equal iteration counts for all models, as in the paper (a DA-RNN iteration is a 3-frame clip)
     "cpu": Preset("cpu", 160, 120, scenes=20, frames=30, vgg_width=0.25, dim=32,
-                  iterations={"fcn": 3000, "fcn8s": 3000, "darnn": 1000, "gru": 1000}, lr=0.01, checkpoint_every=250,
+                  iterations={"fcn": 3000, "fcn8s": 3000, "darnn": 3000, "gru": 3000}, lr=0.01, checkpoint_every=250,
                   mapping_scenes=2, voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,

@@ -303,6 +303,26 @@ def _paragraphs(results: dict) -> dict[str, str]:
         text["architectures"] = ("Ordered by mean IoU here: " + " < ".join(MODEL_NAMES[k.split("-")[0]] for k in order)
                                  + "; the paper (Table 1, on real RGB-D Scene data) has FCN-8s < FCN < GRU-RNN < DA-RNN "
                                  f"({', '.join(f'{v}' for v in paper.TABLE1_MEAN.values())}).")
+    ab = [(c["input"], c) for c in cells.values() if c["model"] == "darnn" and "no_association" in c]
+    if ab:
+        parts = []
+        for i, c in ab:
+            d = 100 * (c["eval"]["mean_iou"] - c["no_association"]["mean_iou"])
+            part = f"{INPUT_NAMES[i]}: carrying the states adds {d:+.1f} points"
+            if "icp_poses" in c:
+                part += (f", and KinectFusion's poses instead of the dataset's change the mean IoU by "
+                         f"{100 * (c['icp_poses']['mean_iou'] - c['eval']['mean_iou']):+.1f}")
+            parts.append(part)
+        ate = results.get("kinfu_ate_rmse") or {}
+        tail = (f" (KinectFusion's ATE RMSE on these test videos: median {1000 * float(np.median(list(ate.values()))):.2f}"
+                f" mm)." if ate else ".")
+        text["ablations"] = "; ".join(parts) + tail + (" The paper has no such table; it attributes DA-RNN's "
+                                                       "gain over FCN to the recurrence through the association.")
+    if results.get("mapping"):
+        fps = [st["fps"] for scenes in results["mapping"].values() for st in scenes.values()]
+        text["runtime"] = (f"The whole system (network, tracking, fusion) ran at {min(fps):.2f}-{max(fps):.2f} frames/s "
+                           f"here on {results.get('device')}; the paper reports {paper.SYSTEM_FPS:.0f} frames/s on a GPU "
+                           f"at 640x480.")
     if results.get("mapping"):
         text["points"] = ("3D points sampled on the scenes' meshes, kept when a frame sees them, labelled from the "
                           f"map; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "

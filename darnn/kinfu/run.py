@@ -144,15 +144,19 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
 
 def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, ds: Dataset) -> dict:
     """2D labels read from the final map for every frame (with the poses the map was built with) against
-    the label pass, over the pixels with depth; pixels the map has no label for count as background."""
+    the label pass, over the pixels with depth; pixels the map has no label for count as background
+    (reported as ``unlabelled_fraction``)."""
     cm = ConfusionMatrix(len(ds.classes))
     for i, pose in enumerate(poses):
         f = scene.frame(i)
         lab = kf.volume.labels_for_frame(torch.from_numpy(f.depth), kf.K, torch.from_numpy(pose).float())
         cm.update(f.label, lab.clamp_min(0).cpu().numpy(), mask=f.depth > 0)
-    iou = cm.iou()
-    return {"per_class_iou": {c["name"]: (None if np.isnan(v) else float(v)) for c, v in zip(ds.classes, iou)},
-            "mean_iou": cm.mean_iou(), "pixel_accuracy": cm.pixel_accuracy()}
+    # only pixels with depth are scored, where the truth is never background: its IoU is left out
+    iou = {c["name"]: (None if np.isnan(v) or c["id"] == 0 else float(v)) for c, v in zip(ds.classes, cm.iou())}
+    present = [v for v in iou.values() if v is not None]
+    return {"per_class_iou": iou, "mean_iou": float(np.mean(present)) if present else float("nan"),
+            "pixel_accuracy": cm.pixel_accuracy(),
+            "unlabelled_fraction": float(cm.matrix[:, 0].sum() / max(cm.matrix.sum(), 1))}
 
 
 def _points(ds: Dataset, meshes, kf: KinectFusion, depths, poses, spacing: float) -> dict:
