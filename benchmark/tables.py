@@ -107,6 +107,11 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
     return Table(name, header, rows, bold)
 
 
+def _nanmean(values: list[float]) -> float:
+    finite = [v for v in values if v == v]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
 def points_table(results: dict) -> Table | None:
     mapping = results.get("mapping") or {}
     if not mapping:
@@ -129,11 +134,11 @@ def points_table(results: dict) -> Table | None:
                 P, R = (tp / pred if pred else float("nan")), tp / true
                 means[p][0].append(P)
                 means[p][1].append(R)
-                row.append(f"{100 * P:.1f} / {100 * R:.1f}")
+                row.append(f"{Table.fmt(100 * P)} / {100 * R:.1f}")
             else:
                 row.append("-")
         rows.append(row)
-    rows.append(["MEAN"] + [f"{100 * np.nanmean(m[0]):.1f} / {100 * np.nanmean(m[1]):.1f}" if m[0] else "-"
+    rows.append(["MEAN"] + [f"{Table.fmt(100 * _nanmean(m[0]))} / {100 * np.mean(m[1]):.1f}" if m[0] else "-"
                             for m in means.values()])
     return Table("points", header, rows)
 
@@ -326,8 +331,9 @@ def _paragraphs(results: dict) -> dict[str, str]:
     if results.get("mapping"):
         text["points"] = ("3D points sampled on the scenes' meshes, kept when a frame sees them, labelled from the "
                           f"map; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "
-                          f"{paper.TABLE4_MEAN['recall']} for DA-RNN RGB-D. Fusing over a video corrects single-frame "
-                          "errors, so these are higher than the pixel IoU of the same network.")
+                          f"{paper.TABLE4_MEAN['recall']} for DA-RNN RGB-D. A class the network never predicts "
+                          "on a video has recall 0 and no precision (-); the mean precision is over the classes "
+                          "predicted.")
     return text
 
 
