@@ -9,10 +9,11 @@ import time
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 
 from ..association import Association, associate, relative_pose
 from .icp import ICPConfig, track
-from .preprocess import bilateral_filter, depth_range, pyramid, vertex_map
+from .preprocess import bilateral_filter, depth_range, pyramid, scale_intrinsics, vertex_map
 from .raycast import ModelMaps, raycast
 from .volume import TSDFVolume, VolumeConfig
 
@@ -64,6 +65,8 @@ class KinectFusion:
         self.lost: list[int] = []
         self._velocity = torch.eye(4, dtype=torch.float64, device=self.device)
         self._pending = None
+        self._last_depth: torch.Tensor | None = None  # the last fused frame's depth (raycast hint)
+        self._full: tuple[ModelMaps | None, torch.Tensor | None] = (None, None)  # full-size surface depth of maps
 
     def _make_volume(self, depth: torch.Tensor, pose: torch.Tensor) -> TSDFVolume:
         vc = self.cfg.volume
@@ -135,10 +138,8 @@ class KinectFusion:
     def model_maps(self, pose: torch.Tensor, hint: torch.Tensor | None, stride: int = 1) -> ModelMaps:
         """The map's surface seen from ``pose``, at 1/stride of the frame size (pixels (stride i, stride j),
         so K keeps its principal point in the same convention: fx/stride, cx/stride)."""
-        K = self.K.clone()
-        K[:2] /= stride
         h = None if hint is None else hint[::stride, ::stride]
-        return raycast(self.volume, K, pose, -(-self.height // stride), -(-self.width // stride), hint=h,
+        return raycast(self.volume, scale_intrinsics(self.K, stride), pose, -(-self.height // stride), -(-self.width // stride), hint=h,
                        near=self.cfg.near, far=self.cfg.far)
 
     def process(self, depth: torch.Tensor, pose: torch.Tensor | None = None,
@@ -147,20 +148,26 @@ class KinectFusion:
         self.track(depth, pose)
         return self.fuse(probs)
 
-    def map_association(self, depth_cur: torch.Tensor, pose_cur: torch.Tensor) -> Association:
+    def map_association(self, depth_cur: torch.Tensor, pose_cur: torch.Tensor,
+                        grid: tuple[int, int] | None = None) -> Association:
         """The paper's map-based data association of the next frame (tracked, not yet fused) with the
         last one: its depth back-projected with ``pose_cur`` into the map and projected with the last pose,
-        the depth test made against the map's surface seen from the last pose."""
+        the depth test made against the map's surface seen from the last pose. ``grid`` (H', W'): both
+        depths zero-padded at the bottom and right to a network's state grid first."""
         if self.maps is None:
             raise ValueError("map_association needs a processed frame first")
         d = torch.as_tensor(depth_cur, dtype=torch.float32, device=self.device)
+        prev = self.surface_depth()
+        if grid is not None:
+            pad = lambda t: F.pad(t, (0, grid[1] - t.shape[1], 0, grid[0] - t.shape[0]))  # noqa: E731
+            d, prev = pad(d), pad(prev)
         rel = relative_pose(self.poses[-1].double(), torch.as_tensor(pose_cur, device=self.device).double()).float()
-        return associate(d[None], self.surface_depth()[None], self.K, rel)
+        return associate(d[None], prev[None], self.K, rel)
 
     def surface_depth(self) -> torch.Tensor:
         """(H, W) depth of the map's surface seen from the last pose, at the frame's full size."""
         if self.cfg.raycast_stride == 1:
             return self.maps.depth
-        if getattr(self, "_full", (None,))[0] is not self.maps:  # cast once per frame, on demand
+        if self._full[0] is not self.maps:  # cast once per frame, on demand
             self._full = (self.maps, self.model_maps(self.poses[-1], self._last_depth).depth)
         return self._full[1]

@@ -32,6 +32,14 @@ def bilateral_filter(depth: torch.Tensor, radius: int = 2, sigma_space: float = 
     return torch.where(depth > 0, num / den.clamp_min(1e-12), torch.zeros_like(depth))
 
 
+def scale_intrinsics(K: torch.Tensor, stride: int) -> torch.Tensor:
+    """K (3, 3) of the image subsampled at every ``stride``-th pixel (pixels (stride i, stride j)):
+    fx, fy, cx, cy divided by stride."""
+    Ks = K.clone()
+    Ks[:2] /= stride
+    return Ks
+
+
 def downsample(depth: torch.Tensor, K: torch.Tensor, max_diff: float = 0.09) -> tuple[torch.Tensor, torch.Tensor]:
     """Half resolution: pixel (i, j) averages the valid pixels of block (2i..2i+1, 2j..2j+1) within
     ``max_diff`` (3 sigma_depth) of its top-left pixel, which fixes its position, so K halves exactly
@@ -41,9 +49,7 @@ def downsample(depth: torch.Tensor, K: torch.Tensor, max_diff: float = 0.09) -> 
     ref = blocks[..., :1]
     ok = (blocks > 0) & ((blocks - ref).abs() < max_diff) & (ref > 0)
     out = (blocks * ok).sum(-1) / ok.sum(-1).clamp_min(1)
-    Kd = K.clone()
-    Kd[:2] = K[:2] / 2
-    return out, Kd
+    return out, scale_intrinsics(K, 2)
 
 
 def pyramid(depth: torch.Tensor, K: torch.Tensor, levels: int = 3) -> list[tuple[torch.Tensor, torch.Tensor]]:

@@ -20,11 +20,11 @@ from scenegen import format as fmt
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 
-from ..association import associate, carry, relative_pose
+from ..association import carry
 from ..data import load_sample
 from ..device import pick_device
 from ..metrics import ConfusionMatrix
-from ..train import RECURRENT, load_checkpoint, pad_to_grid, recurrent_step
+from ..train import RECURRENT, load_checkpoint, recurrent_step
 from .fusion import KinectFusion, KinFuConfig
 from .semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
 from .trajectory import ate, rpe, write_tum
@@ -58,18 +58,11 @@ class _Labeller:
         elif self.association == "frames" or self.prev is None:
             logits, self.h, self.w, _ = recurrent_step(self.model, s, self.prev, self.h, self.w, self.K, self.device)
         else:  # through the map: frame t+1 back-projected with its pose, tested against the map seen from t
-            self.h, self.w = carry(_map_association_on_grid(kf, s, self.model), self.h, self.w)
+            a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
+            self.h, self.w = carry(a, self.h, self.w)
             logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
         return torch.softmax(logits[0], 0).cpu()
-
-
-def _map_association_on_grid(kf: KinectFusion, s, model):
-    """``KinectFusion.map_association`` on the network's padded grid (zero depth in the padding)."""
-    cur = pad_to_grid(model, s.depth.float())[0]
-    prev = pad_to_grid(model, kf.surface_depth().cpu())
-    rel = relative_pose(kf.poses[-1].double().cpu(), s.pose.double()).float()
-    return associate(cur[None].to(kf.device), prev.to(kf.device), kf.K, rel)
 
 
 def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuConfig | None = None,

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from .preprocess import vertex_map
+from .preprocess import scale_intrinsics, vertex_map
 
 BLOCK = 8  # voxels per block side: integration touches only the blocks near the measured surface
 
@@ -88,9 +88,7 @@ class TSDFVolume:
         nx, ny, nz = self.cfg.dims
         nb = torch.tensor([nx, ny, nz], device=self.device) // BLOCK
         d = depth[::stride, ::stride]
-        Ks = K.clone()
-        Ks[:2] /= stride
-        rays = vertex_map(torch.ones_like(d), Ks)[d > 0]  # (P, 3) with z = 1
+        rays = vertex_map(torch.ones_like(d), scale_intrinsics(K, stride))[d > 0]  # (P, 3) with z = 1
         trunc = self.cfg.truncation
         s = d[d > 0][None, :, None] + torch.linspace(-trunc, trunc, 5, device=self.device)[:, None, None]
         world = (rays[None] * s).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
