@@ -20,6 +20,7 @@ from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset
 from scenegen.generate import default_workers, render_dataset
 
+from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.train import TrainConfig, build_model, clip_loss, recurrent_step
@@ -43,9 +44,9 @@ def _time(fn, steps: int) -> float:
     return (time.perf_counter() - t) / steps
 
 
-def _interleaved(fns: dict, steps: int) -> dict[str, float]:
-    """Median seconds per call of each function, the calls interleaved (one warm-up each) so that the
-    shared machine's slow spells fall on all of them alike."""
+def _interleaved(fns: dict, steps: int) -> dict[str, list[float]]:
+    """Seconds per call of each function over ``steps`` rounds, the calls interleaved (one warm-up
+    each) so that the shared machine's slow spells fall on all of them alike."""
     for fn in fns.values():
         fn()
     times: dict[str, list[float]] = {k: [] for k in fns}
@@ -54,7 +55,7 @@ def _interleaved(fns: dict, steps: int) -> dict[str, float]:
             t = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t)
-    return {k: statistics.median(v) for k, v in times.items()}
+    return times
 
 
 def _train_step(model, opt, clip, K, device, recurrent: bool):
@@ -73,6 +74,8 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
+    if device.type == "cpu":
+        retain_freed_memory()  # as darnn.train does, for both models
     torch.manual_seed(0)
     rows = []
     with tempfile.TemporaryDirectory(prefix="darnn-bench-") as tmp:
@@ -90,8 +93,14 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
                 models[kind] = build_model(tc, len(ds.classes)).to(device)
                 opt = torch.optim.SGD(models[kind].parameters(), lr=1e-4, momentum=0.9)
                 steps[kind] = _train_step(models[kind], opt, clip, K, device, kind == "darnn")
-            for kind, t in _interleaved(steps, cfg.steps).items():
-                row[f"{kind}_train_step_s"] = t
+            times = _interleaved(steps, cfg.steps)
+            for kind, t in times.items():
+                row[f"{kind}_train_step_s"] = statistics.median(t)
+            # The ratio of each round's two adjacent steps, then the median: robust to the machine's
+            # speed drifting between rounds, which a ratio of medians is not.
+            row["train_step_ratio"] = statistics.median(d / f for d, f in zip(times["darnn"], times["fcn"]))
+            row["train_step_ratio_range"] = [min(d / f for d, f in zip(times["darnn"], times["fcn"])),
+                                             max(d / f for d, f in zip(times["darnn"], times["fcn"]))]
             for kind, model in models.items():
                 model.eval()
                 recurrent = kind == "darnn"
@@ -107,7 +116,6 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
                             model(s.x[None].to(device))
 
                 row[f"{kind}_eval_fps"] = (cfg.eval_frames // 3 * 3) / _time(evaluate_video, 1)
-            row["train_step_ratio"] = row["darnn_train_step_s"] / row["fcn_train_step_s"]
             rows.append(row)
     result = {"config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(), "rows": rows}
     if out is not None:
@@ -121,7 +129,8 @@ def report(result: dict) -> str:
              f"({result['torch_threads']} threads)"]
     for r in result["rows"]:
         lines.append(f"  {r['size']:>8}: train step on 3 frames FCN {r['fcn_train_step_s']:.3f} s, DA-RNN "
-                     f"{r['darnn_train_step_s']:.3f} s, ratio {r['train_step_ratio']:.2f} (target <= 1.2); "
+                     f"{r['darnn_train_step_s']:.3f} s, ratio {r['train_step_ratio']:.2f} (target <= 1.2; rounds "
+                     f"{r['train_step_ratio_range'][0]:.2f}-{r['train_step_ratio_range'][1]:.2f}); "
                      f"evaluation FCN {r['fcn_eval_fps']:.1f} frames/s, DA-RNN {r['darnn_eval_fps']:.1f} frames/s")
     return "\n".join(lines)
 

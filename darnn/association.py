@@ -72,19 +72,21 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     safe = torch.where(ok, zm, torch.ones_like(zm))
     r = radius
     # Projections more than r pixels outside the image have no neighbour in it (and are clamped to
-    # r outside); the rest are looked up in frame t's depth padded by 2r zeros, so one index add serves
-    # all (2r+1)^2 offsets without clamping, and the zero padding fails the depth test.
+    # r outside); the rest look up their window in frame t's depth padded by 2r zeros, so no window
+    # needs clamping, and the zero padding fails the depth test.
     u0 = torch.round(fx * moved[..., 0] / safe + cx).clamp(-r - 1, w + r).long()
     v0 = torch.round(fy * moved[..., 1] / safe + cy).clamp(-r - 1, h + r).long()
     ok &= (u0 >= -r) & (u0 < w + r) & (v0 >= -r) & (v0 < h + r)
     u0.clamp_(-r, w + r - 1)
     v0.clamp_(-r, h + r - 1)
     offsets = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
-    wp = w + 4 * r
+    hp, wp, side = h + 4 * r, w + 4 * r, 2 * r + 1
     padded = torch.nn.functional.pad(depth_prev, (2 * r, 2 * r, 2 * r, 2 * r)).reshape(b, -1)
-    base = (v0 + 2 * r) * wp + u0 + 2 * r  # (B, N)
-    step = torch.tensor([dy * wp + dx for dy, dx in offsets], device=dev)
-    d = padded.gather(1, (base[..., None] + step).reshape(b, -1)).reshape(b, -1, len(offsets))  # (B, N, K)
+    # Every window as an overlapping (side, side) view at its top-left flat index, picked with one
+    # index per pixel (not one per window entry): half the cost of a gather.
+    windows = padded.as_strided((b, hp * wp - (side - 1) * (wp + 1), side, side), (hp * wp, 1, wp, 1))
+    top_left = (v0 + r) * wp + u0 + r  # (B, N)
+    d = windows[torch.arange(b, device=dev)[:, None], top_left].view(b, -1, side * side)  # (B, N, K)
     valid = ((d - zm[..., None]).abs_() < max_depth_diff) & ok[..., None]
     return Association(u0, v0, valid, offsets, h, w)
 
@@ -95,58 +97,67 @@ def _csr(crow: torch.Tensor, col: torch.Tensor, val: torch.Tensor, n: int) -> to
         return torch.sparse_csr_tensor(crow, col, val, (n, n))
 
 
-def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Per batch item, (CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n,
-    the rows of its entries)."""
+def averaging_matrices(assoc: Association, dtype: torch.dtype) -> list[_Averaging]:
+    """Per batch item, the CSR (N, N) matrix whose row n averages the accepted neighbours of pixel n
+    (int32 indices: less memory traffic than int64 in every pass over its ~25 entries a pixel)."""
     n = assoc.height * assoc.width
     dy, dx = _offset_tensors(assoc.offsets, assoc.u0.device)
-    step = dy * assoc.width + dx  # accepted neighbours lie inside the image, so flat offsets add up
-    centre = assoc.v0 * assoc.width + assoc.u0
+    step = (dy * assoc.width + dx).int()  # accepted neighbours lie inside the image, so flat offsets add up
+    centre = (assoc.v0 * assoc.width + assoc.u0).int()
     count = assoc.count
     inv = 1.0 / count.to(dtype).clamp_min(1)
     mats = []
     for b in range(count.shape[0]):
-        rows, k = assoc.valid[b].nonzero(as_tuple=True)  # row-major: entries sorted by row
-        col = centre[b, rows] + step[k]
-        crow = torch.cat([count.new_zeros(1), count[b].cumsum(0)])
-        mats.append((_csr(crow, col, inv[b, rows], n), rows))
+        entry = assoc.valid[b].view(-1).nonzero().squeeze(1)  # n * K + k, ascending: sorted by row
+        col = torch.add(centre[b, :, None], step).view(-1).index_select(0, entry)
+        crow = torch.cat([count.new_zeros(1), count[b].cumsum(0)]).int()
+        mats.append(_Averaging(_csr(crow, col, inv[b].repeat_interleave(count[b]), n), count[b]))
     return mats
 
 
-def _transpose(m: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """CSR transpose by a stable sort of the column indices (int32 sorts several times faster)."""
-    n = m.shape[0]
-    col = m.col_indices()
-    order = torch.sort(col.to(torch.int32), stable=True).indices
-    crow = torch.cat([col.new_zeros(1), torch.bincount(col, minlength=n).cumsum(0)])
-    return _csr(crow, rows[order], m.values()[order], n)
+class _Averaging:
+    """One batch item's averaging matrix and, built on first use (training only), its transpose."""
+
+    def __init__(self, m: torch.Tensor, count: torch.Tensor):
+        self.m, self.count, self._t = m, count, None
+
+    def transposed(self) -> torch.Tensor:
+        """CSR of M^T by a stable int32 sort of the entries by column: the columns arrive nearly sorted
+        (neighbouring pixels' windows overlap), which a stable sort exploits (~1.5x faster here than an
+        unstable one and than int64 keys); it is still the transpose's main cost."""
+        if self._t is None:
+            m, n = self.m, self.m.shape[0]
+            col = m.col_indices()
+            order = torch.sort(col, stable=True).indices
+            rows = torch.arange(n, dtype=torch.int32, device=col.device).repeat_interleave(self.count)
+            crow = torch.cat([col.new_zeros(1, dtype=torch.long), torch.bincount(col, minlength=n).cumsum(0)])
+            self._t = _csr(crow.int(), rows.index_select(0, order), m.values().index_select(0, order), n)
+        return self._t
 
 
 class _Carry(torch.autograd.Function):
-    """y = M s for states s (N, C), with the backward M^T g built explicitly (and once for all the
-    states carried by one matrix): autograd's own backward of a CSR product is several times slower
-    than the forward on the CPU."""
+    """y_b = M_b s_b for pixel-major states s (B, N, C), with the backward M_b^T g_b built explicitly (and
+    once for all the states carried by one matrix): autograd's own backward of a CSR product is several
+    times slower than the forward on the CPU. Products go straight into the output (addmm, beta 0):
+    ``M @ s`` would zero-fill a result and copy it over, two extra passes over an (N, C) state."""
 
     @staticmethod
-    def forward(ctx, s, op):
-        ctx.op = op
-        return op.m @ s
+    def forward(ctx, s, ops):
+        ctx.ops = ops
+        return _products([op.m for op in ops], s)
 
     @staticmethod
     def backward(ctx, g):
-        return ctx.op.transposed() @ g.contiguous(), None
+        return _products([op.transposed() for op in ctx.ops], g), None
 
 
-class _Averaging:
-    """One batch item's averaging matrix and, built on first use, its transpose."""
-
-    def __init__(self, m: torch.Tensor, rows: torch.Tensor):
-        self.m, self.rows, self._t = m, rows, None
-
-    def transposed(self) -> torch.Tensor:
-        if self._t is None:
-            self._t = _transpose(self.m, self.rows)
-        return self._t
+def _products(mats: list[torch.Tensor], s: torch.Tensor) -> torch.Tensor:
+    """(B, N, C) -> (B, N, C): mats[b] @ s[b]."""
+    s = s.contiguous()
+    out = torch.empty_like(s)
+    for b, m in enumerate(mats):
+        torch.addmm(out[b], m, s[b], beta=0, out=out[b])
+    return out
 
 
 def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float = 50.0):
@@ -158,12 +169,11 @@ def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: floa
     are free for channels-last states, and the results are channels-last.
     """
     b, c, height, width = h.shape
-    ops = [_Averaging(m, rows) for m, rows in averaging_matrices(assoc, h.dtype)]
+    ops = averaging_matrices(assoc, h.dtype)
 
     def move(s: torch.Tensor) -> torch.Tensor:
         flat = s.permute(0, 2, 3, 1).reshape(b, height * width, c)
-        out = torch.stack([_Carry.apply(flat[i].contiguous(), op) for i, op in enumerate(ops)])
-        return out.view(b, height, width, c).permute(0, 3, 1, 2)
+        return _Carry.apply(flat, ops).view(b, height, width, c).permute(0, 3, 1, 2)
 
     return move(h), move(w.clamp(max=max_weight))
 

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 
+from .allocator import retain_freed_memory
 from .association import associate, carry, relative_pose
 from .data import TrainSampler
 from .device import pick_device
@@ -140,6 +141,8 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     out = Path(out)
     ds = Dataset(data)
     device = pick_device(cfg.device)
+    if device.type == "cpu":
+        retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     model = build_model(cfg, len(ds.classes)).to(device)

@@ -38,12 +38,13 @@ def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
 
 def test_darnn_speed_benchmark_reports_both_models(tmp_path):
     proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed",
-                           "--sizes", "64x48", "--width", "0.125", "--steps", "1", "--device", "cpu",
+                           "--sizes", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     row = json.loads((tmp_path / "darnn_speed.json").read_text())["rows"][0]
     assert row["size"] == "64x48" and row["fcn_train_step_s"] > 0 and row["darnn_eval_fps"] > 0
-    assert row["train_step_ratio"] == row["darnn_train_step_s"] / row["fcn_train_step_s"]
+    low, high = row["train_step_ratio_range"]  # the median of the rounds' ratios lies within them
+    assert 0 < low <= row["train_step_ratio"] <= high
     bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed", "--sizes",
                           "160by128"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--sizes" in bad.stderr

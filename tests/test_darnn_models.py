@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from darnn.models import DARU, FCN, FCN8s, ConvGRU, RecurrentFCN, VGGFeatures, load_backbone_weights
+from darnn.models.daru_update import DARUUpdate
 from darnn.models.fcn import Encoder
 from darnn.models.layers import BilinearUp, pad_to_multiple
 from scenegen.errors import UserError
@@ -89,7 +90,9 @@ def test_daru_first_step_with_nothing_carried_is_safe_and_is_relu_of_input():
 
 def test_daru_and_gru_gradients_in_float64():
     torch.manual_seed(2)
-    for cell in (DARU(2).double(), ConvGRU(2).double()):
+    fused, eager = DARU(2).double(), DARU(2).double()
+    fused.fused, eager.fused = True, False  # both implementations of the elementwise update
+    for cell in (fused, eager, ConvGRU(2).double()):
         for p in cell.parameters():
             p.data.normal_(0, 0.5)
         x = torch.randn(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)  # both sides of the ReLU
@@ -101,6 +104,24 @@ def test_daru_and_gru_gradients_in_float64():
         names = [n for n, _ in cell.named_parameters()]
         assert torch.autograd.gradcheck(
             lambda *ps: torch.func.functional_call(cell, dict(zip(names, ps)), (x, h, w)), tuple(params))
+
+
+def test_daru_fused_kernels_equal_eager_ops():
+    """The compiled update and the hand-written eager one: same states, same gradients, channels-last."""
+    torch.manual_seed(4)
+    cl = torch.channels_last
+    a, h, x = (torch.randn(2, 8, 12, 10).contiguous(memory_format=cl) for _ in range(3))
+    w = torch.rand(2, 8, 12, 10).mul(5).contiguous(memory_format=cl)
+    g_h, g_w = torch.randn(2, 8, 12, 10), torch.randn(2, 8, 12, 10)  # gradients arrive contiguous
+    results = []
+    for fused in (True, False):
+        inputs = [t.clone().requires_grad_() for t in (a, h, w, x)]
+        outs = DARUUpdate.apply(*inputs, 1e-6, fused)
+        assert all(o.is_contiguous(memory_format=cl) for o in outs)
+        results.append(list(outs) + list(torch.autograd.grad(outs, inputs, (g_h, g_w))))
+    assert (results[0][0] == 0).any() and (results[0][0] > 0).any()  # both sides of the ReLU
+    for f, e in zip(*results):
+        torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
 
 
 def test_daru_none_states_equal_zero_states():

@@ -36,8 +36,8 @@ class RecurrentFCN(nn.Module):
 
     def step(self, x: torch.Tensor, h: torch.Tensor | None = None, w: torch.Tensor | None = None):
         e, (height, width) = self.fcn.embed(x)
-        # Per-pixel states are kept channels-last: the association's sparse product and the DA-RU's
-        # gate then work on pixel-major views without transposing copies.
+        # Per-pixel states are kept channels-last (the embedding already is): the association's sparse
+        # product and the DA-RU's gate then work on pixel-major views without transposing copies.
         return self.recur(e.contiguous(memory_format=torch.channels_last), h, w, (height, width))
 
     def recur(self, e: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None, size: tuple[int, int]):

@@ -38,7 +38,11 @@ class Embedding(nn.Module):
         self.dim = dim
 
     def forward(self, conv4: torch.Tensor, conv5: torch.Tensor) -> torch.Tensor:
-        return self.up8(self.up2(self.embed5(conv5)) + self.embed4(conv4))
+        # The x8 deconvolution of a channels-last input (a copy at 1/64 of the output's size) is several
+        # times faster on the CPU than of a contiguous one, and yields a channels-last embedding, the
+        # layout the DA-RNN's per-pixel states use.
+        s = self.up2(self.embed5(conv5)) + self.embed4(conv4)
+        return self.up8(s.contiguous(memory_format=torch.channels_last))
 
 
 class FCN(nn.Module):

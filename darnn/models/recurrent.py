@@ -9,35 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-
-class _DARUUpdate(torch.autograd.Function):
-    """The DA-RU's elementwise part, fused by hand: (a, h~, w~, x) -> (h, w) with s = sigmoid(a).
-
-    Autograd of the plain expression keeps about 25 full-size temporaries per step; on a CPU the
-    state update is memory bound, so the hand-written backward (checked by gradcheck in the tests)
-    halves its cost. The ReLU zeroes the gradient where h = 0, and where h > 0, h equals the
-    pre-activation q, so q need not be stored.
-    """
-
-    @staticmethod
-    def forward(ctx, a, h, w, x, eps: float):
-        s = torch.sigmoid(a)
-        w_new = w + s
-        inv = w_new.clamp_min(eps).reciprocal_()
-        h_new = torch.addcmul(w * h, s, x).mul_(inv).clamp_min_(0)
-        ctx.save_for_backward(s, h, w, x, inv, h_new)
-        return h_new, w_new
-
-    @staticmethod
-    def backward(ctx, g_h, g_w):
-        s, h, w, x, inv, h_new = ctx.saved_tensors
-        # Incoming gradients in the states' memory format: mixed layouts make every pass strided.
-        fmt = torch.channels_last if s.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
-        g_h, g_w = g_h.contiguous(memory_format=fmt), g_w.contiguous(memory_format=fmt)
-        gq = g_h * (h_new > 0) * inv  # dL/dq / w, zero where the ReLU is off
-        g_s = torch.addcmul(g_w, gq, x - h_new)  # dq/ds = (x - q) / w
-        g_wt = torch.addcmul(g_w, gq, h - h_new)  # dq/dw~ = (h~ - q) / w
-        return g_s * s * (1 - s), gq * w, g_wt, gq * s, None
+from .daru_update import DARUUpdate
 
 
 class DARU(nn.Module):
@@ -50,7 +22,8 @@ class DARU(nn.Module):
 
     forward(x, h~, w~): each (B, d, H, W), or h~ = w~ = None for zero states (the first frame, which
     then skips the h~ half of the gate) -> (h, w). w >= w_hat > 0, so the division is safe where
-    w~ = 0; ``eps`` guards a sigmoid that underflows to 0.
+    w~ = 0; ``eps`` guards a sigmoid that underflows to 0. ``fused``: None runs the elementwise update as
+    compiled kernels where available (``darnn.models.daru_update``), False as eager torch ops.
     """
 
     def __init__(self, dim: int = 64, eps: float = 1e-6):
@@ -59,6 +32,7 @@ class DARU(nn.Module):
         nn.init.zeros_(self.gate.weight)
         nn.init.zeros_(self.gate.bias)
         self.dim, self.eps = dim, eps
+        self.fused: bool | None = None
 
     def forward(self, x: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -71,8 +45,8 @@ class DARU(nn.Module):
         if h is None:
             w_hat = torch.sigmoid(_unpixels(a, x))
             return torch.relu(x), w_hat  # w~ = 0: h = ReLU(x) exactly, w = w_hat
-        a = torch.addmm(a, _pixels(h), weight[:, :d].T)
-        return _DARUUpdate.apply(_unpixels(a, x), h, w, x, self.eps)
+        a = a.addmm_(_pixels(h), weight[:, :d].T)  # in place: a fresh (BHW, d) buffer costs page faults
+        return DARUUpdate.apply(_unpixels(a, x), h, w, x, self.eps, self.fused)
 
 
 def _pixels(t: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,36 @@
+"""Host allocator setting for CPU training (glibc; a no-op elsewhere).
+
+By default glibc hands memory back to the kernel once enough of it is free at the top of the heap, and
+serves large blocks with fresh mappings; either way the next use of that memory page-faults and is zeroed
+again. A DA-RNN training step holds a 3-frame graph, so its peak lies above what stays allocated between
+steps and every step paid for its activations that way (at 320x240: ~93,000 page faults and ~0.17 s of
+system time per step, where the FCN's one-frame steps reuse their memory and paid none). Keeping freed
+memory mapped, as PyTorch's CUDA caching allocator, jemalloc and tcmalloc do, removes that cost; the
+price is that the process keeps its peak resident size.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_MMAP_MAX_THRESHOLD = 32 << 20  # glibc's upper limit for M_MMAP_THRESHOLD on 64-bit systems
+_TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes: keep up to 2 GiB free at the top of the heap
+
+
+@functools.cache
+def retain_freed_memory() -> bool:
+    """Ask glibc's malloc to keep freed memory for reuse (blocks up to 32 MiB from the heap, no
+    trimming below 2 GiB free). Returns whether it took effect; idempotent."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl, macOS)
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_MAX_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
