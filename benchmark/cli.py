@@ -28,7 +28,7 @@ def darnn_speed(
     sizes: str = typer.Option("160x128,320x240", help="Image sizes, WxH, comma-separated."),
     width: float = typer.Option(1.0, help="VGG channel multiplier."),
     input_: str = typer.Option("rgb", "--input"),
-    steps: int = typer.Option(5, help="Timed training steps per model and size."),
+    steps: int = typer.Option(9, help="Timed rounds (one training step of each model, order alternating) per size."),
     device: str = typer.Option("auto"),
     out: Path = typer.Option(Path("results/bench"), help="Folder for darnn_speed.json."),
 ) -> None:

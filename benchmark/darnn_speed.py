@@ -31,7 +31,7 @@ class DarnnSpeedConfig:
     sizes: tuple[tuple[int, int], ...] = ((160, 128), (320, 240))
     width: float = 1.0
     input: str = "rgb"
-    steps: int = 5  # timed steps (after one warm-up)
+    steps: int = 9  # timed rounds of each model (after one warm-up)
     eval_frames: int = 20
     device: str = "auto"
 
@@ -46,12 +46,13 @@ def _time(fn, steps: int) -> float:
 
 def _interleaved(fns: dict, steps: int) -> dict[str, list[float]]:
     """Seconds per call of each function over ``steps`` rounds, the calls interleaved (one warm-up
-    each) so that the shared machine's slow spells fall on all of them alike."""
+    each; the order reversed every other round) so that the shared machine's slow spells fall on all
+    of them alike."""
     for fn in fns.values():
         fn()
     times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(steps):
-        for k, fn in fns.items():
+    for i in range(steps):
+        for k, fn in (list(fns.items()) if i % 2 == 0 else list(fns.items())[::-1]):
             t = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t)

@@ -113,15 +113,17 @@ def test_daru_fused_kernels_equal_eager_ops():
     a, h, x = (torch.randn(2, 8, 12, 10).contiguous(memory_format=cl) for _ in range(3))
     w = torch.rand(2, 8, 12, 10).mul(5).contiguous(memory_format=cl)
     g_h, g_w = torch.randn(2, 8, 12, 10), torch.randn(2, 8, 12, 10)  # gradients arrive contiguous
-    results = []
-    for fused in (True, False):
-        inputs = [t.clone().requires_grad_() for t in (a, h, w, x)]
-        outs = DARUUpdate.apply(*inputs, 1e-6, fused)
-        assert all(o.is_contiguous(memory_format=cl) for o in outs)
-        results.append(list(outs) + list(torch.autograd.grad(outs, inputs, (g_h, g_w))))
-    assert (results[0][0] == 0).any() and (results[0][0] > 0).any()  # both sides of the ReLU
-    for f, e in zip(*results):
-        torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
+    for use_w in (True, False):  # a clip's last w output gets no gradient (None, not zeros)
+        results = []
+        for fused in (True, False):
+            inputs = [t.clone().requires_grad_() for t in (a, h, w, x)]
+            outs = DARUUpdate.apply(*inputs, 1e-6, fused)
+            assert all(o.is_contiguous(memory_format=cl) for o in outs)
+            grads = torch.autograd.grad(outs if use_w else outs[:1], inputs, (g_h, g_w) if use_w else (g_h,))
+            results.append(list(outs) + list(grads))
+        assert (results[0][0] == 0).any() and (results[0][0] > 0).any()  # both sides of the ReLU
+        for f, e in zip(*results):
+            torch.testing.assert_close(f, e, rtol=1e-5, atol=1e-5)
 
 
 def test_daru_none_states_equal_zero_states():

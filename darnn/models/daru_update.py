@@ -77,6 +77,7 @@ class DARUUpdate(torch.autograd.Function):
     @staticmethod
     def forward(ctx, a, h, w, x, eps: float, fused: bool | None = None):
         ctx.eps = eps
+        ctx.set_materialize_grads(False)  # a clip's last w gets no gradient: no zero-filled stand-in
         out = KERNELS.run(0, a, h, w, x, eps) if fused is not False else None
         if out is None and fused:
             raise RuntimeError("fused DA-RU kernels requested but unavailable")
@@ -97,7 +98,11 @@ class DARUUpdate(torch.autograd.Function):
     def backward(ctx, g_h, g_w):
         # Incoming gradients in the states' memory format: mixed layouts make every pass strided.
         fmt = _layout(ctx.saved_tensors[1])
-        g_h, g_w = g_h.contiguous(memory_format=fmt), g_w.contiguous(memory_format=fmt)
+        if g_h is None:
+            g_h = torch.zeros_like(ctx.saved_tensors[1])
+        g_h = g_h.contiguous(memory_format=fmt)
+        # a 0-d zero broadcasts through both implementations (the fused one compiles a variant for it)
+        g_w = g_h.new_zeros(()) if g_w is None else g_w.contiguous(memory_format=fmt)
         if ctx.fused:
             a, h, w, x, h_new = ctx.saved_tensors
             grads = KERNELS.run(1, g_h, g_w, a, h, w, x, h_new, ctx.eps)
