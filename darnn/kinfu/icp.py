@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ..compiled import Fused
 from .preprocess import normal_map, vertex_map
 from .raycast import ModelMaps
 
@@ -53,6 +54,34 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
     return T
 
 
+_UPPER = torch.triu_indices(7, 7)  # the 28 distinct entries of the symmetric 7 x 7 system
+
+
+@Fused
+def _normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: float, cos_max: float):
+    """One ICP iteration's projective association and linear system. C (4, 4): frame to model camera;
+    src, src_n: the frame's points and normals (3, P); table (6, h*w): the model's points and normals in
+    its camera; mvalid (h*w,). Returns (28,) sums of J_i J_j over the accepted pairs (upper triangle of
+    the 7 x 7 [J r]^T [J r], J = [q x n, n], r = (q - p) . n, so [:6, :6] = A, [:6, 6] = -b) and the
+    number of pairs. Written entry by entry so that compiled it is one loop with no (7, P) temporary."""
+    q = [C[i, 0] * src[0] + C[i, 1] * src[1] + C[i, 2] * src[2] + C[i, 3] for i in range(3)]
+    z = q[2].clamp_min(1e-9)
+    u = torch.round(q[0] / z * Km[0, 0] + Km[0, 2]).long()
+    v = torch.round(q[1] / z * Km[1, 1] + Km[1, 2]).long()
+    inside = (q[2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
+    p = [table[i].index_select(0, pix) for i in range(3)]
+    n = [table[3 + i].index_select(0, pix) for i in range(3)]
+    diff = [q[i] - p[i] for i in range(3)]
+    rotated_dot = sum((C[i, 0] * src_n[0] + C[i, 1] * src_n[1] + C[i, 2] * src_n[2]) * n[i] for i in range(3))
+    good = (inside & mvalid.index_select(0, pix) & (diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2] < dmax2)
+            & (rotated_dot > cos_max))
+    ng = [torch.where(good, n[i], 0.0) for i in range(3)]  # rejected pairs contribute zero rows
+    J = [q[1] * ng[2] - q[2] * ng[1], q[2] * ng[0] - q[0] * ng[2], q[0] * ng[1] - q[1] * ng[0],
+         ng[0], ng[1], ng[2], diff[0] * ng[0] + diff[1] * ng[1] + diff[2] * ng[2]]
+    return torch.stack([(J[i] * J[j]).sum() for i in range(7) for j in range(i, 7)]), good.sum()
+
+
 def track(frame: list[tuple[torch.Tensor, torch.Tensor]], model: ModelMaps, model_pose: torch.Tensor,
           init_pose: torch.Tensor, cfg: ICPConfig = ICPConfig()) -> TrackResult:
     """Pose of the frame (camera to world). frame: its depth pyramid [(depth (H_l, W_l), K_l)], finest
@@ -88,30 +117,14 @@ def track(frame: list[tuple[torch.Tensor, torch.Tensor]], model: ModelMaps, mode
         done = 0
         for _ in range(cfg.iterations[level]):
             done += 1
-            Cf = C.float()
-            q = torch.addmm(Cf[:3, 3:], Cf[:3, :3], src)  # the frame's points in the model camera (3, P)
-            z = q[2].clamp_min(1e-9)
-            u = torch.round(q[0] / z * Km[0, 0] + Km[0, 2]).long()
-            v = torch.round(q[1] / z * Km[1, 1] + Km[1, 2]).long()
-            inside = (q[2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
-            VN = table.index_select(1, pix)
-            N = VN[3:]
-            diff = q - VN[:3]
-            good = inside & mvalid.index_select(0, pix) & (diff.square().sum(0) < dmax2)
-            good &= ((Cf[:3, :3] @ src_n) * N).sum(0) > cos_max
-            count = int(good.sum())
+            sums, count_t = _normal_equations(C.float(), src, src_n, table, mvalid, Km, h, w, dmax2, cos_max)
+            count = int(count_t)
             if count < need:
                 result.reason = f"{count} correspondences at level {level} (need {need})"
                 return result
-            # rejected pairs get zero columns (N and r masked; the cross product is linear in N): one
-            # (7, P) product then gives A, b and the squared residual sum
-            Jr = torch.empty(7, q.shape[1], device=dev)  # rows: q x Ng, Ng, r (row ops; no cat)
-            Ng = torch.mul(N, good, out=Jr[3:6])
-            for i, (j, k) in enumerate(((1, 2), (2, 0), (0, 1))):
-                torch.mul(q[j], Ng[k], out=Jr[i]).addcmul_(q[k], Ng[j], value=-1)
-            torch.mul(diff[0], Ng[0], out=Jr[6]).addcmul_(diff[1], Ng[1]).addcmul_(diff[2], Ng[2])
-            H = (Jr @ Jr.T).double()
+            H = torch.zeros(7, 7, dtype=torch.float64, device=dev)
+            H[_UPPER[0], _UPPER[1]] = sums.double()
+            H = H + H.triu(1).T
             A, b = H[:6, :6], -H[:6, 6]
             eig = torch.linalg.eigvalsh(A)
             cond = float(eig[-1] / eig[0].clamp_min(1e-30))

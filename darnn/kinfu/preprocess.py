@@ -10,26 +10,33 @@ import math
 import torch
 import torch.nn.functional as F
 
+from ..compiled import Fused
+
 
 def bilateral_filter(depth: torch.Tensor, radius: int = 2, sigma_space: float = 4.5,
                      sigma_depth: float = 0.03) -> torch.Tensor:
     """Edge-preserving smoothing of depth (H, W): a (2r+1)^2 window weighted by pixel distance and depth
     difference; holes stay holes and take no part in their neighbours' averages. (PCL's KinFu uses a
     radius of 6 on the GPU; 2 keeps this within the CPU budget.)"""
-    h, w = depth.shape
-    padded = F.pad(depth[None, None], (radius,) * 4)[0, 0]
+    return _bilateral(F.pad(depth[None, None], (radius,) * 4)[0, 0], radius, sigma_space, sigma_depth)
+
+
+@Fused
+def _bilateral(padded: torch.Tensor, radius: int, sigma_space: float, sigma_depth: float) -> torch.Tensor:
+    """The filter on depth zero-padded by ``radius``: compiled, the (2r+1)^2 shifted views are one loop."""
+    h, w = padded.shape[0] - 2 * radius, padded.shape[1] - 2 * radius
+    depth = padded[radius:radius + h, radius:radius + w]
     num = torch.zeros_like(depth)
     den = torch.zeros_like(depth)
     c = -0.5 / sigma_depth ** 2
-    # One shifted view per window offset, accumulated in place: no (2r+1)^2-fold copy of the image.
     for dy in range(2 * radius + 1):
         for dx in range(2 * radius + 1):
             nb = padded[dy:dy + h, dx:dx + w]
             spatial = math.exp(-((dy - radius) ** 2 + (dx - radius) ** 2) / (2 * sigma_space ** 2))
-            wgt = (nb - depth).square_().mul_(c).exp_().mul_(spatial * (nb > 0))
-            num.addcmul_(wgt, nb)
-            den.add_(wgt)
-    return torch.where(depth > 0, num / den.clamp_min(1e-12), torch.zeros_like(depth))
+            wgt = torch.exp((nb - depth).square() * c) * torch.where(nb > 0, spatial, 0.0)
+            num = num + wgt * nb
+            den = den + wgt
+    return torch.where(depth > 0, num / den.clamp_min(1e-12), 0.0)
 
 
 def scale_intrinsics(K: torch.Tensor, stride: int) -> torch.Tensor:

@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..compiled import Fused
 from .volume import TSDFVolume
 
 
@@ -25,6 +26,58 @@ def _box_interval(o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.
     inv = 1.0 / torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
     a, b = (lo - o) * inv, (hi - o) * inv
     return torch.minimum(a, b).amax(-1), torch.maximum(a, b).amin(-1)
+
+
+def _trilinear(tsdf: torch.Tensor, origin: torch.Tensor, vs: float, p: list[torch.Tensor]) -> torch.Tensor:
+    """TSDF (nz, ny, nx) at world points p = [x, y, z] (each (P,)), trilinear between voxel centres, the
+    corners outside the grid counting as 0: what ``TSDFVolume.sample(..., "tsdf")`` (grid_sample with
+    zero padding) gives, written as gathers so that a compiled caller fuses it."""
+    nz, ny, nx = tsdf.shape
+    flat = tsdf.reshape(-1)
+    g = [(p[i] - origin[i]) / vs for i in range(3)]
+    lo = [gi.floor() for gi in g]
+    f = [gi - li for gi, li in zip(g, lo)]
+    lo = [li.long() for li in lo]
+    out = torch.zeros_like(g[0])
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                x, y, z = lo[0] + cx, lo[1] + cy, lo[2] + cz
+                inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny) & (z >= 0) & (z < nz)
+                idx = ((z.clamp(0, nz - 1) * ny + y.clamp(0, ny - 1)) * nx + x.clamp(0, nx - 1))
+                wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
+                out = out + torch.where(inside, flat.index_select(0, idx), 0.0) * wgt
+    return out
+
+
+@Fused
+def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
+    """Rays o + s dirs (dirs (P, 3)) with an expected depth ``hint`` (P,): the TSDF crossing inside
+    [hint - 2 voxels, hint + 2 voxels] by two steps of regula falsi. Returns (s (P,), ok (P,)): ok where
+    the bracket holds a + to - crossing."""
+    d = [dirs[:, i] for i in range(3)]
+    at = lambda s: _trilinear(tsdf, origin, vs, [o[i] + s * d[i] for i in range(3)])  # noqa: E731
+    a, b = hint - 2 * vs, hint + 2 * vs
+    va, vb = at(a), at(b)
+    ok = (va > 0) & (va < 1) & (vb <= 0)
+    for _ in range(2):
+        c = a + (b - a) * va / (va - vb).clamp_min(1e-12)
+        vc = at(c)
+        front = vc > 0
+        a, va = torch.where(front, c, a), torch.where(front, vc, va)
+        b, vb = torch.where(front, b, c), torch.where(front, vb, vc)
+    return a + (b - a) * va / (va - vb).clamp_min(1e-12), ok
+
+
+@Fused
+def _gradient_normals(tsdf, origin, vs: float, p):
+    """Unit normals (3, P) at world points p (3, P) from forward differences of the TSDF (one voxel)."""
+    pts = [p[0], p[1], p[2]]
+    here = _trilinear(tsdf, origin, vs, pts)
+    grad = [_trilinear(tsdf, origin, vs, [pts[j] + (vs if j == i else 0.0) for j in range(3)]) - here
+            for i in range(3)]
+    norm = (grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]).sqrt().clamp_min(1e-12)
+    return torch.stack([gi / norm for gi in grad])
 
 
 def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int, width: int,
@@ -58,16 +111,9 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     if hint is not None:
         h = hint.to(dev, torch.float32).reshape(-1)
         hinted = ((h > 0) & (s0 < s1)).nonzero().squeeze(1)
-        a, b = h[hinted] - 2 * vs, h[hinted] + 2 * vs
-        va, vb = tsdf_at(hinted.repeat(2), torch.cat([a, b])).chunk(2)
-        ok = (va > 0) & (va < 1) & (vb <= 0)
-        for _ in range(2):  # regula falsi inside the bracket
-            c = a + (b - a) * va / (va - vb).clamp_min(1e-12)
-            vc = tsdf_at(hinted, c)
-            front = vc > 0
-            a, va = torch.where(front, c, a), torch.where(front, vc, va)
-            b, vb = torch.where(front, b, c), torch.where(front, vb, vc)
-        hit_s[hinted[ok]] = (a + (b - a) * va / (va - vb).clamp_min(1e-12))[ok]
+        hs, ok = _bracketed_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, hinted),
+                                     h.index_select(0, hinted))
+        hit_s[hinted[ok]] = hs[ok]
         rest = hinted[~ok]  # no crossing in the bracket: search a truncation either side
         s0[rest] = torch.maximum(s0[rest], h[rest] - trunc)
         s1[rest] = torch.minimum(s1[rest], h[rest] + trunc)
@@ -78,11 +124,7 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     hit = hit_s > 0
     normals = torch.zeros_like(pts)
     if hit.any():
-        p = pts[hit]
-        eye = torch.eye(3, device=dev) * vs
-        samples = volume.sample(torch.cat([p] + [p + e for e in eye]), "tsdf")[:, 0].view(4, -1)
-        grad = samples[1:] - samples[:1]  # (3, P): normalised before transposing (strided norms are slow)
-        normals[hit] = (grad / grad.square().sum(0).sqrt().clamp_min(1e-12)).T
+        normals[hit] = _gradient_normals(volume.grid[0], volume.origin, vs, pts[hit].T.contiguous()).T
     pts = torch.where(hit[:, None], pts, torch.zeros_like(pts))
     return ModelMaps(depth, pts.reshape(height, width, 3), normals.reshape(height, width, 3), K)
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
 
 BLOCK = 8  # voxels per block side: integration touches only the blocks near the measured surface
@@ -26,6 +27,60 @@ class VolumeConfig:
     label_max_weight: float = 100.0  # class-probability weight cap (PROTOCOL.md)
     bilinear_depth: bool = True  # depth at a voxel's projection: bilinear (see _depth_at) or nearest pixel
     label_band: float | None = None  # |sdf| below which labels are fused; None: the truncation (PROTOCOL.md)
+
+
+def _depth_at(depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torch.Tensor, bilinear: bool,
+              trunc: float) -> torch.Tensor:
+    """Depth at continuous pixel positions (V,): bilinear between the 4 neighbours where all four are
+    measured and within half a truncation of each other (else the nearest pixel's, ``pix``): with
+    pixels larger than voxels, the nearest pixel's depth on a slanted surface is off by up to half a
+    pixel times the slope, which shifts the zero crossing."""
+    flat = depth.reshape(-1)
+    nearest = flat.index_select(0, pix)
+    if not bilinear:
+        return nearest
+    h, w = depth.shape
+    u0 = uf.floor().clamp(0, w - 2)
+    v0 = vf.floor().clamp(0, h - 2)
+    fu, fv = (uf - u0).clamp(0, 1), (vf - v0).clamp(0, 1)
+    i00 = (v0 * w + u0).long()
+    d00, d01 = flat.index_select(0, i00), flat.index_select(0, i00 + 1)
+    d10, d11 = flat.index_select(0, i00 + w), flat.index_select(0, i00 + w + 1)
+    lo = torch.minimum(torch.minimum(d00, d01), torch.minimum(d10, d11))
+    hi = torch.maximum(torch.maximum(d00, d01), torch.maximum(d10, d11))
+    top, bottom = torch.lerp(d00, d01, fu), torch.lerp(d10, d11, fu)
+    smooth = (lo > 0) & (hi - lo < 0.5 * trunc)
+    return torch.where(smooth, torch.lerp(top, bottom, fv), nearest)
+
+
+@Fused
+def _project_voxels(corner: torch.Tensor, offsets: torch.Tensor, depth: torch.Tensor, K: torch.Tensor,
+                    bilinear: bool, trunc: float):
+    """The voxels of M blocks against one depth image. corner (3, M): camera coordinates of each block's
+    first voxel; offsets (3, 512): the block's voxels relative to it, in the camera. Returns, per voxel
+    (V = 512 M, block-major): projective sdf (V,) (depth minus z, along the optical axis), the nearest
+    pixel (V,), and whether the voxel is updated (V,): in front of the camera, inside the image, with a
+    measurement, and no more than one truncation behind it."""
+    cam = (corner[:, :, None] + offsets[:, None, :]).reshape(3, -1)  # rows: the fast layout on a CPU
+    z = cam[2]
+    h, w = depth.shape
+    zs = z.clamp_min(1e-6)
+    uf, vf = cam[0] / zs * K[0, 0] + K[0, 2], cam[1] / zs * K[1, 1] + K[1, 2]
+    u, v = torch.round(uf).long(), torch.round(vf).long()
+    seen = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
+    d = _depth_at(depth, uf, vf, pix, bilinear, trunc)
+    sdf = d - z
+    return sdf, pix, seen & (d > 0) & (sdf >= -trunc)
+
+
+@Fused
+def _running_average(tsdf: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, sdf: torch.Tensor, trunc: float,
+                     max_weight: float):
+    """New TSDF and weight values (V,) of the voxels ``idx`` after one observation ``sdf`` (V,) each."""
+    w_old = weight.index_select(0, idx)
+    new = (tsdf.index_select(0, idx) * w_old + (sdf / trunc).clamp(max=1.0)) / (w_old + 1)
+    return new, (w_old + 1).clamp(max=max_weight)
 
 
 class TSDFVolume:
@@ -99,28 +154,6 @@ class TSDFVolume:
         flat = occ.nonzero().squeeze(1)
         return torch.stack([flat % nb[0], (flat // nb[0]) % nb[1], flat // (nb[0] * nb[1])], -1)
 
-    def _depth_at(self, depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torch.Tensor) -> torch.Tensor:
-        """Depth at continuous pixel positions (V,): bilinear between the 4 neighbours where all four are
-        measured and within half a truncation of each other (else the nearest pixel's): with pixels
-        larger than voxels, the nearest pixel's depth on a slanted surface is off by up to half a pixel
-        times the slope, which shifts the zero crossing."""
-        flat = depth.reshape(-1)
-        nearest = flat.index_select(0, pix)
-        if not self.cfg.bilinear_depth:
-            return nearest
-        h, w = depth.shape
-        u0 = uf.floor().clamp(0, w - 2)
-        v0 = vf.floor().clamp(0, h - 2)
-        fu, fv = (uf - u0).clamp(0, 1), (vf - v0).clamp(0, 1)
-        i00 = (v0 * w + u0).long()
-        d00, d01 = flat.index_select(0, i00), flat.index_select(0, i00 + 1)
-        d10, d11 = flat.index_select(0, i00 + w), flat.index_select(0, i00 + w + 1)
-        lo = torch.minimum(torch.minimum(d00, d01), torch.minimum(d10, d11))
-        hi = torch.maximum(torch.maximum(d00, d01), torch.maximum(d10, d11))
-        top, bottom = torch.lerp(d00, d01, fu), torch.lerp(d10, d11, fu)
-        smooth = (lo > 0) & (hi - lo < 0.5 * self.cfg.truncation)
-        return torch.where(smooth, torch.lerp(top, bottom, fv), nearest)
-
     def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
                   probs: torch.Tensor | None = None) -> int:
         """Fuse one depth image (H, W) seen from ``pose``; with ``probs`` (C, H, W) also fuse class
@@ -140,27 +173,18 @@ class TSDFVolume:
         # Voxels as block + offset: their flat indices and camera coordinates by one broadcast add each.
         first = blocks * BLOCK
         idx = (((first[:, 2] * ny + first[:, 1]) * nx + first[:, 0])[:, None] + self._block_flat).reshape(-1)
-        # camera coordinates as rows (3, V): row arithmetic and index_select are the fast paths on a CPU
+        # camera coordinates of each block's first voxel; _project_voxels adds the in-block offsets
         corner = R.T @ (self.origin + self.cfg.voxel_size * first.float() - t).T  # (3, M) first voxels
-        cam = (corner[:, :, None] + (self.cfg.voxel_size * R.T @ self._block_xyz.T)[:, None, :]).reshape(3, -1)
-        z = cam[2]
-        h, w = depth.shape
-        zs = z.clamp_min(1e-6)
-        uf, vf = cam[0] / zs * K[0, 0] + K[0, 2], cam[1] / zs * K[1, 1] + K[1, 2]
-        u, v = torch.round(uf).long(), torch.round(vf).long()
-        seen = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        pix = v.clamp(0, h - 1) * w + u.clamp(0, w - 1)
-        d = self._depth_at(depth, uf, vf, pix)
-        sdf = d - z  # projective distance along the optical axis
+        sdf, pix, keep = _project_voxels(corner, self.cfg.voxel_size * R.T @ self._block_xyz.T, depth, K,
+                                         self.cfg.bilinear_depth, self.cfg.truncation)
         trunc = self.cfg.truncation
-        sel = (seen & (d > 0) & (sdf >= -trunc)).nonzero().squeeze(1)
+        sel = keep.nonzero().squeeze(1)
         idx, sdf, pix = idx.index_select(0, sel), sdf.index_select(0, sel), pix.index_select(0, sel)
         tsdf = self.grid[0].view(-1)
         wgt = self.grid[1].view(-1)
-        w_old = wgt.index_select(0, idx)
-        new = (tsdf.index_select(0, idx) * w_old + (sdf / trunc).clamp(max=1.0)) / (w_old + 1)
+        new, new_w = _running_average(tsdf, wgt, idx, sdf, trunc, self.cfg.max_weight)
         tsdf.index_copy_(0, idx, new)
-        wgt.index_copy_(0, idx, (w_old + 1).clamp(max=self.cfg.max_weight))
+        wgt.index_copy_(0, idx, new_w)
         if probs is not None and self.probs is not None:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (sdf.abs() < band).nonzero().squeeze(1)
