@@ -2,7 +2,9 @@
 
 Both get the same 640x480 depth frames (preloaded, so file reading is timed for neither), the same voxel
 size, truncation (8 voxels: 0.04 m at 5 mm) and depth range, and start from the dataset's first pose;
-frames/s and ATE RMSE (Horn-aligned, TUM) are measured in one process, one system after the other.
+frames/s and ATE RMSE (Horn-aligned, TUM) are measured in one process, one system after the other. Ours
+first runs 5 frames untimed, which compiles its fused kernels (``darnn.compiled``; reported as
+``warmup_seconds``).
 Open3D is an optional extra (``pip install -e '.[open3d]'``; it needs Debian's libusb-1.0-0).
 """
 from __future__ import annotations
@@ -23,6 +25,7 @@ from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 from scenegen.generate import default_workers, render_dataset
 
+from darnn.allocator import retain_freed_memory
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
 from darnn.kinfu.semantic import scene_centre
 from darnn.kinfu.trajectory import ate
@@ -84,6 +87,7 @@ def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
 
 
 def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None, progress: bool = True) -> dict:
+    retain_freed_memory()  # as darnn-bench fuse does; Open3D, in the same process, gets it as well
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="kinfu-bench-") as tmp:
@@ -94,6 +98,7 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
         ds = Dataset(data)
         names = ds.scene_names("test")[:cfg.scenes]
         rows = []
+        warmup = None
         for name in tqdm(names, desc="kinfu vs open3d", disable=not progress):
             sc = ds.scene(name)
             n = min(cfg.frames, len(sc))
@@ -102,12 +107,16 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
             colors = [np.ascontiguousarray(fmt.read_png(fmt.frame_file(sc.path, "color", i))) for i in range(n)]
             poses = sc.poses[:n]
             centre = scene_centre(ds.scene_meshes(name))
+            if warmup is None:  # compiles the fused kernels (darnn.compiled) outside the timed runs
+                t = time.perf_counter()
+                _ours(depths[:5], poses[:5], ds.K, cfg, centre)
+                warmup = time.perf_counter() - t
             ours = _ours(depths, poses, ds.K, cfg, centre)
             o3d_row = _open3d(raw, colors, poses, ds.K, cfg)
             rows.append({"scene": name, "frames": n, "ours": ours, "open3d": o3d_row,
                          "fps_ratio": ours["fps"] / o3d_row["fps"]})
     result = {"config": asdict(cfg), "size": [ds.width, ds.height], "torch_threads": torch.get_num_threads(),
-              "rows": rows}
+              "warmup_seconds": warmup, "rows": rows}
     if out is not None:
         fmt.write_json_atomic(out / "kinfu_vs_open3d.json", result)
     return result
@@ -116,7 +125,8 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
 def report(result: dict) -> str:
     c = result["config"]
     lines = [f"KinectFusion (this, torch) vs Open3D t.pipelines.slam, {result['size'][0]}x{result['size'][1]}, "
-             f"voxel {c['voxel_size'] * 1000:.1f} mm, depth {c['near']}-{c['far']} m"]
+             f"voxel {c['voxel_size'] * 1000:.1f} mm, depth {c['near']}-{c['far']} m; ours warmed up (kernel "
+             f"compilation) untimed on 5 frames for {result['warmup_seconds']:.1f} s"]
     for r in result["rows"]:
         o, d = r["ours"], r["open3d"]
         lines.append(f"  {r['scene']} ({r['frames']} frames): ours {o['fps']:.2f} frames/s, ATE RMSE "

@@ -1,6 +1,7 @@
 """Rendering the model surface of a TSDFVolume by ray marching (torch, any device)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -29,7 +30,7 @@ def _box_interval(o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.
 
 
 def _trilinear(tsdf: torch.Tensor, origin: torch.Tensor, vs: float, p: list[torch.Tensor]) -> torch.Tensor:
-    """TSDF (nz, ny, nx) at world points p = [x, y, z] (each (P,)), trilinear between voxel centres, the
+    """TSDF (nz, ny, nx) at world points p = [x, y, z] (each of one shape, e.g. (P,)), trilinear between voxel centres, the
     corners outside the grid counting as 0: what ``TSDFVolume.sample(..., "tsdf")`` (grid_sample with
     zero padding) gives, written as gathers so that a compiled caller fuses it."""
     nz, ny, nx = tsdf.shape
@@ -46,7 +47,8 @@ def _trilinear(tsdf: torch.Tensor, origin: torch.Tensor, vs: float, p: list[torc
                 inside = (x >= 0) & (x < nx) & (y >= 0) & (y < ny) & (z >= 0) & (z < nz)
                 idx = ((z.clamp(0, nz - 1) * ny + y.clamp(0, ny - 1)) * nx + x.clamp(0, nx - 1))
                 wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
-                out = out + torch.where(inside, flat.index_select(0, idx), 0.0) * wgt
+                val = flat.index_select(0, idx.reshape(-1)).view(idx.shape)
+                out = out + torch.where(inside, val, 0.0) * wgt
     return out
 
 
@@ -70,6 +72,25 @@ def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
 
 
 @Fused
+def _first_crossing(tsdf, origin, vs: float, o, dirs, s0, s1, n: int):
+    """Rays o + s dirs (dirs (R, 3)) sampled at n points half a voxel apart from s0 (R,), up to s1 (R,):
+    the first sample behind a surface (TSDF <= 0) ends the ray, and the crossing is interpolated from the
+    sample before it (the ray's start where it is the first). What ``_march`` finds with its minimum step
+    everywhere: over a window of two truncations that is ~33 samples, one batched lookup instead of a
+    loop of small ones. Returns (s (R,), found (R,))."""
+    s = s0[:, None] + (0.5 * vs) * torch.arange(n, device=s0.device, dtype=s0.dtype)[None, :]  # (R, n)
+    val = _trilinear(tsdf, origin, vs, [o[i] + s * dirs[:, i:i + 1] for i in range(3)])
+    behind = (val <= 0) & (s < s1[:, None])
+    found = behind.any(1)
+    j = behind.int().argmax(1, keepdim=True)  # the first sample behind a surface
+    jp = (j - 1).clamp_min(0)
+    b, sb = val.gather(1, j), s.gather(1, j)
+    a = torch.where(j > 0, val.gather(1, jp), 1.0)
+    sa = s.gather(1, jp)
+    return (sa + (sb - sa) * a / (a - b).clamp_min(1e-12))[:, 0], found
+
+
+@Fused
 def _gradient_normals(tsdf, origin, vs: float, p):
     """Unit normals (3, P) at world points p (3, P) from forward differences of the TSDF (one voxel)."""
     pts = [p[0], p[1], p[2]]
@@ -87,10 +108,10 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
 
     ``hint`` (H, W) is a depth the surface is expected near (the frame just fused): those rays first
     bracket the surface between 2 voxels before and after the hint and find the crossing by two steps
-    of regula falsi. The other rays (and hinted ones whose bracket holds no crossing, e.g. at
-    silhouettes, which search up to a truncation either side) march: they start where they enter the
-    box, step by 0.8 x the interpolated TSDF distance (at least half a voxel; unobserved space holds 1),
-    stop at the first +/- crossing and interpolate it linearly. With a hint, pixels without one are left
+    of regula falsi; hinted rays whose bracket holds no crossing (e.g. at silhouettes) are sampled half a
+    voxel apart up to a truncation either side of the hint. The other rays march: they start where they
+    enter the box, step by 0.8 x the interpolated TSDF distance (at least half a voxel; unobserved space
+    holds 1), stop at the first +/- crossing and interpolate it linearly. With a hint, pixels without one are left
     empty unless ``fill``: tracking uses only the pixels the fused frame measured, and marching the
     others through empty space is most of the cost. Normals are forward differences of the TSDF at the hit.
     """
@@ -114,10 +135,14 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
         hs, ok = _bracketed_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, hinted),
                                      h.index_select(0, hinted))
         hit_s[hinted[ok]] = hs[ok]
-        rest = hinted[~ok]  # no crossing in the bracket: search a truncation either side
-        s0[rest] = torch.maximum(s0[rest], h[rest] - trunc)
-        s1[rest] = torch.minimum(s1[rest], h[rest] + trunc)
-        march = rest if not fill else torch.cat([rest, ((h <= 0) & (s0 < s1)).nonzero().squeeze(1)])
+        rest = hinted[~ok]  # no crossing in the bracket: search a truncation either side, densely
+        if rest.numel():
+            lo = torch.maximum(s0.index_select(0, rest), h.index_select(0, rest) - trunc)
+            hi = torch.minimum(s1.index_select(0, rest), h.index_select(0, rest) + trunc)
+            hs, found = _first_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, rest), lo, hi,
+                                        int(math.ceil(2 * trunc / (0.5 * vs))) + 1)
+            hit_s[rest[found]] = hs[found]
+        march = ((h <= 0) & (s0 < s1)).nonzero().squeeze(1) if fill else march[:0]
     _march(tsdf_at, march, s0, s1, hit_s, vs, trunc, max_steps)
     depth = hit_s.reshape(height, width)
     pts = o + hit_s[:, None] * dirs

@@ -22,6 +22,7 @@ from scenegen.errors import UserError
 
 from ..association import carry
 from ..data import load_sample
+from ..allocator import retain_freed_memory
 from ..device import pick_device
 from ..metrics import ConfusionMatrix
 from ..train import RECURRENT, load_checkpoint, recurrent_step
@@ -88,6 +89,8 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     except OSError as e:
         raise UserError(f"cannot write to {out}: {e.strerror}") from None
     dev = pick_device(device)
+    if dev.type == "cpu":
+        retain_freed_memory()  # per-frame temporaries would page-fault anew (darnn.allocator)
     scene = ds.scene(scene_name)
     meshes = ds.scene_meshes(scene_name)
     if cfg.box_centre is None and box_from_scene:  # the scene's extent (what "sized for the table-top scene" rests on)
