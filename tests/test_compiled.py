@@ -10,7 +10,7 @@ from darnn.kinfu import TSDFVolume, VolumeConfig
 from darnn.kinfu.icp import _normal_equations
 from darnn.kinfu.preprocess import _bilateral
 from darnn.kinfu.raycast import _bracketed_crossing, _gradient_normals, _trilinear
-from darnn.kinfu.volume import _project_voxels
+from darnn.kinfu.volume import _band_block_ids, _project_voxels
 
 
 def close(a, b, tol=1e-4):
@@ -48,6 +48,7 @@ def test_fused_kinfu_kernels_equal_their_eager_functions(volume):
         (_bracketed_crossing, (volume.grid[0], volume.origin, vs, torch.tensor([0.0, 0.0, 0.0]),
                                torch.nn.functional.normalize(torch.rand(300, 3) + torch.tensor([0, 0, 3.0]), dim=1),
                                0.35 + 0.2 * torch.rand(300))),
+        (_band_block_ids, (depth, K, torch.eye(4), torch.tensor([-0.3, -0.2, 0.3]), 0.08, 0.04, 8, 6, 5)),
         (_gradient_normals, (volume.grid[0], volume.origin, vs,
                              (volume.origin[:, None] + torch.rand(3, 300) * (volume.extent - volume.origin)[:, None]))),
     ]

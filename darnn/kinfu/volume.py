@@ -54,6 +54,25 @@ def _depth_at(depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torc
 
 
 @Fused
+def _band_block_ids(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, origin: torch.Tensor, block: float,
+                    trunc: float, nbx: int, nby: int, nbz: int) -> torch.Tensor:
+    """Flat block index (5 H W,) of 5 points per pixel over [d - trunc, d + trunc] along its ray (world
+    frame, blocks of ``block`` metres from ``origin``, nbx x nby x nbz of them); nbx * nby * nbz for the
+    points outside the grid and for pixels without depth."""
+    h, w = depth.shape
+    v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
+                          torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
+    x, y = (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]  # rays with z = 1
+    s = depth[None] + torch.linspace(-trunc, trunc, 5, device=depth.device, dtype=depth.dtype)[:, None, None]
+    c = [(pose[i, 0] * x + pose[i, 1] * y + pose[i, 2]) * s + pose[i, 3] for i in range(3)]  # (5, h, w) world
+    # Voxel index first (round to the nearest centre), then the block it lies in, as in integration.
+    vox = [torch.round((c[i] - origin[i]) / (block / BLOCK)) for i in range(3)]
+    b = [torch.div(vox[i], BLOCK, rounding_mode="floor").long() for i in range(3)]
+    inside = (depth[None] > 0) & (b[0] >= 0) & (b[0] < nbx) & (b[1] >= 0) & (b[1] < nby) & (b[2] >= 0) & (b[2] < nbz)
+    return torch.where(inside, (b[2] * nby + b[1]) * nbx + b[0], nbx * nby * nbz).reshape(-1)
+
+
+@Fused
 def _project_voxels(corner: torch.Tensor, offsets: torch.Tensor, depth: torch.Tensor, K: torch.Tensor,
                     bilinear: bool, trunc: float):
     """The voxels of M blocks against one depth image. corner (3, M): camera coordinates of each block's
@@ -140,18 +159,12 @@ class TSDFVolume:
         """(M, 3) x, y, z indices of the blocks that the truncation band of the depth image passes through:
         every ``stride``-th pixel's ray sampled at 5 points over [d - trunc, d + trunc] (spacing half a
         truncation, at most half a block), as voxel-hashing systems allocate blocks."""
-        nx, ny, nz = self.cfg.dims
-        nb = torch.tensor([nx, ny, nz], device=self.device) // BLOCK
-        d = depth[::stride, ::stride]
-        rays = vertex_map(torch.ones_like(d), scale_intrinsics(K, stride))[d > 0]  # (P, 3) with z = 1
-        trunc = self.cfg.truncation
-        s = d[d > 0][None, :, None] + torch.linspace(-trunc, trunc, 5, device=self.device)[:, None, None]
-        world = (rays[None] * s).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
-        blk = torch.round((world - self.origin) / self.cfg.voxel_size).long().div(BLOCK, rounding_mode="floor")
-        blk = blk[((blk >= 0) & (blk < nb)).all(-1)]
-        occ = torch.zeros(int(nb.prod()), dtype=torch.bool, device=self.device)
-        occ[(blk[:, 2] * nb[1] + blk[:, 1]) * nb[0] + blk[:, 0]] = True
-        flat = occ.nonzero().squeeze(1)
+        nb = [n // BLOCK for n in self.cfg.dims]
+        ids = _band_block_ids(depth[::stride, ::stride], scale_intrinsics(K, stride), pose, self.origin,
+                              self.cfg.voxel_size * BLOCK, self.cfg.truncation, nb[0], nb[1], nb[2])
+        occ = torch.zeros(nb[0] * nb[1] * nb[2] + 1, dtype=torch.bool, device=self.device)
+        occ[ids] = True  # the last slot collects the samples outside the box and the pixels without depth
+        flat = occ[:-1].nonzero().squeeze(1)
         return torch.stack([flat % nb[0], (flat // nb[0]) % nb[1], flat // (nb[0] * nb[1])], -1)
 
     def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
