@@ -7,8 +7,8 @@ import torch
 
 from darnn.compiled import Fused
 from darnn.kinfu import TSDFVolume, VolumeConfig
-from darnn.kinfu.icp import _normal_equations
-from darnn.kinfu.preprocess import _bilateral
+from darnn.kinfu.icp import _frame_rows, _normal_equations
+from darnn.kinfu.preprocess import _bilateral, normal_map, vertex_map
 from darnn.kinfu.raycast import _bracketed_crossing, _gradient_normals, _trilinear
 from darnn.kinfu.volume import _band_block_ids, _project_voxels
 
@@ -36,6 +36,17 @@ def test_trilinear_equals_grid_sample_inside_and_outside_the_box(volume):
     torch.testing.assert_close(ours, volume.sample(pts, "tsdf")[:, 0], rtol=1e-5, atol=1e-5)
 
 
+def test_frame_rows_equal_the_vertex_and_normal_maps():
+    torch.manual_seed(3)
+    depth = torch.where(torch.rand(30, 40) > 0.2, 0.5 + 0.1 * torch.rand(30, 40), torch.zeros(30, 40))
+    K = torch.tensor([[40.0, 0, 19.5], [0, 40.0, 14.5], [0, 0, 1]])
+    rows, has_normal = _frame_rows(depth, K)
+    verts = vertex_map(depth, K)
+    norms = normal_map(verts)
+    torch.testing.assert_close(rows, torch.cat([verts.reshape(-1, 3).T, norms.reshape(-1, 3).T]), rtol=1e-5, atol=1e-6)
+    assert torch.equal(has_normal, norms.abs().sum(-1).reshape(-1) > 0) and has_normal.any() and not has_normal.all()
+
+
 def test_fused_kinfu_kernels_equal_their_eager_functions(volume):
     torch.manual_seed(1)
     vs = volume.cfg.voxel_size
@@ -48,6 +59,7 @@ def test_fused_kinfu_kernels_equal_their_eager_functions(volume):
         (_bracketed_crossing, (volume.grid[0], volume.origin, vs, torch.tensor([0.0, 0.0, 0.0]),
                                torch.nn.functional.normalize(torch.rand(300, 3) + torch.tensor([0, 0, 3.0]), dim=1),
                                0.35 + 0.2 * torch.rand(300))),
+        (_frame_rows, (depth, K)),
         (_band_block_ids, (depth, K, torch.eye(4), torch.tensor([-0.3, -0.2, 0.3]), 0.08, 0.04, 8, 6, 5)),
         (_gradient_normals, (volume.grid[0], volume.origin, vs,
                              (volume.origin[:, None] + torch.rand(3, 300) * (volume.extent - volume.origin)[:, None]))),
