@@ -4,8 +4,9 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-# EGL on Mesa (headless, CPU or GPU) and OSMesa as the fallback.
-APT_PACKAGES := libegl1 libgl1-mesa-dri libosmesa6
+# EGL on Mesa (headless, CPU or GPU) and OSMesa as the fallback; g++ for torch.compile's CPU kernels
+# (darnn.compiled; without it they run eagerly, slower).
+APT_PACKAGES := libegl1 libgl1-mesa-dri libosmesa6 g++
 
 .PHONY: demo test install system-deps bench-scenegen bench-kinfu clean
 

@@ -66,6 +66,9 @@ class _Labeller:
         return torch.softmax(logits[0], 0).cpu()
 
 
+WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
+
+
 def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
                point_spacing: float = 0.005, box_from_scene: bool = True) -> dict:
@@ -99,9 +102,14 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
     labeller = _Labeller(labels, ds, association, dev)
     stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "integrate": 0.0, "raycast": 0.0}
+    # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
+    warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
     t_start = time.perf_counter()
     depths = []
     for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
+        if i == warmup:
+            t_steady = time.perf_counter()
+            stage = dict.fromkeys(stage, 0.0)
         f = scene.frame(i)
         depths.append(f.depth)
         res = kf.track(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
@@ -111,16 +119,17 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
         kf.fuse(probs)
         for k, v in res.seconds.items():
             stage[k] += v
-    total = time.perf_counter() - t_start
-    n = len(scene)
+    end = time.perf_counter()
+    total, steady = end - t_start, end - t_steady
+    n = len(scene) - warmup  # frames timed for frames/s
     est = torch.stack(kf.poses).double().cpu().numpy()
     write_tum(out / "trajectory.txt", est)
     box_lo = kf.volume.origin.cpu().numpy()
     stats = {
         "box": {"min": box_lo.tolist(), "max": kf.volume.extent.cpu().numpy().tolist()},
-        "scene": scene_name, "frames": n, "poses": cfg.poses, "labels": labels, "association": association,
+        "scene": scene_name, "frames": len(scene), "poses": cfg.poses, "labels": labels, "association": association,
         "device": str(dev), "lost_frames": kf.lost,
-        "seconds": total, "fps": n / total if total else 0.0,
+        "seconds": total, "warmup_frames": warmup, "fps": n / steady if steady else 0.0,
         "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},
         "ate": ate(est, scene.poses), "rpe": rpe(est, scene.poses),
         "map_bytes": kf.volume.nbytes, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
