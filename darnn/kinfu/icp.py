@@ -12,9 +12,9 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-import torch.nn.functional as F
 
 from ..compiled import Fused
+from .preprocess import normal_planes, vertex_planes
 from .raycast import ModelMaps
 
 
@@ -56,24 +56,10 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
 
 @Fused
 def _frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """A pyramid level's vertex and normal maps as rows (6, H W), and which pixels have a normal (H W,):
-    what ``preprocess.vertex_map`` and ``normal_map`` give, written on whole (H, W) planes with the
-    right and lower neighbours as zero-padded shifts, which compiles to one loop."""
-    h, w = depth.shape
-    v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
-                          torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
-    p = [(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth]
-    right = lambda t: F.pad(t[:, 1:], (0, 1))  # noqa: E731
-    down = lambda t: F.pad(t[1:, :], (0, 0, 0, 1))  # noqa: E731
-    dx = [right(t) - t for t in p]
-    dy = [down(t) - t for t in p]
-    c = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]]
-    norm = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()
-    valid = depth > 0
-    ok = valid & right(valid) & down(valid) & (norm > 1e-12)  # the padding fails the last row and column
-    facing = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] > 0
-    scale = torch.where(ok, torch.where(facing, -1.0, 1.0) / norm.clamp_min(1e-12), 0.0)
-    return torch.stack(p + [ci * scale for ci in c]).reshape(6, -1), ok.reshape(-1)
+    """A pyramid level's vertex and normal maps as rows (6, H W), and which pixels have a normal (H W,)."""
+    p = vertex_planes(depth, K)
+    n, ok = normal_planes(p)
+    return torch.stack(p + n).reshape(6, -1), ok.reshape(-1)
 
 
 _UPPER = torch.triu_indices(7, 7)  # the 28 distinct entries of the symmetric 7 x 7 system

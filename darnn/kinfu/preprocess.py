@@ -67,30 +67,40 @@ def pyramid(depth: torch.Tensor, K: torch.Tensor, levels: int = 3) -> list[tuple
     return out
 
 
-def vertex_map(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """depth (H, W) -> back-projected points (H, W, 3) in the camera frame (0 where depth is 0)."""
+def vertex_planes(depth: torch.Tensor, K: torch.Tensor) -> list[torch.Tensor]:
+    """depth (H, W) -> the back-projected points' [x, y, z], each (H, W), camera frame (0 where depth is 0)."""
     h, w = depth.shape
     v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
                           torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
-    return torch.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], -1)
+    return [(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth]
+
+
+def vertex_map(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """depth (H, W) -> back-projected points (H, W, 3) in the camera frame (0 where depth is 0)."""
+    return torch.stack(vertex_planes(depth, K), -1)
+
+
+def normal_planes(p: list[torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """Points [x, y, z] (each (H, W), z = 0 where missing) -> unit normals [nx, ny, nz] (each (H, W))
+    from the cross product of the differences to the right and lower neighbours, oriented towards the
+    camera, and where they are defined (H, W) bool; 0 where a neighbour is missing (and on the last row
+    and column). Whole planes with the neighbours as zero-padded shifts: compiled, one loop."""
+    right = lambda t: F.pad(t[:, 1:], (0, 1))  # noqa: E731
+    down = lambda t: F.pad(t[1:, :], (0, 0, 0, 1))  # noqa: E731
+    dx = [right(t) - t for t in p]
+    dy = [down(t) - t for t in p]
+    c = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]]
+    norm = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()
+    valid = p[2] > 0
+    ok = valid & right(valid) & down(valid) & (norm > 1e-12)  # the padding fails the last row and column
+    facing = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] > 0
+    scale = torch.where(ok, torch.where(facing, -1.0, 1.0) / norm.clamp_min(1e-12), 0.0)
+    return [ci * scale for ci in c], ok
 
 
 def normal_map(vertices: torch.Tensor) -> torch.Tensor:
-    """(H, W, 3) points -> unit normals (H, W, 3) from the cross product of the differences to the right
-    and lower neighbours, oriented towards the camera; 0 where a neighbour is missing (and on the
-    last row and column)."""
-    v = vertices.permute(2, 0, 1)  # (3, H, W) view: the cross product on whole rows is much faster
-    valid = v[2] > 0
-    dx = v[:, :-1, 1:] - v[:, :-1, :-1]
-    dy = v[:, 1:, :-1] - v[:, :-1, :-1]
-    c = torch.stack([dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]])
-    norm = c.square().sum(0).sqrt()
-    ok = valid[:-1, :-1] & valid[:-1, 1:] & valid[1:, :-1] & (norm > 1e-12)
-    facing = (c * v[:, :-1, :-1]).sum(0) > 0
-    scale = torch.where(ok, torch.where(facing, -1.0, 1.0) / norm.clamp_min(1e-12), torch.zeros_like(norm))
-    n = torch.zeros_like(v)
-    n[:, :-1, :-1] = c * scale
-    return n.permute(1, 2, 0)
+    """(H, W, 3) points -> unit normals (H, W, 3): ``normal_planes`` of its planes."""
+    return torch.stack(normal_planes(list(vertices.unbind(-1)))[0], -1)
 
 
 def depth_range(depth: torch.Tensor, near: float = 0.25, far: float = 6.0) -> torch.Tensor:

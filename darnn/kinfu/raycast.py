@@ -128,8 +128,9 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     s0, s1 = s0.clamp_min(near), s1.clamp_max(far)
     hit_s = torch.zeros(rays_c.shape[0], device=dev)
     tsdf_at = lambda idx, s: volume.sample(o + s[:, None] * dirs[idx], "tsdf")[:, 0]  # noqa: E731
-    march = (s0 < s1).nonzero().squeeze(1)
-    if hint is not None:
+    if hint is None:
+        march = (s0 < s1).nonzero().squeeze(1)
+    else:
         h = hint.to(dev, torch.float32).reshape(-1)
         hinted = ((h > 0) & (s0 < s1)).nonzero().squeeze(1)
         hs, ok = _bracketed_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, hinted),
@@ -142,7 +143,7 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
             hs, found = _first_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, rest), lo, hi,
                                         int(math.ceil(2 * trunc / (0.5 * vs))) + 1)
             hit_s[rest[found]] = hs[found]
-        march = ((h <= 0) & (s0 < s1)).nonzero().squeeze(1) if fill else march[:0]
+        march = ((h <= 0) & (s0 < s1)).nonzero().squeeze(1) if fill else hinted[:0]
     _march(tsdf_at, march, s0, s1, hit_s, vs, trunc, max_steps)
     depth = hit_s.reshape(height, width)
     pts = o + hit_s[:, None] * dirs

@@ -104,7 +104,7 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "integrate": 0.0, "raycast": 0.0}
     # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
-    t_start = time.perf_counter()
+    t_start = t_steady = time.perf_counter()
     depths = []
     for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
         if i == warmup:
