@@ -23,7 +23,8 @@ from scenegen.generate import default_workers, render_dataset
 from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device
-from darnn.train import TrainConfig, build_model, clip_loss, recurrent_step
+from darnn.inference import recurrent_step
+from darnn.train import TrainConfig, build_model, clip_loss
 
 
 @dataclass

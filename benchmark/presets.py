@@ -19,6 +19,10 @@ class Preset:
     dim: int  # embedding / recurrent state size
     iterations: dict = field(default_factory=dict)  # per model: fcn, fcn8s, darnn, gru
     lr: float = 1e-4
+    lrs: dict = field(default_factory=dict)  # per-model lr where it differs from ``lr``
+    backbone: str | None = None  # VGG16 weights every stream starts from (darnn.models.backbone), None: scratch
+    val_every: int = 0  # validation curve: test-split mean IoU every this many iterations (0: none)
+    val_scenes: int = 3  # on the first this many test videos
     lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
     checkpoint_every: int = 1000
     jitter: bool = True
@@ -31,20 +35,25 @@ class Preset:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def lr_for(self, model: str) -> float:
+        return self.lrs.get(model, self.lr)
+
 
 PRESETS = {
     # seconds: for the tests
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
-    # about 15 minutes for `--input depth` on 2 CPU cores (FCN and DA-RNN trained and evaluated, data
-    # rendered); equal iteration counts for all models, as in the paper (a DA-RNN iteration is a 3-frame clip)
-    "cpu": Preset("cpu", 160, 120, scenes=20, frames=30, vgg_width=0.25, dim=32,
-                  iterations={"fcn": 3000, "fcn8s": 3000, "darnn": 3000, "gru": 3000}, lr=0.01, checkpoint_every=250,
-                  mapping_scenes=2, voxel_size=0.005, volume_dims=(256, 256, 256)),
+    # `--input depth` in about 40 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
+    # evaluated, the ablations); how each number was chosen: README "The cpu preset".
+    "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
+                  iterations={"fcn": 1200, "fcn8s": 1200, "darnn": 450, "gru": 450}, lr=1e-3, backbone="hed",
+                  val_every=300, val_scenes=6, checkpoint_every=150, test_scenes=30, mapping_scenes=2,
+                  voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,
-                    iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4,
+                    iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4, backbone="hed",
+                    val_every=2000, val_scenes=5,
                     checkpoint_every=1000, mapping_scenes=50, voxel_size=0.005, volume_dims=(256, 256, 256),
                     runtime_frames=100),
 }

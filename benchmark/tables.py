@@ -67,6 +67,22 @@ class Table:
         return "\n".join(out) + "\n"
 
 
+def interval_text(c: dict | None) -> str:
+    """A paired-bootstrap comparison as "+2.1 [+0.8, +3.5]" (mean IoU points); "" when there is none."""
+    if not c:
+        return ""
+    return f"{100 * c['difference']:+.1f} [{100 * c['low']:+.1f}, {100 * c['high']:+.1f}]"
+
+
+def verdict(c: dict) -> str:
+    """Whether a comparison's 95% interval excludes zero."""
+    if c["low"] > 0:
+        return "a gain (the interval excludes 0)"
+    if c["high"] < 0:
+        return "a loss (the interval excludes 0)"
+    return "not distinguishable from 0 (the interval contains it)"
+
+
 def _bold_max(rows: list[list], first_col: int = 1) -> set:
     bold = set()
     for i, r in enumerate(rows):
@@ -93,18 +109,27 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
         rows.append([cls.capitalize()] + [_pct(results["cells"][c]["eval"]["per_class_iou"].get(cls)) for c in cells])
     rows.append(["MEAN"] + [_pct(results["cells"][c]["eval"]["mean_iou"]) for c in cells])
     bold = _bold_max(rows)
+    if len(results.get("seeds", [0])) > 1:
+        rows.append(["MEAN, sd over seeds"] + [_pct(results["cells"][c]["eval"].get("mean_iou_seed_sd")) for c in cells])
+    comparisons = results.get("comparisons", {})
     if improvement:
         row = ["Improvement of DA-RNN over FCN"]
         for c in cells:
             m, i = results["cells"][c]["model"], results["cells"][c]["input"]
-            other = f"fcn-{i}"
-            if m == "darnn" and other in results["cells"]:
-                d = results["cells"][c]["eval"]["mean_iou"] - results["cells"][other]["eval"]["mean_iou"]
-                row.append(f"{100 * d:+.1f}")
+            comp = comparisons.get(f"darnn-vs-fcn-{i}")
+            if m == "darnn" and comp:
+                row.append(interval_text(comp))
+            elif m == "darnn" and f"fcn-{i}" in results["cells"]:  # results.json from before the intervals
+                row.append(f"{100 * (results['cells'][c]['eval']['mean_iou'] - results['cells'][f'fcn-{i}']['eval']['mean_iou']):+.1f}")
             else:
                 row.append("")
         rows.append(row)
-    return Table(name, header, rows, bold)
+    else:  # architectures: each over the one before it in the paper's order
+        steps = {"fcn-rgb": "fcn-vs-fcn8s-rgb", "gru-rgb": "gru-vs-fcn-rgb", "darnn-rgb": "darnn-vs-gru-rgb"}
+        if any(steps.get(c) in comparisons for c in cells):
+            rows.append(["over the column before (95% CI)"] + [interval_text(comparisons.get(steps.get(c, ""))) for c in cells])
+    return Table(name, header, rows, bold, note="Differences: mean IoU points, 95% paired-bootstrap interval over "
+                 "test videos in brackets." if comparisons else "")
 
 
 def _nanmean(values: list[float]) -> float:
@@ -145,20 +170,26 @@ def points_table(results: dict) -> Table | None:
 
 def ablation_table(results: dict) -> Table | None:
     rows = []
+    comp = results.get("comparisons", {})
     for key, c in results["cells"].items():
         if c["model"] != "darnn":
             continue
-        fcn = results["cells"].get(f"fcn-{c['input']}")
+        i = c["input"]
+        fcn = results["cells"].get(f"fcn-{i}")
         q = c["eval"].get("association", {})
-        rows.append([f"DA-RNN {INPUT_NAMES[c['input']]}", _pct(c["eval"]["mean_iou"]),
+        rows.append([f"DA-RNN {INPUT_NAMES[i]}", _pct(c["eval"]["mean_iou"]),
                      _pct(c.get("no_association", {}).get("mean_iou")), _pct(c.get("icp_poses", {}).get("mean_iou")),
-                     _pct(fcn["eval"]["mean_iou"]) if fcn else None, _pct(q.get("associated_fraction")),
-                     _pct(q.get("instance_agreement"))])
+                     _pct(fcn["eval"]["mean_iou"]) if fcn else None,
+                     interval_text(comp.get(f"association-darnn-{i}")), interval_text(comp.get(f"icp-poses-darnn-{i}")),
+                     interval_text(comp.get(f"darnn-vs-fcn-{i}")),
+                     _pct(q.get("associated_fraction")), _pct(q.get("instance_agreement"))])
     if not rows:
         return None
     header = ["Network", "mean IoU (dataset poses)", "without association", "KinectFusion poses", "FCN, same input",
+              "association's gain (95% CI)", "KinectFusion poses - dataset poses (95% CI)", "over FCN (95% CI)",
               "pixels associated (%)", "pairs on the same instance (%)"]
-    return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]))
+    return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]),
+                 note="Differences: mean IoU points, 95% paired-bootstrap interval over test videos in brackets.")
 
 
 def runtime_table(results: dict) -> Table:
@@ -206,16 +237,25 @@ def _colours(results: dict) -> np.ndarray:
 def plot_losses(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, vax) = plt.subplots(1, 2, figsize=(11, 4))
     for key, c in results["cells"].items():
         loss = np.asarray(c["train"]["losses"], dtype=np.float64)
         k = max(1, len(loss) // 50)
         smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
-        ax.plot(np.arange(len(smooth)) + k, smooth, label=key)
+        line, = ax.plot(np.arange(len(smooth)) + k, smooth, label=key)
+        val = c["train"].get("validation") or []
+        if val:
+            vax.plot([v["iteration"] for v in val], [100 * v["mean_iou"] for v in val], "o-", color=line.get_color(),
+                     label=key)
     ax.set_xlabel("iteration")
     ax.set_ylabel("training loss (running mean)")
     ax.set_yscale("log")
     ax.legend(fontsize=7)
+    vax.set_xlabel("iteration")
+    vax.set_ylabel("mean IoU (%), first test videos")
+    vax.set_title("validation", fontsize=9)
+    if vax.lines:
+        vax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -262,7 +302,8 @@ def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3) -> 
     fig, axes = plt.subplots(frames, 5, figsize=(12, 2.2 * frames), squeeze=False)
     for r, i in enumerate(idx):
         f = scene.frame(int(i))
-        preds = [fmt.read_png(root / "predictions" / f"{m}-{inp}" / scene_name / f"{i:06d}.png") for m in ("fcn", "darnn")]
+        preds = [fmt.read_png(root / "predictions" / f"{m}-{inp}" / f"seed{results['seed']}" / scene_name / f"{i:06d}.png")
+                 for m in ("fcn", "darnn")]
         for c, img in enumerate([f.color, f.depth, colours[f.label], colours[preds[0]], colours[preds[1]]]):
             axes[r, c].imshow(img, cmap="viridis" if c == 1 else None)
             axes[r, c].set_axis_off()
@@ -287,36 +328,44 @@ def _paper_iou_table(results: dict) -> Table | None:
 
 def _paragraphs(results: dict) -> dict[str, str]:
     cells = results["cells"]
+    comp = results.get("comparisons", {})
     text = {}
-    lines = []
+    lines, found = [], []
     for i in INPUT_NAMES:
-        if f"fcn-{i}" in cells and f"darnn-{i}" in cells:
-            d = 100 * (cells[f"darnn-{i}"]["eval"]["mean_iou"] - cells[f"fcn-{i}"]["eval"]["mean_iou"])
+        c = comp.get(f"darnn-vs-fcn-{i}")
+        if c:
+            found.append(c)
             pd = paper.TABLE3[("darnn", i)]["mean"] - paper.TABLE3[("fcn", i)]["mean"]
-            verdict = "agrees with" if (d > 0) == (pd > 0) else "does not agree with"
-            lines.append(f"{INPUT_NAMES[i]}: DA-RNN minus FCN is {d:+.1f} points here against {pd:+.1f} in the "
-                         f"paper, which {verdict} the paper's sign")
+            lines.append(f"{INPUT_NAMES[i]}: DA-RNN minus FCN is {interval_text(c)} points here, {verdict(c)}; "
+                         f"the paper has {pd:+.1f}")
     if lines:
-        p = results["preset"]
-        text["iou"] = ("; ".join(lines) + f". Absolute values are not comparable with the paper's at the "
-                       f"{p['name']} preset ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, from scratch, "
-                       f"{p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} DA-RNN iterations; the "
-                       f"paper: 640x480, ImageNet VGG16, 40k iterations).")
+        p, c = results["preset"], found[0]
+        start = (results.get("backbone") or {}).get("spec") or "scratch"
+        text["iou"] = ("; ".join(lines) + f". Intervals: 95% paired bootstrap over the {c['videos']} test videos "
+                       f"({c['samples']} resamples, mean over {c['seeds']} seed(s)). Absolute values are not the "
+                       f"paper's setting: preset {p['name']} ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, "
+                       f"backbone from {start}, {p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} "
+                       f"DA-RNN iterations; the paper: 640x480, ImageNet VGG16, 40k iterations).")
     arch = [k for k in ("fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb") if k in cells]
     if arch:
         order = sorted(arch, key=lambda k: cells[k]["eval"]["mean_iou"])
+        steps = [(n, comp[n]) for n in ("fcn-vs-fcn8s-rgb", "gru-vs-fcn-rgb", "darnn-vs-gru-rgb") if n in comp]
         text["architectures"] = ("Ordered by mean IoU here: " + " < ".join(MODEL_NAMES[k.split("-")[0]] for k in order)
                                  + "; the paper (Table 1, on real RGB-D Scene data) has FCN-8s < FCN < GRU-RNN < DA-RNN "
-                                 f"({', '.join(f'{v}' for v in paper.TABLE1_MEAN.values())}).")
+                                 f"({', '.join(f'{v}' for v in paper.TABLE1_MEAN.values())})."
+                                 + "".join(f" {n.replace('-vs-', ' minus ').replace('-rgb', '')}: {interval_text(c)}, "
+                                           f"{verdict(c)}." for n, c in steps))
     ab = [(c["input"], c) for c in cells.values() if c["model"] == "darnn" and "no_association" in c]
     if ab:
         parts = []
         for i, c in ab:
+            assoc, icp = comp.get(f"association-darnn-{i}"), comp.get(f"icp-poses-darnn-{i}")
             d = 100 * (c["eval"]["mean_iou"] - c["no_association"]["mean_iou"])
-            part = f"{INPUT_NAMES[i]}: carrying the states adds {d:+.1f} points"
+            part = (f"{INPUT_NAMES[i]}: carrying the states adds {interval_text(assoc)} points, {verdict(assoc)}"
+                    if assoc else f"{INPUT_NAMES[i]}: carrying the states adds {d:+.1f} points")
             if "icp_poses" in c:
-                part += (f", and KinectFusion's poses instead of the dataset's change the mean IoU by "
-                         f"{100 * (c['icp_poses']['mean_iou'] - c['eval']['mean_iou']):+.1f}")
+                part += (", and KinectFusion's poses instead of the dataset's change the mean IoU by "
+                         + (interval_text(icp) if icp else f"{100 * (c['icp_poses']['mean_iou'] - c['eval']['mean_iou']):+.1f}"))
             parts.append(part)
         ate = results.get("kinfu_ate_rmse") or {}
         tail = (f" (KinectFusion's ATE RMSE on these test videos: median {1000 * float(np.median(list(ate.values()))):.2f}"
@@ -335,6 +384,31 @@ def _paragraphs(results: dict) -> dict[str, str]:
                           "on a video has recall 0 and no precision (-); the mean precision is over the classes "
                           "predicted.")
     return text
+
+
+def claims(results: dict) -> list[str]:
+    """Which of the paper's findings this run reproduces, each with its interval where it is a difference."""
+    comp, out = results.get("comparisons", {}), []
+    for i in INPUT_NAMES:
+        c = comp.get(f"darnn-vs-fcn-{i}")
+        if c:
+            ok = "reproduced" if c["low"] > 0 else "not reproduced"
+            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3): {ok}, {interval_text(c)}.")
+    steps = [comp.get(n) for n in ("fcn-vs-fcn8s-rgb", "gru-vs-fcn-rgb", "darnn-vs-gru-rgb")]
+    if all(steps):
+        ok = "reproduced" if all(c["low"] > 0 for c in steps) else "not reproduced"
+        out.append(f"Table 1's order FCN-8s < FCN < GRU-RNN < DA-RNN: {ok} (each step "
+                   + ", ".join(interval_text(c) for c in steps) + ").")
+    for i in INPUT_NAMES:
+        c = comp.get(f"association-darnn-{i}")
+        if c:
+            ok = "reproduced" if c["low"] > 0 else "not reproduced"
+            out.append(f"The recurrence through the association helps DA-RNN {INPUT_NAMES[i]}: {ok}, {interval_text(c)}.")
+    pt = points_table(results)
+    if pt is not None:
+        out.append("3D point precision / recall (Table 4: 95.2 / 92.4): " + ", ".join(
+            f"{h.split(', ')[-1].split(' (')[0]} {v}" for h, v in zip(pt.header[1:], pt.rows[-1][1:])) + ".")
+    return out or ["no comparison in this run"]
 
 
 def build(root: Path | str) -> list[Path]:
@@ -380,6 +454,15 @@ def build(root: Path | str) -> list[Path]:
             md += [t.note, ""]
         if t.name in paras:
             md += [paras[t.name], ""]
+    curves = {k: c["train"].get("validation") for k, c in results["cells"].items() if c["train"].get("validation")}
+    if curves:
+        its = sorted({v["iteration"] for val in curves.values() for v in val})
+        rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]
+                for k, val in curves.items()]
+        md += ["## Validation curves", "", f"Mean IoU (%) on the first {p.get('val_scenes')} test videos during "
+               "training (the first seed); a curve that falls while the loss keeps falling is overfitting.", "",
+               Table("validation", ["cell"] + [str(i) for i in its], rows).markdown()]
+    md += ["## The paper's claims", "", *[f"- {line}" for line in claims(results)], ""]
     for pl in plots:
         md += [f"![{pl}]({pl})", ""]
     _write(root / "report.md", "\n".join(md))

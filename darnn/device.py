@@ -17,3 +17,37 @@ def pick_device(preference: str = "auto") -> torch.device:
             raise UserError(f"--device {preference}: no CUDA device is available here")
         return torch.device(preference)
     raise UserError(f"unknown --device {preference!r}; expected auto, cpu or cuda[:N]")
+
+
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def _cpu_has_native_bf16() -> bool:
+    """AVX512-BF16 or AMX-BF16 in the CPU flags (Linux). Without them oneDNN emulates bf16, which was
+    2.7x slower than fp32 for a VGG16 training step on an AVX512 CPU without those flags."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return bool(flags & {"avx512_bf16", "amx_bf16"})
+    except OSError:
+        pass
+    return False
+
+
+def pick_precision(preference: str, device: torch.device) -> str:
+    """"fp32" or "bf16" for the network's convolutions; "auto": bf16 where the device computes it natively
+    (CUDA with bf16 support, a CPU with AVX512-BF16 or AMX), else fp32."""
+    if preference not in PRECISIONS:
+        raise UserError(f"unknown --precision {preference!r}; expected one of {', '.join(PRECISIONS)}")
+    if preference != "auto":
+        return preference
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if device.type == "cpu" and _cpu_has_native_bf16() else "fp32"
+
+
+def autocast(device: torch.device, precision: str):
+    """The context the network's forward runs in: bf16 autocast, or a disabled one for fp32."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")

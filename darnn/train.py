@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +23,13 @@ from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 
 from .allocator import retain_freed_memory
-from .association import associate, carry, relative_pose
 from .data import TrainSampler
-from .device import pick_device
+from .device import autocast, pick_device, pick_precision
+from .inference import label_videos, recurrent_step
 from .inputs import MODALITIES, streams
-from .models import FCN, FCN8s, RecurrentFCN, load_backbone_weights
+from .metrics import ConfusionMatrix
+from .models import FCN, FCN8s, RecurrentFCN
+from .models import backbone as backbone_lib
 
 MODELS = ("fcn", "fcn8s", "darnn", "gru")
 RECURRENT = ("darnn", "gru")
@@ -53,7 +55,11 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 1000
     device: str = "auto"
-    backbone_weights: str | None = None  # torchvision-style VGG16 state dict, loaded into every stream
+    backbone_weights: str | None = None  # "hed", a .weights.h5 or a torchvision .pth: every stream starts from it
+    backbone_sha256: str | None = None  # of that file, filled in by train()
+    precision: str = "auto"  # auto | fp32 | bf16 (the network's convolutions; train() records the one used)
+    val_every: int = 0  # test-split mean IoU every this many iterations (0: no validation curve)
+    val_scenes: int = 3  # on the first this many test videos
 
     def validate(self) -> None:
         if self.model not in MODELS:
@@ -62,9 +68,11 @@ class TrainConfig:
             raise UserError(f"unknown input {self.input!r}; expected one of {', '.join(MODALITIES)}")
         if self.model == "fcn8s" and streams(self.input) != 1:
             raise UserError("fcn8s is single-stream; use rgb, depth or normal")
-        for name in ("iterations", "lr_step", "checkpoint_every", "clip_length", "dim"):
+        for name in ("iterations", "lr_step", "checkpoint_every", "clip_length", "dim", "val_scenes"):
             if getattr(self, name) <= 0:
                 raise UserError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.val_every < 0:
+            raise UserError(f"val_every must be >= 0, got {self.val_every}")
         if not self.width > 0 or not self.lr > 0:
             raise UserError("width and lr must be positive")
 
@@ -78,48 +86,27 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
     else:
         model = RecurrentFCN(num_classes, s, cfg.width, cfg.dim, cell="daru" if cfg.model == "darnn" else "gru")
     if cfg.backbone_weights:
+        layers = backbone_lib.read_vgg16(backbone_lib.resolve(cfg.backbone_weights).path)
         stacks = [model.features] if cfg.model == "fcn8s" else list(
             (model.fcn if cfg.model in RECURRENT else model).encoder.streams)
         for stack in stacks:
-            load_backbone_weights(stack, cfg.backbone_weights)
+            backbone_lib.load_backbone(stack, layers, cfg.backbone_weights)
     return model
 
 
-def pad_to_grid(model, image: torch.Tensor) -> torch.Tensor:
-    """(H, W) -> (1, H', W'): zero-padded at the bottom and right to the recurrent states' grid."""
-    ph, pw = model.pad_shape(*image.shape[-2:])
-    return F.pad(image, (0, pw - image.shape[-1], 0, ph - image.shape[-2]))[None]
-
-
-def carry_states(model, sample, prev, h, w, K: torch.Tensor, device: torch.device):
-    """Associate ``sample`` with the previous frame (depth padded to the model's grid) and move the
-    states onto it; the first frame (prev None) has nothing to carry. Returns (h, w, association)."""
-    if prev is None:
-        return None, None, None
-    a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
-                  K.to(device), relative_pose(prev.pose, sample.pose).to(device))
-    h, w = carry(a, h, w)
-    return h, w, a
-
-
-def recurrent_step(model, sample, prev, h, w, K: torch.Tensor, device: torch.device):
-    """One frame of a recurrent model: carry the states from the previous frame, step.
-    Returns (logits, h, w, association or None)."""
-    h, w, a = carry_states(model, sample, prev, h, w, K, device)
-    logits, h, w = model.step(sample.x[None].to(device), h, w)
-    return logits, h, w, a
-
-
-def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool) -> torch.Tensor:
-    """Mean cross-entropy over a clip; recurrent models carry their states along it. (Frame by frame:
-    running the clip's VGG part as one batch was slower on the CPU, forward and backward.)"""
+def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool,
+              precision: str = "fp32") -> torch.Tensor:
+    """Mean cross-entropy (fp32) over a clip; recurrent models carry their states along it. (Frame by
+    frame: running the clip's VGG part as one batch was slower on the CPU, forward and backward.)"""
     if not recurrent:
         s = clip[0]
-        return F.cross_entropy(model(s.x[None].to(device)), s.label[None].to(device))
+        with autocast(device, precision):
+            logits = model(s.x[None].to(device))
+        return F.cross_entropy(logits.float(), s.label[None].to(device))
     h = w = prev = None
     total = 0.0
     for s in clip:
-        logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device)
+        logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device, precision)
         total = total + F.cross_entropy(logits, s.label[None].to(device))
         prev = s
     return total / len(clip)
@@ -141,6 +128,9 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     out = Path(out)
     ds = Dataset(data)
     device = pick_device(cfg.device)
+    # recorded as used: the precision "auto" picked here, and the backbone file's checksum
+    cfg = replace(cfg, precision=pick_precision(cfg.precision, device),
+                  backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
     torch.manual_seed(cfg.seed)
@@ -151,6 +141,8 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     recurrent = cfg.model in RECURRENT
     sampler = TrainSampler(ds, cfg.input, cfg.clip_length if recurrent else 1, cfg.seed, cfg.jitter)
     losses: list[float] = []
+    validation: list[dict] = []  # {"iteration", "mean_iou"} on the first val_scenes test videos
+    val_names = ds.scene_names("test")[:cfg.val_scenes]
     start = 0
     ckpt_path = out / CHECKPOINT
     if resume and ckpt_path.exists():
@@ -162,16 +154,24 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         sched.load_state_dict(ck["scheduler"])
         sampler.rng.bit_generator.state = ck["sampler_rng"]
         torch.set_rng_state(ck["torch_rng"])
-        losses, start = ck["losses"], ck["iteration"]
+        losses, start, validation = ck["losses"], ck["iteration"], ck.get("validation", [])
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
     K = torch.as_tensor(ds.K, dtype=torch.float32)
 
     def checkpoint(iteration: int) -> None:
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                      "iteration": iteration, "losses": losses, "config": asdict(cfg),
+                      "iteration": iteration, "losses": losses, "validation": validation, "config": asdict(cfg),
                       "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                       "num_classes": len(ds.classes)}, ckpt_path)
+
+    def validate(iteration: int) -> None:
+        model.eval()
+        cm = ConfusionMatrix(len(ds.classes))
+        for f in label_videos(model, recurrent, cfg.input, ds, val_names, device, cfg.precision):
+            cm.update(f.sample.label.numpy(), f.logits.argmax(1)[0].cpu().numpy())
+        validation.append({"iteration": iteration, "mean_iou": cm.mean_iou()})
+        model.train()
 
     model.train()
     t0, frames = time.perf_counter(), 0
@@ -180,7 +180,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
                initial=start, total=cfg.iterations)
     for it in bar:
         clip = sampler.clip()
-        loss = clip_loss(model, clip, K, device, recurrent)
+        loss = clip_loss(model, clip, K, device, recurrent, cfg.precision)
         if not torch.isfinite(loss):
             kept = f"the last good checkpoint is {ckpt_path}" if ckpt_path.exists() else "no checkpoint was written"
             raise UserError(f"non-finite loss ({loss.item()}) at iteration {it + 1}; stopped, {kept}")
@@ -190,13 +190,20 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         sched.step()
         losses.append(loss.item())
         frames += len(clip)
-        bar.set_postfix(loss=f"{losses[-1]:.3f}")
+        if val_names and cfg.val_every and ((it + 1) % cfg.val_every == 0 or it + 1 == cfg.iterations):
+            t_val = time.perf_counter()
+            validate(it + 1)
+            t0 += time.perf_counter() - t_val  # training frames/s leaves validation out
+            bar.set_postfix(loss=f"{losses[-1]:.3f}", val_miou=f"{validation[-1]['mean_iou']:.3f}")
+        else:
+            bar.set_postfix(loss=f"{losses[-1]:.3f}")
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
             checkpoint(it + 1)
     seconds = time.perf_counter() - t0
-    (out / "losses.json").write_text(json.dumps(losses) + "\n")
-    return {"checkpoint": str(ckpt_path), "losses": losses, "seconds": seconds,
-            "frames_per_second": frames / seconds if seconds > 0 else 0.0}
+    (out / "losses.json").write_text(json.dumps({"loss": losses, "validation": validation}) + "\n")
+    return {"checkpoint": str(ckpt_path), "losses": losses, "validation": validation, "seconds": seconds,
+            "frames_per_second": frames / seconds if seconds > 0 else 0.0, "precision": cfg.precision,
+            "backbone_sha256": cfg.backbone_sha256}
 
 
 def load_checkpoint(path: Path | str, device: str = "auto"):

@@ -48,3 +48,18 @@ def test_darnn_speed_benchmark_reports_both_models(tmp_path):
     bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed", "--sizes",
                           "160by128"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--sizes" in bad.stderr
+
+
+def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "precision",
+                           "--scenes", "2", "--frames", "4", "--size", "64x48", "--width", "0.125", "--iterations", "3",
+                           "--backbone-weights", "none", "--steps", "2", "--device", "cpu", "--no-progress",
+                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads((tmp_path / "precision.json").read_text())
+    d = r["bf16_minus_fp32"]
+    assert abs(d["difference"] - (r["mean_iou"]["bf16"] - r["mean_iou"]["fp32"])) < 1e-12
+    assert d["low"] <= d["difference"] <= d["high"] and d["videos"] == 1
+    for p in ("fp32", "bf16"):
+        assert json.loads((tmp_path / p / "train_config.json").read_text())["precision"] == p
+    assert 0 < r["bf16_speedup_range"][0] <= r["bf16_speedup"] <= r["bf16_speedup_range"][1]

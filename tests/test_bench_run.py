@@ -19,7 +19,8 @@ def bench(*args, timeout=900):
 def smoke(tmp_path_factory):
     root = tmp_path_factory.mktemp("run")
     data, out = root / "data", root / "results"
-    proc = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress")
+    proc = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out", str(out),
+                 "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert "preset smoke" in proc.stdout and "does not exist: rendering" in proc.stdout
     return data, out
@@ -33,18 +34,28 @@ def test_smoke_run_writes_every_output(smoke):
     results = json.loads((out / "results.json").read_text())
     assert set(results["cells"]) == {"fcn-depth", "darnn-depth"}
     assert results["preset"]["name"] == "smoke" and results["seed"] == 0 and "torch" in results["versions"]
+    assert results["seeds"] == [0, 1]
+    for cell in ("fcn-depth", "darnn-depth"):  # both seeds' cells, and the cell is their mean
+        runs = [json.loads((out / "cells" / f"{cell}-seed{s}.json").read_text()) for s in (0, 1)]
+        assert [r["seed"] for r in runs] == [0, 1] and [r["train_config"]["seed"] for r in runs] == [0, 1]
+        assert results["cells"][cell]["eval"]["mean_iou_seeds"] == [r["eval"]["mean_iou"] for r in runs]
+    comp = results["comparisons"]["darnn-vs-fcn-depth"]
+    assert comp["seeds"] == 2 and comp["low"] <= comp["difference"] <= comp["high"]
+    assert set(results["comparisons"]) >= {"association-darnn-depth", "icp-poses-darnn-depth"}
     assert results["git_revision"]
     tex = (out / "iou.tex").read_text()
     assert tex.startswith(r"\begin{tabular}") and tex.rstrip().endswith(r"\end{tabular}") and r"\textbf{" in tex
-    assert "Improvement of DA-RNN over FCN" in tex
+    assert "Improvement of DA-RNN over FCN" in tex and f"{100 * comp['difference']:+.1f} [" in tex
+    assert "sd over seeds" in tex and "[" in (out / "ablations.csv").read_text()
     report = (out / "report.md").read_text()
-    assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report
+    assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report and "## The paper's claims" in report
     c = results["cells"]["darnn-depth"]
     assert "no_association" in c and "icp_poses" in c and c["eval"]["association"]["associated_fraction"] > 0.9
     # predictions for every test frame
     test = json.loads((data / "dataset.json").read_text())["splits"]["test"]
-    pngs = list((out / "predictions" / "darnn-depth").rglob("*.png"))
-    assert len(pngs) == 6 * len(test)
+    for s in (0, 1):
+        pngs = list((out / "predictions" / "darnn-depth" / f"seed{s}").rglob("*.png"))
+        assert len(pngs) == 6 * len(test)
 
 
 def test_table_numbers_are_recomputed_from_the_saved_predictions(smoke):
@@ -52,10 +63,11 @@ def test_table_numbers_are_recomputed_from_the_saved_predictions(smoke):
     rows = list(csv.reader((out / "iou.csv").open()))
     header, body = rows[0], {r[0]: r[1:] for r in rows[1:]}
     for col, cell in ((header.index("FCN Depth") - 1, "fcn-depth"), (header.index("DA-RNN Depth") - 1, "darnn-depth")):
-        iou = iou_from_predictions(out / "predictions" / cell, data)
-        for cls, v in iou.items():
+        seeds = [iou_from_predictions(out / "predictions" / cell / f"seed{s}", data) for s in (0, 1)]
+        for cls in seeds[0]:
             table = body[cls.capitalize()][col]
-            assert (table == "" and v is None) or abs(float(table) - 100 * v) < 1e-3, (cell, cls, table, v)
+            v = [s[cls] for s in seeds if s[cls] is not None]  # the table: the seeds' mean
+            assert (table == "" and not v) or abs(float(table) - 100 * sum(v) / len(v)) < 1e-3, (cell, cls, table, v)
 
 
 def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_path):

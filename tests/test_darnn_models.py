@@ -2,11 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from darnn.models import DARU, FCN, FCN8s, ConvGRU, RecurrentFCN, VGGFeatures, load_backbone_weights
+from darnn.models import DARU, FCN, FCN8s, ConvGRU, RecurrentFCN
 from darnn.models.daru_update import DARUUpdate
 from darnn.models.fcn import Encoder
 from darnn.models.layers import BilinearUp, pad_to_multiple
-from scenegen.errors import UserError
 
 
 @pytest.mark.parametrize("h,w", [(45, 61), (48, 64), (17, 33)])
@@ -140,18 +139,3 @@ def test_daru_none_states_equal_zero_states():
         out.append((h, w, cell.gate.weight.grad.clone(), cell.gate.bias.grad.clone()))
     for a, b in zip(*out):
         assert torch.allclose(a, b, atol=1e-12)
-
-
-def test_backbone_weights_load_in_torchvision_naming(tmp_path):
-    net = VGGFeatures(3, 1.0)
-    torch.manual_seed(3)
-    state = {f"features.{k.split('.', 1)[1]}": torch.randn_like(v) for k, v in net.state_dict().items()}
-    state["classifier.0.weight"] = torch.zeros(1)  # a full torchvision file has more; it is ignored
-    path = tmp_path / "vgg16.pth"
-    torch.save(state, path)
-    assert load_backbone_weights(net, path) == 26
-    assert torch.equal(net.features[28].weight, state["features.28.weight"])
-    with pytest.raises(UserError, match="features.0.weight is"):
-        load_backbone_weights(VGGFeatures(3, 0.5), path)
-    with pytest.raises(UserError, match="no such file"):
-        load_backbone_weights(net, tmp_path / "missing.pth")

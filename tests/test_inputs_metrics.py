@@ -45,3 +45,26 @@ def test_normals_of_a_fronto_parallel_plane_face_the_camera():
     assert (n[0] == 0).all()
     with pytest.raises(ValueError, match="unknown input"):
         make_input("lidar", np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2)), K)
+
+
+def test_paired_bootstrap_of_two_videos_has_the_known_interval():
+    from darnn.metrics import mean_iou_of, paired_bootstrap
+
+    # two videos, two classes; a is perfect on both, b confuses all of video 1's class-1 pixels
+    v0 = np.array([[50, 0], [0, 50]])
+    v1 = np.array([[80, 0], [0, 20]])
+    v1_bad = np.array([[80, 0], [20, 0]])
+    a, b = np.stack([v0, v1]), np.stack([v0, v1_bad])
+    r = paired_bootstrap(a, b, samples=4000, seed=0)
+    assert r["difference"] == pytest.approx(mean_iou_of(v0 + v1) - mean_iou_of(v0 + v1_bad))
+    # resamples are {v0, v0}, {v0, v1}, {v1, v1}: the interval's ends are the two extreme draws
+    assert r["low"] == pytest.approx(0.0)  # both draws v0: no difference
+    assert r["high"] == pytest.approx(1.0 - mean_iou_of(2 * v1_bad))
+    assert r["videos"] == 2 and r["seeds"] == 1
+    same = paired_bootstrap(a, a)
+    assert same["difference"] == same["low"] == same["high"] == 0.0
+    # seeds: (S, V, n, n); the difference is the seeds' mean
+    two = paired_bootstrap(np.stack([a, a]), np.stack([b, a]))
+    assert two["difference"] == pytest.approx(r["difference"] / 2) and two["seeds"] == 2
+    with pytest.raises(ValueError, match="same seeds and videos"):
+        paired_bootstrap(a, b[:1])

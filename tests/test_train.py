@@ -75,3 +75,39 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
                            str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and "is not a dataset" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_validation_curve_is_the_test_videos_mean_iou_and_is_saved(tmp_path, tiny_data):
+    import json
+
+    r = train(tiny("darnn", iterations=10, val_every=5, val_scenes=1), tiny_data, tmp_path / "run", progress=False)
+    assert [v["iteration"] for v in r["validation"]] == [5, 10]
+    saved = json.loads((tmp_path / "run" / "losses.json").read_text())
+    assert saved == {"loss": r["losses"], "validation": r["validation"]}
+    # the last point is the final network on the first test video: what evaluate says of it
+    first = [s for s in json.loads((tiny_data / "dataset.json").read_text())["splits"]["test"]][:1]
+    ev = evaluate(tmp_path / "run" / "checkpoint.pt", tiny_data, device="cpu", progress=False, scenes=first)
+    assert r["validation"][-1]["mean_iou"] == pytest.approx(ev["mean_iou"], abs=1e-12)
+    assert list(ev["scene_confusion_matrices"]) == first and np.sum(ev["scene_confusion_matrices"][first[0]]) == 6 * 64 * 48
+
+
+def test_training_records_the_backbone_checksum_and_the_precision(tmp_path, tiny_data):
+    import json
+
+    import h5py
+
+    from darnn.models.backbone import file_sha256
+    from darnn.models.vgg import VGG16_BLOCKS
+
+    path, c = tmp_path / "vgg.weights.h5", 3
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        for b, block in enumerate(VGG16_BLOCKS, start=1):
+            for j, out in enumerate(block):
+                g = f.create_group(f"block{b}/layers/conv2d{'' if j == 0 else f'_{j}'}/vars")
+                g["0"], g["1"] = rng.normal(0, 0.02, (3, 3, c, out)).astype(np.float32), np.zeros(out, np.float32)
+                c = out
+    r = train(tiny("fcn", width=1.0, iterations=2, backbone_weights=str(path), precision="fp32"), tiny_data,
+              tmp_path / "run", progress=False)
+    saved = json.loads((tmp_path / "run" / "train_config.json").read_text())
+    assert saved["backbone_sha256"] == r["backbone_sha256"] == file_sha256(path) and saved["precision"] == "fp32"

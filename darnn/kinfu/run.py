@@ -25,7 +25,8 @@ from ..data import load_sample
 from ..allocator import retain_freed_memory
 from ..device import pick_device
 from ..metrics import ConfusionMatrix
-from ..train import RECURRENT, load_checkpoint, recurrent_step
+from ..inference import recurrent_step
+from ..train import RECURRENT, load_checkpoint
 from .fusion import KinectFusion, KinFuConfig
 from .semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
 from .trajectory import ate, rpe, write_tum

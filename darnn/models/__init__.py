@@ -2,6 +2,6 @@
 from .darnn import RecurrentFCN
 from .fcn import FCN, FCN8s
 from .recurrent import DARU, ConvGRU
-from .vgg import VGGFeatures, load_backbone_weights
+from .vgg import VGGFeatures
 
-__all__ = ["FCN", "FCN8s", "RecurrentFCN", "DARU", "ConvGRU", "VGGFeatures", "load_backbone_weights"]
+__all__ = ["FCN", "FCN8s", "RecurrentFCN", "DARU", "ConvGRU", "VGGFeatures"]

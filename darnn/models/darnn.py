@@ -37,8 +37,10 @@ class RecurrentFCN(nn.Module):
     def step(self, x: torch.Tensor, h: torch.Tensor | None = None, w: torch.Tensor | None = None):
         e, (height, width) = self.fcn.embed(x)
         # Per-pixel states are kept channels-last (the embedding already is): the association's sparse
-        # product and the DA-RU's gate then work on pixel-major views without transposing copies.
-        return self.recur(e.contiguous(memory_format=torch.channels_last), h, w, (height, width))
+        # product and the DA-RU's gate then work on pixel-major views without transposing copies. Under
+        # bf16 autocast only the FCN part runs in bf16: the recurrence and classifier stay fp32.
+        with torch.autocast(e.device.type, enabled=False):
+            return self.recur(e.float().contiguous(memory_format=torch.channels_last), h, w, (height, width))
 
     def recur(self, e: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None, size: tuple[int, int]):
         """The recurrent half on a precomputed embedding e (B, d, H', W'); None states are zeros."""

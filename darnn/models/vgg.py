@@ -1,17 +1,12 @@
 """VGG16 feature stacks with a width multiplier, in torchvision's parameter naming.
 
-``features.<i>.weight`` / ``.bias`` follow torchvision's ``vgg16().features``
-indices, so a local torchvision VGG16 state dict loads into them
-(``load_backbone_weights``); no weights are downloaded.
+``features.<i>.weight`` / ``.bias`` follow torchvision's ``vgg16().features`` indices; pretrained
+weights come from local files through ``darnn.models.backbone`` (nothing is downloaded).
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 from torch import nn
-
-from scenegen.errors import UserError
 
 #: VGG16 convolution widths per block (conv1_1 .. conv5_3).
 VGG16_BLOCKS = ((64, 64), (128, 128), (256, 256, 256), (512, 512, 512), (512, 512, 512))
@@ -54,30 +49,3 @@ class VGGFeatures(nn.Module):
             if i in self.taps:
                 out[self.taps[i]] = x
         return out
-
-
-def load_backbone_weights(features: VGGFeatures, path: Path | str) -> int:
-    """Copy ``features.<i>.weight/bias`` from a torchvision-style VGG16 state dict; returns tensors loaded.
-
-    Raises UserError for a missing file or shapes that do not fit (e.g. a width multiplier != 1, or a
-    first layer that is not 3-channel).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"--backbone-weights {path}: no such file")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    if "state_dict" in state and isinstance(state["state_dict"], dict):
-        state = state["state_dict"]
-    own = features.state_dict()
-    loaded = 0
-    for name, tensor in own.items():
-        key = f"features.{name.split('features.', 1)[-1]}"
-        if key not in state:
-            raise UserError(f"--backbone-weights {path}: no tensor {key!r} (torchvision VGG16 naming expected)")
-        if state[key].shape != tensor.shape:
-            raise UserError(f"--backbone-weights {path}: {key} is {tuple(state[key].shape)}, the network needs "
-                            f"{tuple(tensor.shape)}")
-        own[name] = state[key]
-        loaded += 1
-    features.load_state_dict(own)
-    return loaded

@@ -1,0 +1,110 @@
+"""bf16 against fp32: the same network trained on the same schedule in both precisions, both evaluated on
+the same test videos (paired bootstrap of the mean-IoU difference), and the training-step time ratio
+measured with the two precisions' steps interleaved on the same frames."""
+from __future__ import annotations
+
+import json
+import statistics
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scenegen import gl
+from scenegen.config import GeneratorConfig, RenderConfig
+from scenegen.dataset import Dataset
+from scenegen.generate import default_workers, render_dataset
+
+from darnn.data import TrainSampler
+from darnn.device import pick_device
+from darnn.evaluate import evaluate
+from darnn.metrics import paired_bootstrap
+from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, train
+
+from .darnn_speed import _interleaved
+
+
+@dataclass
+class PrecisionConfig:
+    scenes: int = 20  # rendered when no dataset is given (half train, half test)
+    frames: int = 10
+    width: int = 160
+    height: int = 120
+    model: str = "fcn"
+    input: str = "depth"
+    iterations: int = 300
+    lr: float = 1e-3
+    vgg_width: float = 1.0
+    backbone: str | None = "hed"
+    timing_steps: int = 7
+    device: str = "auto"
+
+
+def _train_config(cfg: PrecisionConfig, precision: str) -> TrainConfig:
+    return TrainConfig(model=cfg.model, input=cfg.input, width=cfg.vgg_width, iterations=cfg.iterations, lr=cfg.lr,
+                       lr_step=max(1, cfg.iterations * 3 // 4), checkpoint_every=cfg.iterations, device=cfg.device,
+                       backbone_weights=cfg.backbone, precision=precision, jitter=False)
+
+
+def _step(cfg: PrecisionConfig, precision: str, ds: Dataset, clip, device):
+    tc = _train_config(cfg, precision)
+    model = build_model(tc, len(ds.classes)).to(device)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-6, momentum=0.9)
+    K = torch.as_tensor(ds.K, dtype=torch.float32)
+
+    def step():
+        loss = clip_loss(model, clip, K, device, cfg.model in RECURRENT, precision)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return step
+
+
+def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = True) -> dict:
+    device = pick_device(cfg.device)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="darnn-precision-") as tmp:
+        if data is None:
+            data = Path(tmp) / "data"
+            gen = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames,
+                                  render=RenderConfig(width=cfg.width, height=cfg.height))
+            render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=progress)
+        ds = Dataset(data)
+        scenes = ds.scene_names("test")
+        evals, seconds = {}, {}
+        for precision in ("fp32", "bf16"):
+            tr = train(_train_config(cfg, precision), data, out / precision, progress=progress)
+            seconds[precision] = tr["seconds"]
+            evals[precision] = evaluate(out / precision / "checkpoint.pt", data, None, "test", False, cfg.device,
+                                        progress, scenes=scenes, precision=precision)
+        clip = TrainSampler(ds, cfg.input, 3 if cfg.model in RECURRENT else 1, 0, jitter=False).clip()
+        times = _interleaved({p: _step(cfg, p, ds, clip, device) for p in ("fp32", "bf16")}, cfg.timing_steps)
+    mats = {p: [evals[p]["scene_confusion_matrices"][s] for s in scenes] for p in evals}
+    diff = paired_bootstrap(np.asarray(mats["bf16"]), np.asarray(mats["fp32"]))
+    ratios = [f / b for f, b in zip(times["fp32"], times["bf16"])]
+    result = {
+        "config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(),
+        "mean_iou": {p: e["mean_iou"] for p, e in evals.items()}, "bf16_minus_fp32": diff,
+        "within_1_point": abs(diff["difference"]) <= 0.01,
+        "train_seconds": seconds, "step_seconds": {p: statistics.median(t) for p, t in times.items()},
+        "bf16_speedup": statistics.median(ratios), "bf16_speedup_range": [min(ratios), max(ratios)],
+        "eval_frames_per_second": {p: e["frames_per_second"] for p, e in evals.items()},
+    }
+    (out / "precision.json").write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def report(result: dict) -> str:
+    c, d = result["config"], result["bf16_minus_fp32"]
+    return "\n".join([
+        f"bf16 vs fp32: {c['model']}-{c['input']}, VGG width {c['vgg_width']}, {c['iterations']} iterations, "
+        f"{result['device']} ({result['torch_threads']} threads)",
+        f"  test mean IoU fp32 {100 * result['mean_iou']['fp32']:.1f}, bf16 {100 * result['mean_iou']['bf16']:.1f}: "
+        f"bf16 - fp32 {100 * d['difference']:+.1f} [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}] over {d['videos']} "
+        f"test videos ({'within' if result['within_1_point'] else 'NOT within'} 1 point)",
+        f"  training step fp32 {result['step_seconds']['fp32']:.3f} s, bf16 {result['step_seconds']['bf16']:.3f} s: "
+        f"bf16 speed-up x{result['bf16_speedup']:.2f} (rounds {result['bf16_speedup_range'][0]:.2f}-"
+        f"{result['bf16_speedup_range'][1]:.2f}); evaluation fp32 {result['eval_frames_per_second']['fp32']:.1f}, "
+        f"bf16 {result['eval_frames_per_second']['bf16']:.1f} frames/s"])

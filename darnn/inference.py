@@ -1,0 +1,87 @@
+"""Running a network over frames and videos: one place for the padding to the state grid, the data
+association between frames, the precision the network runs at, and the frame loop that training's
+validation curve and ``evaluate`` share.
+
+Precision: under bf16 only the network (VGG streams, embedding, classifier) runs in bf16 autocast; the
+association, the carried states, the DA-RU update (``RecurrentFCN.step`` leaves autocast for it),
+losses and metrics stay in fp32.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import torch
+import torch.nn.functional as F
+
+from scenegen.dataset import Dataset
+
+from .association import Association, associate, carry, relative_pose
+from .data import Sample, load_sample
+from .device import autocast
+
+
+def pad_to_grid(model, image: torch.Tensor) -> torch.Tensor:
+    """(H, W) -> (1, H', W'): zero-padded at the bottom and right to the recurrent states' grid."""
+    ph, pw = model.pad_shape(*image.shape[-2:])
+    return F.pad(image, (0, pw - image.shape[-1], 0, ph - image.shape[-2]))[None]
+
+
+def carry_states(model, sample: Sample, prev: Sample | None, h, w, K: torch.Tensor, device: torch.device):
+    """Associate ``sample`` with the previous frame (depth padded to the model's grid) and move the
+    states onto it; the first frame (prev None) has nothing to carry. Returns (h, w, association)."""
+    if prev is None:
+        return None, None, None
+    a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
+                  K.to(device), relative_pose(prev.pose, sample.pose).to(device))
+    h, w = carry(a, h, w)
+    return h, w, a
+
+
+def frame_logits(model, sample: Sample, device: torch.device, precision: str = "fp32") -> torch.Tensor:
+    """A single-frame network (or a recurrent one from zero states): (1, n, H, W) float32 logits."""
+    with autocast(device, precision):
+        out = model(sample.x[None].to(device)) if not hasattr(model, "step") else model.step(sample.x[None].to(device))[0]
+    return out.float()
+
+
+def recurrent_step(model, sample: Sample, prev: Sample | None, h, w, K: torch.Tensor, device: torch.device,
+                   precision: str = "fp32"):
+    """One frame of a recurrent model: carry the states from the previous frame (fp32), step.
+    Returns (float32 logits, h, w, association or None)."""
+    h, w, a = carry_states(model, sample, prev, h, w, K, device)
+    with autocast(device, precision):
+        logits, h, w = model.step(sample.x[None].to(device), h, w)
+    return logits.float(), h, w, a
+
+
+@dataclass
+class LabelledFrame:
+    scene: str
+    index: int
+    sample: Sample
+    prev: Sample | None  # the frame the states were carried from (recurrent models), else None
+    logits: torch.Tensor  # (1, n, H, W) float32
+    association: Association | None
+
+
+@torch.no_grad()
+def label_videos(model, recurrent: bool, modality: str, ds: Dataset, scenes: list[str], device: torch.device,
+                 precision: str = "fp32", carry: bool = True, poses: dict | None = None) -> Iterator[LabelledFrame]:
+    """Each video frame by frame, recurrent states carried along the whole video (``carry=False``: every
+    frame from zero states, the no-association ablation); ``poses`` {scene: (N, 4, 4)} replaces the
+    dataset's poses in the association."""
+    K = torch.as_tensor(ds.K, dtype=torch.float32, device=device)
+    for name in scenes:
+        scene = ds.scene(name)
+        h = w = prev = None
+        for i in range(len(scene)):
+            s = load_sample(ds, scene, i, modality)
+            if poses is not None:
+                s.pose = torch.as_tensor(poses[name][i], dtype=torch.float64)
+            if recurrent and carry:
+                logits, h, w, a = recurrent_step(model, s, prev, h, w, K, device, precision)
+                yield LabelledFrame(name, i, s, prev, logits, a)
+                prev = s
+            else:
+                yield LabelledFrame(name, i, s, None, frame_logits(model, s, device, precision), None)

@@ -1,0 +1,58 @@
+"""bf16 autocast for the network, fp32 for everything around it (darnn.device, darnn.inference)."""
+import numpy as np
+import pytest
+import torch
+
+from darnn import device as dev
+from darnn.data import Sample
+from darnn.inference import frame_logits, recurrent_step
+from darnn.models import FCN, RecurrentFCN
+from scenegen.errors import UserError
+
+
+def test_precision_choice(monkeypatch):
+    cpu = torch.device("cpu")
+    assert dev.pick_precision("fp32", cpu) == "fp32" and dev.pick_precision("bf16", cpu) == "bf16"
+    monkeypatch.setattr(dev, "_cpu_has_native_bf16", lambda: True)
+    assert dev.pick_precision("auto", cpu) == "bf16"
+    monkeypatch.setattr(dev, "_cpu_has_native_bf16", lambda: False)
+    assert dev.pick_precision("auto", cpu) == "fp32"
+    with pytest.raises(UserError, match="unknown --precision"):
+        dev.pick_precision("fp16", cpu)
+
+
+def _sample(seed: int, h: int = 48, w: int = 64) -> Sample:
+    g = torch.Generator().manual_seed(seed)
+    depth = 0.8 + 0.1 * torch.rand(h, w, generator=g)
+    return Sample(torch.randn(3, h, w, generator=g) * 50, torch.zeros(h, w, dtype=torch.long), depth,
+                  torch.zeros(h, w, dtype=torch.long), torch.eye(4, dtype=torch.float64))
+
+
+def test_bf16_and_fp32_agree_on_a_tiny_network():
+    torch.manual_seed(0)
+    fcn = FCN(8, 1, 0.125, 16).eval()
+    s = _sample(0)
+    cpu = torch.device("cpu")
+    with torch.no_grad():
+        a, b = frame_logits(fcn, s, cpu, "fp32"), frame_logits(fcn, s, cpu, "bf16")
+    assert a.dtype == b.dtype == torch.float32
+    assert (a - b).abs().max() < 0.05 * a.abs().max()  # bf16 keeps 8 bits of mantissa
+    assert (a.argmax(1) == b.argmax(1)).float().mean() > 0.9
+
+
+def test_under_bf16_the_recurrence_and_association_stay_fp32():
+    torch.manual_seed(0)
+    net = RecurrentFCN(8, 1, 0.125, 16).eval()
+    K = torch.tensor([[70.0, 0, 32], [0, 70.0, 24], [0, 0, 1]])
+    cpu = torch.device("cpu")
+    with torch.no_grad():
+        out = {}
+        for precision in ("fp32", "bf16"):
+            h = w = prev = None
+            for i in range(3):
+                s = _sample(i)
+                logits, h, w, a = recurrent_step(net, s, prev, h, w, K, cpu, precision)
+                prev = s
+            assert h.dtype == w.dtype == logits.dtype == torch.float32
+            out[precision] = h
+    np.testing.assert_allclose(out["bf16"].numpy(), out["fp32"].numpy(), atol=0.05 * float(out["fp32"].abs().max()))
