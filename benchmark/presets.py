@@ -47,8 +47,8 @@ PRESETS = {
     # `--input depth` in about 40 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
     # evaluated, the ablations); how each number was chosen: README "The cpu preset".
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
-                  iterations={"fcn": 1200, "fcn8s": 1200, "darnn": 450, "gru": 450}, lr=1e-3, backbone="hed",
-                  val_every=300, val_scenes=6, checkpoint_every=150, test_scenes=30, mapping_scenes=2,
+                  iterations={"fcn": 1000, "fcn8s": 1000, "darnn": 400, "gru": 400}, lr=1e-3, backbone="hed",
+                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=2,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,
