@@ -293,6 +293,8 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         raise UserError(f"unknown --experiment {cfg.experiment!r}; expected one of {', '.join(EXPERIMENTS)}")
     check_out(cfg.out)
     t0 = time.perf_counter()
+    revision = git_revision()  # the code the cells are made with (the tree may change while it runs)
+    backbone = backbone_record(cfg)  # a missing or wrong backbone file is an error now, not after rendering
     ds = ensure_data(cfg, progress)
     results_path = cfg.out / "results.json"
     results = fmt.read_json(results_path) if results_path.is_file() else {}
@@ -307,8 +309,8 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         mapping = run_mapping(cfg, ds, progress)
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
-        "backbone": backbone_record(cfg), "data": str(cfg.data), "device": str(pick_device(cfg.device)),
-        "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": git_revision(),
+        "backbone": backbone, "data": str(cfg.data), "device": str(pick_device(cfg.device)),
+        "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": revision,
         "classes": [c["name"] for c in ds.classes], "cells": cells, "comparisons": comparisons(cells),
         "mapping": mapping,
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),

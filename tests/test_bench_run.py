@@ -88,7 +88,8 @@ def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "dataset.json").write_text("{not json")
-    for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"],
+    for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"], ["--precision", "fp16"],
+                 ["--seeds", "0"], ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
                  ["--data", str(broken), "--out", str(tmp_path / "o")],
                  ["--data", str(data), "--out", str(tmp_path / "file" / "x")]):
         proc = bench("run", "--preset", "smoke", "--no-progress", *args) if "--preset" not in args else \
