@@ -24,7 +24,7 @@ from scenegen import gl
 from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset, DatasetError
 from scenegen.errors import UserError
-from scenegen.generate import default_workers, render_dataset
+from scenegen.generate import RUN_FILE, default_workers, render_dataset
 
 from darnn.device import pick_device
 from darnn.evaluate import evaluate
@@ -81,8 +81,9 @@ def cells_for(cfg: RunConfig) -> list[tuple[str, str]]:
 def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
     """The dataset at ``cfg.data``; rendered at the preset's size first when the folder does not exist."""
     p = cfg.preset
-    if not cfg.data.exists():
-        print(f"{cfg.data} does not exist: rendering {p.scenes} scenes x {p.frames} frames at {p.width}x{p.height} "
+    if not cfg.data.exists() or (cfg.data / RUN_FILE).is_file():  # missing, or an interrupted render: (re)render
+        state = "does not exist" if not cfg.data.exists() else "is partly rendered"
+        print(f"{cfg.data} {state}: rendering {p.scenes} scenes x {p.frames} frames at {p.width}x{p.height} "
               f"(preset {p.name}) with scenegen")
         gen = GeneratorConfig(scenes=p.scenes, frames=p.frames, seed=cfg.seed,
                               render=RenderConfig(width=p.width, height=p.height))
