@@ -78,7 +78,8 @@ def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_pa
     proc = bench("tables", str(out))
     assert proc.returncode == 0, proc.stderr
     assert (out / "iou.csv").read_text() == before and (out / "report.md").is_file()
-    again = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress")
+    again = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out", str(out),
+                  "--no-progress")
     assert again.returncode == 0 and (out / "iou.csv").read_text() == before  # finished cells are kept
 
 
