@@ -38,14 +38,6 @@ class ConfusionMatrix:
         return float(np.trace(self.matrix) / total) if total else float("nan")
 
 
-def mean_iou_of(matrix: np.ndarray) -> float:
-    """Mean IoU (classes present in truth or prediction) of one (n, n) confusion matrix."""
-    tp = np.diag(matrix).astype(np.float64)
-    union = matrix.sum(0) + matrix.sum(1) - tp
-    present = union > 0
-    return float(np.mean(tp[present] / union[present])) if present.any() else float("nan")
-
-
 def _batched_mean_iou(m: np.ndarray) -> np.ndarray:
     """(..., n, n) confusion matrices -> (...) mean IoU over the classes present in each."""
     tp = np.diagonal(m, axis1=-2, axis2=-1).astype(np.float64)

@@ -48,7 +48,12 @@ def test_normals_of_a_fronto_parallel_plane_face_the_camera():
 
 
 def test_paired_bootstrap_of_two_videos_has_the_known_interval():
-    from darnn.metrics import mean_iou_of, paired_bootstrap
+    from darnn.metrics import paired_bootstrap
+
+    def mean_iou_of(matrix):
+        cm = ConfusionMatrix(2)
+        cm.matrix += matrix
+        return cm.mean_iou()
 
     # two videos, two classes; a is perfect on both, b confuses all of video 1's class-1 pixels
     v0 = np.array([[50, 0], [0, 50]])
