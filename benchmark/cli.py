@@ -95,6 +95,8 @@ def train_cmd(
     precision: str = typer.Option("auto", help="auto (bf16 where the device has it natively), fp32 or bf16."),
     val_every: int = typer.Option(0, help="Test-split mean IoU every this many iterations into losses.json (0: off)."),
     val_scenes: int = typer.Option(3, help="Test videos the validation curve uses."),
+    init_from: Path | None = typer.Option(
+        None, help="darnn/gru: start the FCN part from this trained FCN checkpoint.pt of the same input."),
     resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
     progress: bool = typer.Option(True),
 ) -> None:
@@ -104,7 +106,7 @@ def train_cmd(
     cfg = TrainConfig(model=model, input=input_, width=width, iterations=iterations, lr=lr,
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
                       device=device, backbone_weights=backbone_weights, precision=precision, val_every=val_every,
-                      val_scenes=val_scenes)
+                      val_scenes=val_scenes, init_from=str(init_from) if init_from else None)
     result = train(cfg, data, out, resume=resume, progress=progress)
     losses = result["losses"]
     typer.echo(f"trained {model}-{input_} to iteration {len(losses)}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, "

@@ -71,6 +71,8 @@ def cells_for(cfg: RunConfig) -> list[tuple[str, str]]:
     if cfg.experiment in ("mapping", "all"):
         cells += [("darnn", "rgbd")]
     seen, out = set(), []
+    # a recurrent cell that starts from the trained FCN of its input needs that FCN cell first
+    cells = [d for m, i in cells for d in ([("fcn", i)] if cfg.preset.starts_from_fcn(m) else []) + [(m, i)]]
     for c in cells:
         if c not in seen:
             seen.add(c)
@@ -97,13 +99,24 @@ def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
     return ds
 
 
-def train_config(cfg: RunConfig, model: str, inp: str, seed: int) -> TrainConfig:
+def fcn_checkpoint(cfg: RunConfig, inp: str, seed: int) -> Path:
+    return cfg.out / "train" / f"fcn-{inp}" / f"seed{seed}" / "checkpoint.pt"
+
+
+def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: bool = False) -> TrainConfig:
+    """The preset's schedule for one cell; ``paper_start``: the DA-RNN start ablation (from the backbone)."""
     p = cfg.preset
-    it = p.iterations[model]
-    return TrainConfig(model=model, input=inp, width=p.vgg_width, dim=p.dim, iterations=it, lr=p.lr_for(model),
+    it, lr = (p.paper_start_iterations, p.paper_start_lr) if paper_start else (p.iterations[model], p.lr_for(model))
+    init = str(fcn_checkpoint(cfg, inp, seed)) if p.starts_from_fcn(model) and not paper_start else None
+    return TrainConfig(model=model, input=inp, width=p.vgg_width, dim=p.dim, iterations=it, lr=lr,
                        lr_step=max(1, int(it * p.lr_step_fraction)), checkpoint_every=min(p.checkpoint_every, it),
                        jitter=p.jitter, seed=seed, device=cfg.device, backbone_weights=cfg.backbone_weights,
-                       precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes)
+                       precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init)
+
+
+def has_paper_start(cfg: RunConfig, model: str, inp: str) -> bool:
+    p = cfg.preset
+    return model == "darnn" and p.recurrent_start == "fcn" and inp in p.paper_start_inputs and p.paper_start_iterations > 0
 
 
 def test_scenes(cfg: RunConfig, ds: Dataset) -> list[str]:
@@ -116,25 +129,39 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     """Train and evaluate one (model, input, seed), or load it when finished: ``cells/<model>-<input>-seed<S>.json``."""
     name = f"{model}-{inp}"
     record = cfg.out / "cells" / f"{name}-seed{seed}.json"
-    if record.is_file():
-        return fmt.read_json(record)
     tc = train_config(cfg, model, inp, seed)
+    wanted = {"train": dataclasses.asdict(tc), "test_scenes": test_scenes(cfg, ds),
+              "paper_start": dataclasses.asdict(train_config(cfg, model, inp, seed, True))
+              if has_paper_start(cfg, model, inp) else None}
+    if record.is_file():
+        done = fmt.read_json(record)
+        if done.get("requested") != wanted:
+            raise UserError(f"{record} was made with other settings (another preset, revision or option); use "
+                            f"another --out, or delete {cfg.out} to redo the run")
+        return done
+    if tc.init_from:  # this cell fine-tunes the FCN of the same input and seed
+        run_seed(cfg, ds, "fcn", inp, seed, progress)
     work = cfg.out / "train" / name / f"seed{seed}"
     tr = train(tc, cfg.data, work, resume=True, progress=progress)
     scenes = test_scenes(cfg, ds)
     ckpt = work / "checkpoint.pt"
     ev = evaluate(ckpt, cfg.data, None, "test", True, cfg.device, progress, scenes=scenes,
                   prediction_dir=cfg.out / "predictions" / name / f"seed{seed}")
+    keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256")
     run = {"model": model, "input": inp, "seed": seed, "train_config": fmt.read_json(work / "train_config.json"),
-           "train": {k: tr[k] for k in ("seconds", "frames_per_second", "losses", "validation", "precision",
-                                        "backbone_sha256")},
-           "eval": ev, "test_scenes": scenes}
+           "train": {k: tr[k] for k in keep}, "eval": ev, "test_scenes": scenes, "requested": wanted}
     if model in ("darnn", "gru"):  # ablation: the same network without data association
         run["no_association"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress,
                                          carry_states=False, scenes=scenes)
     if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
         run["icp_poses"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress, poses=icp_poses,
                                     scenes=scenes)
+    if has_paper_start(cfg, model, inp):  # ablation: the paper's start, from the backbone instead of the FCN
+        ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
+        ps = train(train_config(cfg, model, inp, seed, True), cfg.data, ps_work, resume=True, progress=progress)
+        run["paper_start_train"] = {k: ps[k] for k in keep}
+        run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,
+                                      scenes=scenes)
     record.parent.mkdir(parents=True, exist_ok=True)
     fmt.write_json_atomic(record, run)
     return run
@@ -174,6 +201,9 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, 
         cell["no_association"] = summarise([r["no_association"] for r in runs])
     if all("icp_poses" in r for r in runs):
         cell["icp_poses"] = summarise([r["icp_poses"] for r in runs])
+    if all("paper_start" in r for r in runs):
+        cell["paper_start"] = summarise([r["paper_start"] for r in runs])
+        cell["paper_start_train"] = first["paper_start_train"]
     return cell
 
 
@@ -225,7 +255,9 @@ COMPARISONS = [(f"darnn-vs-fcn-{i}", f"darnn-{i}", "eval", f"fcn-{i}", "eval") f
     ("darnn-vs-gru-rgb", "darnn-rgb", "eval", "gru-rgb", "eval"),
 ] + [(f"association-{m}-{i}", f"{m}-{i}", "eval", f"{m}-{i}", "no_association") for m in ("darnn", "gru")
      for i in MODALITIES] + [(f"icp-poses-darnn-{i}", f"darnn-{i}", "icp_poses", f"darnn-{i}", "eval")
-                             for i in MODALITIES]
+                             for i in MODALITIES] + [
+    (f"fcn-start-darnn-{i}", f"darnn-{i}", "eval", f"darnn-{i}", "paper_start") for i in MODALITIES] + [
+    (f"paper-start-darnn-vs-fcn-{i}", f"darnn-{i}", "paper_start", f"fcn-{i}", "eval") for i in MODALITIES]
 
 
 def _matrices(part: dict, scenes: list[str]) -> list:

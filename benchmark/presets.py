@@ -23,6 +23,13 @@ class Preset:
     backbone: str | None = None  # VGG16 weights every stream starts from (darnn.models.backbone), None: scratch
     val_every: int = 0  # validation curve: test-split mean IoU every this many iterations (0: none)
     val_scenes: int = 3  # on the first this many test videos
+    # Where DA-RNN and GRU-RNN start: "backbone" (the VGG16 above, like the FCN: the paper) or "fcn" (the
+    # trained FCN of the same input and seed, then ``iterations`` of fine-tuning at ``lr_for``: a variant)
+    recurrent_start: str = "backbone"
+    # With recurrent_start "fcn": DA-RNN also trained the paper's way on these inputs, as an ablation
+    paper_start_inputs: tuple[str, ...] = ()
+    paper_start_iterations: int = 0
+    paper_start_lr: float = 1e-3
     lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
     checkpoint_every: int = 1000
     jitter: bool = True
@@ -38,16 +45,25 @@ class Preset:
     def lr_for(self, model: str) -> float:
         return self.lrs.get(model, self.lr)
 
+    def starts_from_fcn(self, model: str) -> bool:
+        """Whether this preset starts ``model`` from the trained FCN of its input."""
+        return self.recurrent_start == "fcn" and model in ("darnn", "gru")
+
 
 PRESETS = {
     # seconds: for the tests
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
+                    recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
     # `--input depth` in about 40 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
-    # evaluated, the ablations); how each number was chosen: README "The cpu preset".
+    # evaluated, the ablations); how each number was chosen: README "The cpu preset". DA-RNN and GRU-RNN
+    # are the trained FCN fine-tuned (150 iterations at 1e-4); the paper's start (VGG16, 400 at 1e-3) is
+    # trained on depth as an ablation.
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
-                  iterations={"fcn": 1000, "fcn8s": 1000, "darnn": 400, "gru": 400}, lr=1e-3, backbone="hed",
+                  iterations={"fcn": 1000, "fcn8s": 1000, "darnn": 150, "gru": 150}, lr=1e-3,
+                  lrs={"darnn": 1e-4, "gru": 1e-4}, backbone="hed", recurrent_start="fcn",
+                  paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=2,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU

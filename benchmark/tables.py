@@ -188,6 +188,12 @@ def ablation_table(results: dict) -> Table | None:
     header = ["Network", "mean IoU (dataset poses)", "without association", "KinectFusion poses", "FCN, same input",
               "association's gain (95% CI)", "KinectFusion poses - dataset poses (95% CI)", "over FCN (95% CI)",
               "pixels associated (%)", "pairs on the same instance (%)"]
+    starts = [c for c in results["cells"].values() if c["model"] == "darnn"]
+    if any("paper_start" in c for c in starts):  # DA-RNN fine-tuned from the FCN, and the paper's start beside it
+        header += ["started from VGG16 (the paper)", "FCN start - VGG16 start (95% CI)", "VGG16 start over FCN (95% CI)"]
+        for r, c in zip(rows, starts):
+            r += [_pct(c.get("paper_start", {}).get("mean_iou")), interval_text(comp.get(f"fcn-start-darnn-{c['input']}")),
+                  interval_text(comp.get(f"paper-start-darnn-vs-fcn-{c['input']}"))]
     return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]),
                  note="Differences: mean IoU points, 95% paired-bootstrap interval over test videos in brackets.")
 
@@ -238,12 +244,14 @@ def plot_losses(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax, vax) = plt.subplots(1, 2, figsize=(11, 4))
-    for key, c in results["cells"].items():
-        loss = np.asarray(c["train"]["losses"], dtype=np.float64)
+    runs = [(key, c["train"]) for key, c in results["cells"].items()]
+    runs += [(f"{key} (from VGG16)", c["paper_start_train"]) for key, c in results["cells"].items() if "paper_start_train" in c]
+    for key, tr in runs:
+        loss = np.asarray(tr["losses"], dtype=np.float64)
         k = max(1, len(loss) // 50)
         smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
         line, = ax.plot(np.arange(len(smooth)) + k, smooth, label=key)
-        val = c["train"].get("validation") or []
+        val = tr.get("validation") or []
         if val:
             vax.plot([v["iteration"] for v in val], [100 * v["mean_iou"] for v in val], "o-", color=line.get_color(),
                      label=key)
@@ -346,6 +354,11 @@ def _paragraphs(results: dict) -> dict[str, str]:
                        f"paper's setting: preset {p['name']} ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, "
                        f"backbone from {start}, {p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} "
                        f"DA-RNN iterations; the paper: 640x480, ImageNet VGG16, 40k iterations).")
+        if p.get("recurrent_start") == "fcn":
+            text["iou"] += (f" DA-RNN (and GRU-RNN) start from the trained FCN of the same input and seed and are "
+                            f"fine-tuned for {p['iterations'].get('darnn')} iterations at lr "
+                            f"{p.get('lrs', {}).get('darnn', p['lr'])} (preset recurrent_start = fcn), a variant: the "
+                            f"paper starts them from VGG16; that start is in the ablation table.")
     arch = [k for k in ("fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb") if k in cells]
     if arch:
         order = sorted(arch, key=lambda k: cells[k]["eval"]["mean_iou"])
@@ -366,6 +379,12 @@ def _paragraphs(results: dict) -> dict[str, str]:
             if "icp_poses" in c:
                 part += (", and KinectFusion's poses instead of the dataset's change the mean IoU by "
                          + (interval_text(icp) if icp else f"{100 * (c['icp_poses']['mean_iou'] - c['eval']['mean_iou']):+.1f}"))
+            fs, ps = comp.get(f"fcn-start-darnn-{i}"), comp.get(f"paper-start-darnn-vs-fcn-{i}")
+            if fs and ps:
+                tr = c.get("paper_start_train", {})
+                part += (f"; started from VGG16 as in the paper ({len(tr.get('losses', []))} iterations) DA-RNN reaches "
+                         f"{100 * c['paper_start']['mean_iou']:.1f}, {interval_text(ps)} over FCN ({verdict(ps)}), and "
+                         f"the start from the trained FCN adds {interval_text(fs)} ({verdict(fs)})")
             parts.append(part)
         ate = results.get("kinfu_ate_rmse") or {}
         tail = (f" (KinectFusion's ATE RMSE on these test videos: median {1000 * float(np.median(list(ate.values()))):.2f}"
@@ -389,11 +408,17 @@ def _paragraphs(results: dict) -> dict[str, str]:
 def claims(results: dict) -> list[str]:
     """Which of the paper's findings this run reproduces, each with its interval where it is a difference."""
     comp, out = results.get("comparisons", {}), []
+    variant = (results.get("preset") or {}).get("recurrent_start") == "fcn"
     for i in INPUT_NAMES:
         c = comp.get(f"darnn-vs-fcn-{i}")
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
-            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3): {ok}, {interval_text(c)}.")
+            how = " (DA-RNN fine-tuned from the FCN)" if variant else ""
+            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3){how}: {ok}, {interval_text(c)}.")
+        c = comp.get(f"paper-start-darnn-vs-fcn-{i}")
+        if c:
+            ok = "reproduced" if c["low"] > 0 else "not reproduced"
+            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} with the paper's start (VGG16): {ok}, {interval_text(c)}.")
     steps = [comp.get(n) for n in ("fcn-vs-fcn8s-rgb", "gru-vs-fcn-rgb", "darnn-vs-gru-rgb")]
     if all(steps):
         ok = "reproduced" if all(c["low"] > 0 for c in steps) else "not reproduced"
@@ -455,6 +480,8 @@ def build(root: Path | str) -> list[Path]:
         if t.name in paras:
             md += [paras[t.name], ""]
     curves = {k: c["train"].get("validation") for k, c in results["cells"].items() if c["train"].get("validation")}
+    curves.update({f"{k} (from VGG16)": c["paper_start_train"]["validation"] for k, c in results["cells"].items()
+                   if c.get("paper_start_train", {}).get("validation")})
     if curves:
         its = sorted({v["iteration"] for val in curves.values() for v in val})
         rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]

@@ -60,6 +60,10 @@ class TrainConfig:
     precision: str = "auto"  # auto | fp32 | bf16 (the network's convolutions; train() records the one used)
     val_every: int = 0  # test-split mean IoU every this many iterations (0: no validation curve)
     val_scenes: int = 3  # on the first this many test videos
+    # DA-RNN / GRU-RNN only: start the FCN part (encoder, embedding, classifier) from this trained FCN
+    # checkpoint of the same input instead of the backbone alone (a variant; the paper starts from VGG16)
+    init_from: str | None = None
+    init_sha256: str | None = None  # of that checkpoint, filled in by train()
 
     def validate(self) -> None:
         if self.model not in MODELS:
@@ -75,6 +79,8 @@ class TrainConfig:
             raise UserError(f"val_every must be >= 0, got {self.val_every}")
         if not self.width > 0 or not self.lr > 0:
             raise UserError("width and lr must be positive")
+        if self.init_from and self.model not in RECURRENT:
+            raise UserError(f"--init-from starts a recurrent model from a trained FCN; {self.model} is not one")
 
 
 def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
@@ -92,6 +98,25 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
         for stack in stacks:
             backbone_lib.load_backbone(stack, layers, cfg.backbone_weights)
     return model
+
+
+def init_from_fcn(model: RecurrentFCN, cfg: TrainConfig, num_classes: int, device: torch.device) -> None:
+    """Load the FCN checkpoint ``cfg.init_from`` into ``model.fcn``; it must be an FCN of the same input and size."""
+    path = Path(cfg.init_from)
+    if not path.is_file():
+        raise UserError(f"--init-from: no checkpoint at {path}")
+    try:
+        ck = torch.load(path, map_location=device, weights_only=False)
+        made = ck["config"]
+    except Exception as e:  # a corrupt or foreign file: torch raises many kinds
+        raise UserError(f"--init-from {path} is not a checkpoint written by darnn-bench train: {e}") from None
+    want = {"model": "fcn", "input": cfg.input, "width": cfg.width, "dim": cfg.dim}
+    got = {k: made.get(k) for k in want}
+    if got != want or ck.get("num_classes") != num_classes:
+        raise UserError(f"--init-from {path} is a {got['model']} on {got['input']} (width {got['width']}, dim "
+                        f"{got['dim']}, {ck.get('num_classes')} classes); this run needs an fcn on {cfg.input} "
+                        f"(width {cfg.width}, dim {cfg.dim}, {num_classes} classes)")
+    model.fcn.load_state_dict(ck["model"])
 
 
 def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool,
@@ -130,7 +155,9 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     device = pick_device(cfg.device)
     # recorded as used: the precision "auto" picked here, and the backbone file's checksum
     cfg = replace(cfg, precision=pick_precision(cfg.precision, device),
-                  backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None)
+                  backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None,
+                  init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from and Path(cfg.init_from).is_file()
+                  else None)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
     torch.manual_seed(cfg.seed)
@@ -155,6 +182,8 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         sampler.rng.bit_generator.state = ck["sampler_rng"]
         torch.set_rng_state(ck["torch_rng"])
         losses, start, validation = ck["losses"], ck["iteration"], ck.get("validation", [])
+    elif cfg.init_from:
+        init_from_fcn(model, cfg, len(ds.classes), device)
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
     K = torch.as_tensor(ds.K, dtype=torch.float32)
@@ -213,7 +242,8 @@ def load_checkpoint(path: Path | str, device: str = "auto"):
         raise UserError(f"no checkpoint at {path}")
     dev = pick_device(device)
     ck = torch.load(path, map_location=dev, weights_only=False)
-    cfg = TrainConfig(**{**ck["config"], "backbone_weights": None})
+    # the state dict holds every weight: building the model needs neither the backbone nor the FCN it started from
+    cfg = TrainConfig(**{**ck["config"], "backbone_weights": None, "init_from": None})
     model = build_model(cfg, ck["num_classes"]).to(dev)
     model.load_state_dict(ck["model"])
     model.eval()

@@ -51,6 +51,15 @@ def test_smoke_run_writes_every_output(smoke):
     assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report and "## The paper's claims" in report
     c = results["cells"]["darnn-depth"]
     assert "no_association" in c and "icp_poses" in c and c["eval"]["association"]["associated_fraction"] > 0.9
+    # the smoke preset starts DA-RNN from the trained FCN of its seed, and trains the paper's start beside it
+    for s in (0, 1):
+        tc = json.loads((out / "cells" / f"darnn-depth-seed{s}.json").read_text())["train_config"]
+        fcn = out / "train" / "fcn-depth" / f"seed{s}" / "checkpoint.pt"
+        assert tc["init_from"] == str(fcn) and len(tc["init_sha256"]) == 64
+    assert "paper_start" in c and len(c["paper_start"]["mean_iou_seeds"]) == 2
+    assert {"fcn-start-darnn-depth", "paper-start-darnn-vs-fcn-depth"} <= set(results["comparisons"])
+    assert "started from VGG16 (the paper)" in (out / "ablations.csv").read_text()
+    assert "with the paper's start (VGG16)" in report
     # predictions for every test frame
     test = json.loads((data / "dataset.json").read_text())["splits"]["test"]
     for s in (0, 1):
@@ -81,6 +90,24 @@ def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_pa
     again = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out", str(out),
                   "--no-progress")
     assert again.returncode == 0 and (out / "iou.csv").read_text() == before  # finished cells are kept
+
+
+def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
+    from benchmark.experiments import RunConfig, run_seed
+    from benchmark.presets import PRESETS
+    from scenegen.dataset import Dataset
+    from scenegen.errors import UserError
+
+    data, out = smoke
+    (tmp_path / "cells").mkdir()
+    record = json.loads((out / "cells" / "fcn-depth-seed0.json").read_text())
+    (tmp_path / "cells" / "fcn-depth-seed0.json").write_text(json.dumps(record))
+    cfg = RunConfig(preset=PRESETS["smoke"], inputs=("depth",), data=data, out=tmp_path)
+    assert run_seed(cfg, Dataset(data), "fcn", "depth", 0, False) == record  # same settings: kept as it is
+    record["requested"]["train"]["lr"] *= 2
+    (tmp_path / "cells" / "fcn-depth-seed0.json").write_text(json.dumps(record))
+    with pytest.raises(UserError, match="made with other settings"):
+        run_seed(cfg, Dataset(data), "fcn", "depth", 0, False)
 
 
 def test_bad_input_is_a_one_line_error(smoke, tmp_path):

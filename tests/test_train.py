@@ -111,3 +111,39 @@ def test_training_records_the_backbone_checksum_and_the_precision(tmp_path, tiny
               tmp_path / "run", progress=False)
     saved = json.loads((tmp_path / "run" / "train_config.json").read_text())
     assert saved["backbone_sha256"] == r["backbone_sha256"] == file_sha256(path) and saved["precision"] == "fp32"
+
+
+def test_recurrent_model_started_from_a_trained_fcn(tmp_path, tiny_data):
+    """--init-from: DA-RNN's FCN part is the trained FCN; DA-RU's first frame (zero gate, no carried state) then
+    labels exactly as that FCN does, since the embedding is non-negative (ReLU) and the first h is ReLU(x)."""
+    from darnn.data import load_sample
+    from darnn.train import build_model, init_from_fcn, load_checkpoint
+    from scenegen.dataset import Dataset
+
+    train(tiny("fcn", iterations=8), tiny_data, tmp_path / "fcn", progress=False)
+    fcn, _ = load_checkpoint(tmp_path / "fcn" / "checkpoint.pt", "cpu")
+    cfg = tiny("darnn", init_from=str(tmp_path / "fcn" / "checkpoint.pt"))
+    ds = Dataset(tiny_data)
+    darnn = build_model(cfg, len(ds.classes))
+    init_from_fcn(darnn, cfg, len(ds.classes), torch.device("cpu"))
+    darnn.eval()
+    x = load_sample(ds, ds.scene(ds.scene_names("test")[0]), 0, "rgb").x[None]
+    with torch.no_grad():
+        logits, _, _ = darnn.step(x)
+        torch.testing.assert_close(logits, fcn(x), rtol=1e-5, atol=1e-5)
+    r = train(tiny("darnn", iterations=1, init_from=str(tmp_path / "fcn" / "checkpoint.pt")), tiny_data,
+              tmp_path / "darnn", progress=False)
+    fresh = train(tiny("darnn", iterations=1), tiny_data, tmp_path / "fresh", progress=False)
+    assert r["losses"][0] < fresh["losses"][0]  # the same first clip: the trained FCN's loss is the lower
+    import json
+    saved = json.loads((tmp_path / "darnn" / "train_config.json").read_text())
+    assert saved["init_from"].endswith("checkpoint.pt") and len(saved["init_sha256"]) == 64
+    model, loaded = load_checkpoint(tmp_path / "darnn" / "checkpoint.pt", "cpu")  # needs no FCN file any more
+    assert loaded.init_from is None
+    with pytest.raises(UserError, match="needs an fcn on depth"):
+        train(tiny("darnn", input="depth", init_from=str(tmp_path / "fcn" / "checkpoint.pt")), tiny_data,
+              tmp_path / "x", progress=False)
+    with pytest.raises(UserError, match="no checkpoint at"):
+        train(tiny("darnn", init_from=str(tmp_path / "missing.pt")), tiny_data, tmp_path / "y", progress=False)
+    with pytest.raises(UserError, match="fcn is not one"):
+        train(tiny("fcn", init_from=str(tmp_path / "fcn" / "checkpoint.pt")), tiny_data, tmp_path / "z", progress=False)
