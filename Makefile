@@ -14,8 +14,9 @@ demo: install
 	$(BIN)/scenegen render --scenes 4 --frames 20 --width 320 --height 240 --out data/demo
 	$(BIN)/scenegen validate data/demo
 
+# Two test processes, a file each at a time (module fixtures are built once), one torch thread each (conftest).
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 bench-scenegen: install
 	$(BIN)/darnn-bench scenegen-speed

@@ -50,6 +50,7 @@ class RunConfig:
     seeds: int = 1
     precision: str = "auto"
     backbone: str | None = None  # overrides the preset's backbone ("hed", a path, or "none" for scratch)
+    revision: str | None = None  # the git revision the cells are made at: filled in by run(), kept in each cell
 
     @property
     def seed_list(self) -> list[int]:
@@ -136,7 +137,7 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     if record.is_file():
         done = fmt.read_json(record)
         if done.get("requested") != wanted:
-            raise UserError(f"{record} was made with other settings (another preset, revision or option); use "
+            raise UserError(f"{record} was made with other settings (another preset or option); use "
                             f"another --out, or delete {cfg.out} to redo the run")
         return done
     if tc.init_from:  # this cell fine-tunes the FCN of the same input and seed
@@ -149,7 +150,8 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
                   prediction_dir=cfg.out / "predictions" / name / f"seed{seed}")
     keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256")
     run = {"model": model, "input": inp, "seed": seed, "train_config": fmt.read_json(work / "train_config.json"),
-           "train": {k: tr[k] for k in keep}, "eval": ev, "test_scenes": scenes, "requested": wanted}
+           "train": {k: tr[k] for k in keep}, "eval": ev, "test_scenes": scenes, "requested": wanted,
+           "git_revision": cfg.revision}
     if model in ("darnn", "gru"):  # ablation: the same network without data association
         run["no_association"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress,
                                          carry_states=False, scenes=scenes)
@@ -191,7 +193,8 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, 
     """Every seed of one (model, input), and their summary: the cell results.json and the tables use."""
     runs = [run_seed(cfg, ds, model, inp, s, progress, icp_poses) for s in cfg.seed_list]
     first = runs[0]
-    cell = {"model": model, "input": inp, "seeds": cfg.seed_list, "train_config": first["train_config"],
+    cell = {"model": model, "input": inp, "seeds": cfg.seed_list, "git_revision": first.get("git_revision"),
+            "train_config": first["train_config"],
             "train": first["train"], "train_seeds": [r["train"] for r in runs],
             "eval": summarise([r["eval"] for r in runs]),
             "confusion_matrix": [[sum(v) for v in zip(*rows)] for rows in zip(*(r["eval"]["confusion_matrix"]
@@ -327,6 +330,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     check_out(cfg.out)
     t0 = time.perf_counter()
     revision = git_revision()  # the code the cells are made with (the tree may change while it runs)
+    cfg = dataclasses.replace(cfg, revision=revision)
     backbone = backbone_record(cfg)  # a missing or wrong backbone file is an error now, not after rendering
     ds = ensure_data(cfg, progress)
     results_path = cfg.out / "results.json"

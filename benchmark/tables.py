@@ -370,6 +370,9 @@ def _paragraphs(results: dict) -> dict[str, str]:
                                            f"{verdict(c)}." for n, c in steps))
     ab = [(c["input"], c) for c in cells.values() if c["model"] == "darnn" and "no_association" in c]
     if ab:
+        ate = results.get("kinfu_ate_rmse") or {}
+        ate_text = (f" (their ATE RMSE on these test videos: median {1000 * float(np.median(list(ate.values()))):.2f} mm)"
+                    if ate else "")
         parts = []
         for i, c in ab:
             assoc, icp = comp.get(f"association-darnn-{i}"), comp.get(f"icp-poses-darnn-{i}")
@@ -377,20 +380,17 @@ def _paragraphs(results: dict) -> dict[str, str]:
             part = (f"{INPUT_NAMES[i]}: carrying the states adds {interval_text(assoc)} points, {verdict(assoc)}"
                     if assoc else f"{INPUT_NAMES[i]}: carrying the states adds {d:+.1f} points")
             if "icp_poses" in c:
-                part += (", and KinectFusion's poses instead of the dataset's change the mean IoU by "
+                part += (f". KinectFusion's poses{ate_text} instead of the dataset's change the mean IoU by "
                          + (interval_text(icp) if icp else f"{100 * (c['icp_poses']['mean_iou'] - c['eval']['mean_iou']):+.1f}"))
             fs, ps = comp.get(f"fcn-start-darnn-{i}"), comp.get(f"paper-start-darnn-vs-fcn-{i}")
             if fs and ps:
                 tr = c.get("paper_start_train", {})
-                part += (f"; started from VGG16 as in the paper ({len(tr.get('losses', []))} iterations) DA-RNN reaches "
-                         f"{100 * c['paper_start']['mean_iou']:.1f}, {interval_text(ps)} over FCN ({verdict(ps)}), and "
-                         f"the start from the trained FCN adds {interval_text(fs)} ({verdict(fs)})")
+                part += (f". Started from VGG16 as in the paper ({len(tr.get('losses', []))} iterations), DA-RNN "
+                         f"{INPUT_NAMES[i]} reaches {100 * c['paper_start']['mean_iou']:.1f}: {interval_text(ps)} over "
+                         f"FCN, {verdict(ps)}; the start from the trained FCN adds {interval_text(fs)}, {verdict(fs)}")
             parts.append(part)
-        ate = results.get("kinfu_ate_rmse") or {}
-        tail = (f" (KinectFusion's ATE RMSE on these test videos: median {1000 * float(np.median(list(ate.values()))):.2f}"
-                f" mm)." if ate else ".")
-        text["ablations"] = "; ".join(parts) + tail + (" The paper has no such table; it attributes DA-RNN's "
-                                                       "gain over FCN to the recurrence through the association.")
+        text["ablations"] = ". ".join(parts) + (". The paper has no such table; it attributes DA-RNN's gain over FCN "
+                                                "to the recurrence through the association.")
     if results.get("mapping"):
         fps = [st["fps"] for scenes in results["mapping"].values() for st in scenes.values()]
         text["runtime"] = (f"The whole system (network, tracking, fusion) ran at {min(fps):.2f}-{max(fps):.2f} frames/s "
@@ -413,8 +413,8 @@ def claims(results: dict) -> list[str]:
         c = comp.get(f"darnn-vs-fcn-{i}")
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
-            how = " (DA-RNN fine-tuned from the FCN)" if variant else ""
-            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3){how}: {ok}, {interval_text(c)}.")
+            how = "; DA-RNN fine-tuned from the FCN" if variant else ""
+            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3{how}): {ok}, {interval_text(c)}.")
         c = comp.get(f"paper-start-darnn-vs-fcn-{i}")
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
@@ -466,6 +466,12 @@ def build(root: Path | str) -> list[Path]:
           f"{p['width']}x{p['height']}, {p['scenes']} scenes x {p['frames']} frames (50/50 train/test), VGG width "
           f"{p['vgg_width']}, state size {p['dim']}, seed {results['seed']}, device {results['device']}, git "
           f"{results.get('git_revision')}. Every number is in `results.json`; predictions in `predictions/`.", ""]
+    made = {}
+    for k, c in results["cells"].items():
+        made.setdefault(str(c.get("git_revision") or "not recorded")[:12], []).append(k)
+    if len(made) > 1 or results.get("git_revision") and str(results["git_revision"])[:12] not in made:
+        md += ["Cells made at (git revision: cells): " + "; ".join(f"{r}: {', '.join(ks)}" for r, ks in made.items())
+               + ".", ""]
     titles = {"iou": "Pixel IoU by network input (the paper's Table 3)", "architectures":
               "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
               "ablations": "Ablations", "runtime": "Runtime"}

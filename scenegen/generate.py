@@ -132,9 +132,18 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
                    disk_usage(out), max((r["rss"] for r in results), default=0), selection)
 
 
+STALL_SECONDS = 300.0  # no frame from any worker for this long: a worker is stuck (seen once in Mesa)
+
+
 def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform: str, todo: list[int], workers: int,
-             progress: bool, write: bool = True) -> list[dict]:
-    """Render scenes ``todo`` in ``workers`` processes; returns each scene's ``worker.render_scene`` result."""
+             progress: bool, write: bool = True, job=render_scene, stall_seconds: float = STALL_SECONDS,
+             restarts: int = 2) -> list[dict]:
+    """Render scenes ``todo`` in ``workers`` processes; returns each scene's ``worker.render_scene`` result.
+
+    A pool in which no worker reports a frame for ``stall_seconds`` is killed and started again on the
+    scenes not yet finished (a scene is only ever renamed into place whole), at most ``restarts`` times.
+    ``job``: the per-scene function (``render_scene``; tests pass one that stalls).
+    """
     workers = max(1, min(workers, len(todo)))
     ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no inherited GL state
     frames_q = ctx.Queue()
@@ -144,27 +153,51 @@ def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform:
     env_before = os.environ.get("LP_NUM_THREADS")
     # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
     os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
+    remaining = list(todo)
     try:
-        with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), selection.to_dict(), str(out), frames_q)) as pool:
-            pending = pool.imap_unordered(partial(render_scene, write=write), todo)
-            while len(results) < len(todo):
-                try:
-                    results.append(pending.next(timeout=0.2))
-                    bar.set_postfix_str(f"scenes {config.scenes - len(todo) + len(results)}/{config.scenes}")
-                except mp.TimeoutError:
-                    pass
-                _drain(frames_q, bar)
-            _drain(frames_q, bar)
+        for attempt in range(restarts + 1):
+            if _pool_pass(ctx, config, selection, out, platform, remaining, workers, write, job, frames_q, bar,
+                          results, stall_seconds, len(todo)):
+                return results
+            done = {r["index"] for r in results}
+            remaining = [i for i in remaining if i not in done]
+            bar.n = sum(r["frames"] for r in results)  # the stuck pass's unfinished scenes start again
+            bar.refresh()
+            if attempt < restarts:
+                tqdm.write(f"render: no frame for {stall_seconds:.0f} s, a worker is stuck; restarting the workers "
+                           f"on the {len(remaining)} scenes left")
+        raise UserError(f"rendering stalled: no frame for {stall_seconds:.0f} s, in {restarts + 1} tries; the "
+                        f"finished scenes are kept in {out}: run the same command again to resume")
     finally:
         bar.close()
         if env_before is None:
             os.environ.pop("LP_NUM_THREADS", None)
         else:
             os.environ["LP_NUM_THREADS"] = env_before
-    return results
 
 
-def _drain(q, bar) -> None:
+def _pool_pass(ctx, config, selection, out, platform, todo, workers, write, job, frames_q, bar, results,
+               stall_seconds, total) -> bool:
+    """One pool over ``todo``, appending to ``results``; False when it stalled (the pool is then killed)."""
+    with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), selection.to_dict(), str(out), frames_q)) as pool:
+        pending = pool.imap_unordered(partial(job, write=write), todo)
+        got, last = 0, time.monotonic()
+        while got < len(todo):
+            try:
+                results.append(pending.next(timeout=0.2))
+                got, last = got + 1, time.monotonic()
+                bar.set_postfix_str(f"scenes {config.scenes - total + len(results)}/{config.scenes}")
+            except mp.TimeoutError:
+                pass
+            if _drain(frames_q, bar):
+                last = time.monotonic()
+            if time.monotonic() - last > stall_seconds:
+                return False  # leaving the with block terminates the workers, the stuck one included
+        _drain(frames_q, bar)
+    return True
+
+
+def _drain(q, bar) -> int:
     n = 0
     while True:
         try:
@@ -173,3 +206,4 @@ def _drain(q, bar) -> None:
             break
     if n:
         bar.update(n)
+    return n
