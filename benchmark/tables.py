@@ -216,13 +216,17 @@ def runtime_table(results: dict) -> Table:
     return t
 
 
+TABLE_NAMES = ("iou", "architectures", "points", "ablations", "runtime")
+
+
 def build_tables(results: dict) -> list[Table]:
     cells = list(results["cells"])
     inputs = [c for m in ("fcn", "darnn") for c in cells if results["cells"][c]["model"] == m]
     order = {i: n for n, i in enumerate(INPUT_NAMES)}
     inputs.sort(key=lambda c: (results["cells"][c]["model"] != "fcn", order[results["cells"][c]["input"]]))
-    tables = [iou_table(results, inputs, "iou", True),
-              iou_table(results, [f"{m}-rgb" for m in ("fcn8s", "fcn", "gru", "darnn")], "architectures", False),
+    # Table 1 only when the architectures experiment ran (FCN and DA-RNN RGB alone are Table 3's columns)
+    arch = [f"{m}-rgb" for m in ("fcn8s", "fcn", "gru", "darnn")] if {"fcn8s-rgb", "gru-rgb"} & set(cells) else []
+    tables = [iou_table(results, inputs, "iou", True), iou_table(results, arch, "architectures", False),
               points_table(results), ablation_table(results), runtime_table(results)]
     return [t for t in tables if t is not None]
 
@@ -360,7 +364,7 @@ def _paragraphs(results: dict) -> dict[str, str]:
                             f"{p.get('lrs', {}).get('darnn', p['lr'])} (preset recurrent_start = fcn), a variant: the "
                             f"paper starts them from VGG16; that start is in the ablation table.")
     arch = [k for k in ("fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb") if k in cells]
-    if arch:
+    if {"fcn8s-rgb", "gru-rgb"} & set(arch):
         order = sorted(arch, key=lambda k: cells[k]["eval"]["mean_iou"])
         steps = [(n, comp[n]) for n in ("fcn-vs-fcn8s-rgb", "gru-vs-fcn-rgb", "darnn-vs-gru-rgb") if n in comp]
         text["architectures"] = ("Ordered by mean IoU here: " + " < ".join(MODEL_NAMES[k.split("-")[0]] for k in order)
@@ -452,6 +456,9 @@ def build(root: Path | str) -> list[Path]:
         for ext, text in (("csv", t.csv()), ("tex", t.latex())):
             _write(root / f"{t.name}.{ext}", text)
             written.append(root / f"{t.name}.{ext}")
+    for name in set(TABLE_NAMES) - {t.name for t in tables}:  # a table an earlier build wrote that no longer applies
+        for ext in ("csv", "tex"):
+            (root / f"{name}.{ext}").unlink(missing_ok=True)
     plots = []
     if results["cells"]:
         plot_losses(results, root / "loss.png")

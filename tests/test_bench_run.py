@@ -84,9 +84,11 @@ def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_pa
     before = (out / "iou.csv").read_text()
     (out / "iou.csv").unlink()
     (out / "report.md").unlink()
+    (out / "architectures.csv").write_text("left by an earlier build\n")  # this run has no Table 1
     proc = bench("tables", str(out))
     assert proc.returncode == 0, proc.stderr
     assert (out / "iou.csv").read_text() == before and (out / "report.md").is_file()
+    assert not (out / "architectures.csv").exists()
     again = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out", str(out),
                   "--no-progress")
     assert again.returncode == 0 and (out / "iou.csv").read_text() == before  # finished cells are kept
