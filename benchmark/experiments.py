@@ -130,10 +130,10 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     """Train and evaluate one (model, input, seed), or load it when finished: ``cells/<model>-<input>-seed<S>.json``."""
     name = f"{model}-{inp}"
     record = cfg.out / "cells" / f"{name}-seed{seed}.json"
-    tc = train_config(cfg, model, inp, seed)
-    wanted = {"train": dataclasses.asdict(tc), "test_scenes": test_scenes(cfg, ds),
-              "paper_start": dataclasses.asdict(train_config(cfg, model, inp, seed, True))
-              if has_paper_start(cfg, model, inp) else None}
+    tc, scenes = train_config(cfg, model, inp, seed), test_scenes(cfg, ds)
+    ps_tc = train_config(cfg, model, inp, seed, True) if has_paper_start(cfg, model, inp) else None
+    wanted = {"train": dataclasses.asdict(tc), "test_scenes": scenes,
+              "paper_start": dataclasses.asdict(ps_tc) if ps_tc else None}
     if record.is_file():
         done = fmt.read_json(record)
         if done.get("requested") != wanted:
@@ -144,7 +144,6 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
         run_seed(cfg, ds, "fcn", inp, seed, progress)
     work = cfg.out / "train" / name / f"seed{seed}"
     tr = train(tc, cfg.data, work, resume=True, progress=progress)
-    scenes = test_scenes(cfg, ds)
     ckpt = work / "checkpoint.pt"
     ev = evaluate(ckpt, cfg.data, None, "test", True, cfg.device, progress, scenes=scenes,
                   prediction_dir=cfg.out / "predictions" / name / f"seed{seed}")
@@ -158,9 +157,9 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
         run["icp_poses"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress, poses=icp_poses,
                                     scenes=scenes)
-    if has_paper_start(cfg, model, inp):  # ablation: the paper's start, from the backbone instead of the FCN
+    if ps_tc:  # ablation: the paper's start, from the backbone instead of the FCN
         ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
-        ps = train(train_config(cfg, model, inp, seed, True), cfg.data, ps_work, resume=True, progress=progress)
+        ps = train(ps_tc, cfg.data, ps_work, resume=True, progress=progress)
         run["paper_start_train"] = {k: ps[k] for k in keep}
         run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,
                                       scenes=scenes)

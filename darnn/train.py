@@ -103,8 +103,6 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
 def init_from_fcn(model: RecurrentFCN, cfg: TrainConfig, num_classes: int, device: torch.device) -> None:
     """Load the FCN checkpoint ``cfg.init_from`` into ``model.fcn``; it must be an FCN of the same input and size."""
     path = Path(cfg.init_from)
-    if not path.is_file():
-        raise UserError(f"--init-from: no checkpoint at {path}")
     try:
         ck = torch.load(path, map_location=device, weights_only=False)
         made = ck["config"]
@@ -153,11 +151,12 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     out = Path(out)
     ds = Dataset(data)
     device = pick_device(cfg.device)
-    # recorded as used: the precision "auto" picked here, and the backbone file's checksum
+    if cfg.init_from and not Path(cfg.init_from).is_file():
+        raise UserError(f"--init-from: no checkpoint at {cfg.init_from}")
+    # recorded as used: the precision "auto" picked here, the backbone's and the starting FCN's checksums
     cfg = replace(cfg, precision=pick_precision(cfg.precision, device),
                   backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None,
-                  init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from and Path(cfg.init_from).is_file()
-                  else None)
+                  init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from else None)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
     torch.manual_seed(cfg.seed)
