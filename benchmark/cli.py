@@ -45,6 +45,36 @@ def darnn_speed(
                     out / "darnn_speed.json")
 
 
+@app.command("gpu-check")
+def gpu_check_cmd(
+    size: str = typer.Option("640x480", help="Image size WxH."),
+    frames: int = typer.Option(12, help="Frames per rendered video (the fused one and the system's training one)."),
+    volumes: str = typer.Option("256,512", help="KinectFusion volume sides in voxels, comma-separated (1.28 m box)."),
+    steps: int = typer.Option(5, help="Timed training rounds per precision."),
+    precisions: str = typer.Option("fp32,bf16", help="Comma-separated; bf16 is skipped where not native."),
+    width: float = typer.Option(1.0, help="VGG channel multiplier (1.0 = VGG16)."),
+    device: str = typer.Option("auto"),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for gpu_check.json."),
+) -> None:
+    """The CUDA path in one run: network step times and frames/s (fp32, bf16), KinectFusion, the whole system."""
+    from darnn.device import PRECISIONS
+
+    from .gpu_check import GpuCheckConfig, report, run
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+        vols = tuple(int(v) for v in volumes.split(","))
+        assert w > 0 and h > 0 and vols and all(v > 0 for v in vols)
+    except (ValueError, AssertionError):
+        fail(PROG, f"--size {size!r} / --volumes {volumes!r}: expected WxH and N[,N...] with positive integers")
+    precs = tuple(precisions.split(","))
+    for prec in precs:
+        check_choice(PROG, "--precisions", prec, tuple(p for p in PRECISIONS if p != "auto"))
+    check_positive(PROG, {"--frames": frames, "--steps": steps})
+    cfg = GpuCheckConfig(w, h, frames, vols, steps, precs, width, device)
+    _run_and_report(lambda: run(cfg, out), report, out / "gpu_check.json")
+
+
 @app.command("precision")
 def precision_cmd(
     data: Path | None = typer.Option(None, help="A scenegen dataset (default: render --scenes x --frames)."),
@@ -97,20 +127,25 @@ def train_cmd(
     val_scenes: int = typer.Option(3, help="Test videos the validation curve uses."),
     init_from: Path | None = typer.Option(
         None, help="darnn/gru: start the FCN part from this trained FCN checkpoint.pt of the same input."),
+    batch: int = typer.Option(1, help="Clips (frames for fcn/fcn8s) per process per iteration; under torchrun "
+                              "the effective batch is processes x this."),
     resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
     progress: bool = typer.Option(True),
 ) -> None:
-    """Train one network on the train split (SGD, momentum 0.9, step schedule)."""
+    """Train one network on the train split (SGD, momentum 0.9, step schedule); data-parallel under torchrun."""
+    from darnn import distributed
     from darnn.train import TrainConfig, train
 
     cfg = TrainConfig(model=model, input=input_, width=width, iterations=iterations, lr=lr,
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
                       device=device, backbone_weights=backbone_weights, precision=precision, val_every=val_every,
-                      val_scenes=val_scenes, init_from=str(init_from) if init_from else None)
+                      val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch)
     result = train(cfg, data, out, resume=resume, progress=progress)
     losses = result["losses"]
-    typer.echo(f"trained {model}-{input_} to iteration {len(losses)}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, "
-               f"{result['frames_per_second']:.1f} frames/s; {result['checkpoint']}")
+    if distributed.world_from_env().main:
+        ranks = f", {result['ranks']} ranks x batch {result['batch']}" if result["effective_batch"] > 1 else ""
+        typer.echo(f"trained {model}-{input_} to iteration {len(losses)}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, "
+                   f"{result['frames_per_second']:.1f} frames/s{ranks}; {result['checkpoint']}")
 
 
 @app.command("evaluate")
@@ -149,7 +184,7 @@ def fuse_cmd(
 ) -> None:
     """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label scores."""
     from darnn.kinfu import KinFuConfig, VolumeConfig
-    from darnn.kinfu.run import fuse_scene
+    from darnn.system import fuse_scene
 
     check_choice(PROG, "--poses", poses, ("icp", "gt"))
     check_choice(PROG, "--association", association, ("frames", "map"))
@@ -206,9 +241,13 @@ def run_cmd(
     backbone_weights: str | None = typer.Option(
         None, help="Override the preset's VGG16 start: hed, a .weights.h5, a torchvision .pth, or none (scratch)."),
     device: str = typer.Option("auto"),
+    batch: int = typer.Option(1, help="Clips per process per iteration (the paper: 1); under torchrun the "
+                              "effective batch is processes x this."),
     progress: bool = typer.Option(True),
 ) -> None:
-    """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable."""
+    """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable;
+    training data-parallel under torchrun."""
+    from darnn import distributed
     from darnn.device import PRECISIONS, pick_device
     from darnn.inputs import MODALITIES
 
@@ -221,14 +260,18 @@ def run_cmd(
         check_choice(PROG, "--input", input_, MODALITIES + ("all",))
     check_choice(PROG, "--experiment", experiment, EXPERIMENTS)
     check_choice(PROG, "--precision", precision, PRECISIONS)
-    check_positive(PROG, {"--seeds": seeds})
+    check_positive(PROG, {"--seeds": seeds, "--batch": batch})
     p = get_preset(preset, pick_device(device).type)
-    typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
-               f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
-               f"seeds {seeds}")
+    main = distributed.world_from_env().main
+    if main:
+        typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
+                   f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
+                   f"seeds {seeds}")
     cfg = RunConfig(p, tuple(inputs), experiment, data or Path("data") / p.name, out or Path("results") / p.name,
-                    seed, device, seeds, precision, backbone_weights)
+                    seed, device, seeds, precision, backbone_weights, batch=batch)
     run(cfg, progress)
+    if not main:
+        return
     written = build(cfg.out)
     typer.echo(f"written {cfg.out / 'results.json'} and {len(written)} tables, plots and report.md in {cfg.out}")
 
@@ -288,3 +331,6 @@ def scenegen_memory(
 
 
 main = run_app(app, PROG)
+
+if __name__ == "__main__":  # python -m benchmark.cli: how torchrun --module starts it
+    main()

@@ -87,7 +87,7 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
             render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=False)
             ds = Dataset(data)
             K = torch.as_tensor(ds.K, dtype=torch.float32)
-            clip = TrainSampler(ds, cfg.input, 3, 0, jitter=False).clip()
+            clip = TrainSampler(ds, cfg.input, 3, 0, jitter=False).batch()[0]
             row = {"size": f"{w}x{h}"}
             models, steps = {}, {}
             for kind in ("fcn", "darnn"):

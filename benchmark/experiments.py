@@ -30,7 +30,8 @@ from darnn.device import pick_device
 from darnn.evaluate import evaluate
 from darnn.inputs import MODALITIES
 from darnn.metrics import paired_bootstrap
-from darnn.train import TrainConfig, train
+from darnn import distributed
+from darnn.train import TrainConfig, config_as_today, train
 
 from .presets import Preset
 
@@ -50,6 +51,7 @@ class RunConfig:
     seeds: int = 1
     precision: str = "auto"
     backbone: str | None = None  # overrides the preset's backbone ("hed", a path, or "none" for scratch)
+    batch: int = 1  # clips per rank per iteration (the paper: 1); under torchrun the ranks multiply it
     revision: str | None = None  # the git revision the cells are made at: filled in by run(), kept in each cell
 
     @property
@@ -109,10 +111,12 @@ def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: b
     p = cfg.preset
     it, lr = (p.paper_start_iterations, p.paper_start_lr) if paper_start else (p.iterations[model], p.lr_for(model))
     init = str(fcn_checkpoint(cfg, inp, seed)) if p.starts_from_fcn(model) and not paper_start else None
+    ranks = distributed.world_from_env().size
     return TrainConfig(model=model, input=inp, width=p.vgg_width, dim=p.dim, iterations=it, lr=lr,
                        lr_step=max(1, int(it * p.lr_step_fraction)), checkpoint_every=min(p.checkpoint_every, it),
                        jitter=p.jitter, seed=seed, device=cfg.device, backbone_weights=cfg.backbone_weights,
-                       precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init)
+                       precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init,
+                       batch=cfg.batch, ranks=ranks, effective_batch=ranks * cfg.batch)
 
 
 def has_paper_start(cfg: RunConfig, model: str, inp: str) -> bool:
@@ -136,18 +140,44 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
               "paper_start": dataclasses.asdict(ps_tc) if ps_tc else None}
     if record.is_file():
         done = fmt.read_json(record)
-        if done.get("requested") != wanted:
+        if _normalised(done.get("requested")) != wanted:
             raise UserError(f"{record} was made with other settings (another preset or option); use "
                             f"another --out, or delete {cfg.out} to redo the run")
         return done
     if tc.init_from:  # this cell fine-tunes the FCN of the same input and seed
         run_seed(cfg, ds, "fcn", inp, seed, progress)
+    # Training runs on every rank under torchrun; evaluating and writing the record on rank 0 alone.
     work = cfg.out / "train" / name / f"seed{seed}"
+    ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
     tr = train(tc, cfg.data, work, resume=True, progress=progress)
+    ps = train(ps_tc, cfg.data, ps_work, resume=True, progress=progress) if ps_tc else None
+    if distributed.world_from_env().main:
+        fmt.write_json_atomic(record, _evaluate_seed(cfg, model, inp, seed, progress, icp_poses, work, tr,
+                                                     ps_work if ps_tc else None, ps, wanted, scenes))
+    distributed.barrier()
+    return fmt.read_json(record)
+
+
+def _normalised(requested: dict | None) -> dict | None:
+    """A stored cell's settings as today's: TrainConfig fields added since it was made take their defaults."""
+    if not requested:
+        return requested
+    out = dict(requested)
+    for key in ("train", "paper_start"):
+        if out.get(key):
+            out[key] = config_as_today(out[key])
+    return out
+
+
+def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bool, icp_poses: dict | None,
+                   work: Path, tr: dict, ps_work: Path | None, ps: dict | None, wanted: dict, scenes: list) -> dict:
+    """One trained cell's record: its test evaluation with predictions saved, and the ablations."""
+    name = f"{model}-{inp}"
     ckpt = work / "checkpoint.pt"
     ev = evaluate(ckpt, cfg.data, None, "test", True, cfg.device, progress, scenes=scenes,
                   prediction_dir=cfg.out / "predictions" / name / f"seed{seed}")
-    keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256")
+    keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256", "ranks",
+            "batch", "effective_batch")
     run = {"model": model, "input": inp, "seed": seed, "train_config": fmt.read_json(work / "train_config.json"),
            "train": {k: tr[k] for k in keep}, "eval": ev, "test_scenes": scenes, "requested": wanted,
            "git_revision": cfg.revision}
@@ -157,14 +187,11 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
         run["icp_poses"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress, poses=icp_poses,
                                     scenes=scenes)
-    if ps_tc:  # ablation: the paper's start, from the backbone instead of the FCN
-        ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
-        ps = train(ps_tc, cfg.data, ps_work, resume=True, progress=progress)
+    if ps_work is not None:  # ablation: the paper's start, from the backbone instead of the FCN
         run["paper_start_train"] = {k: ps[k] for k in keep}
         run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,
                                       scenes=scenes)
-    record.parent.mkdir(parents=True, exist_ok=True)
-    fmt.write_json_atomic(record, run)
+    (cfg.out / "cells").mkdir(parents=True, exist_ok=True)
     return run
 
 
@@ -236,7 +263,7 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
 def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     """DA-RNN RGB-D labels fused into KinectFusion maps of test videos, with gt and icp poses (Table 4)."""
     from darnn.kinfu import KinFuConfig, VolumeConfig
-    from darnn.kinfu.run import fuse_scene
+    from darnn.system import fuse_scene
 
     ckpt = cfg.out / "train" / "darnn-rgbd" / f"seed{cfg.seed}" / "checkpoint.pt"
     result = {}
@@ -331,21 +358,30 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     revision = git_revision()  # the code the cells are made with (the tree may change while it runs)
     cfg = dataclasses.replace(cfg, revision=revision)
     backbone = backbone_record(cfg)  # a missing or wrong backbone file is an error now, not after rendering
-    ds = ensure_data(cfg, progress)
+    # Under torchrun the ranks train together (darnn.train); everything else is rank 0's, the others wait.
+    main = distributed.init(pick_device(cfg.device)).main
+    ds = ensure_data(cfg, progress) if main else None  # rendered once, by rank 0
+    distributed.barrier()
+    if ds is None:
+        ds = ensure_data(cfg, progress)
     results_path = cfg.out / "results.json"
     results = fmt.read_json(results_path) if results_path.is_file() else {}
     cells = results.get("cells", {})
     todo = cells_for(cfg)
     # ablation: the DA-RNNs' association also from KinectFusion's poses instead of the dataset's
-    icp = icp_trajectories(cfg, ds, progress) if any(m == "darnn" for m, _ in todo) else None
+    icp = icp_trajectories(cfg, ds, progress) if main and any(m == "darnn" for m, _ in todo) else None
     for model, inp in todo:
         cells[f"{model}-{inp}"] = run_cell(cfg, ds, model, inp, progress, icp["poses"] if icp else None)
+    if not main:
+        return {}
     mapping = results.get("mapping", {})
     if cfg.experiment in ("mapping", "all"):
         mapping = run_mapping(cfg, ds, progress)
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
         "backbone": backbone, "data": str(cfg.data), "device": str(pick_device(cfg.device)),
+        "batch": cfg.batch, "ranks": distributed.world_from_env().size,
+        "effective_batch": cfg.batch * distributed.world_from_env().size,
         "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": revision,
         "classes": [c["name"] for c in ds.classes], "cells": cells, "comparisons": comparisons(cells),
         "mapping": mapping,
@@ -358,5 +394,6 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
                                                         "experiment": cfg.experiment, "data": str(cfg.data),
                                                         "seed": cfg.seed, "seeds": cfg.seeds,
                                                         "precision": cfg.precision, "backbone": cfg.backbone_weights,
-                                                        "device": cfg.device})
+                                                        "device": cfg.device, "batch": cfg.batch,
+                                                        "ranks": distributed.world_from_env().size})
     return results

@@ -1,10 +1,13 @@
 """This KinectFusion against Open3D's tensor SLAM pipeline (``open3d.t.pipelines.slam``) on the same videos.
 
-Both get the same 640x480 depth frames (preloaded, so file reading is timed for neither), the same voxel
-size, truncation (8 voxels: 0.04 m at 5 mm) and depth range, and start from the dataset's first pose;
-frames/s and ATE RMSE (Horn-aligned, TUM) are measured in one process, one system after the other. Ours
-first runs 5 frames untimed, which compiles its fused kernels (``darnn.compiled``; reported as
-``warmup_seconds``).
+Two rows per video. "preloaded": both get the same 640x480 depth frames from memory (file reading timed
+for neither). "command": what users run, files read inside the timed loop on both sides: ours is
+``darnn-bench fuse --poses icp --labels gt`` (``darnn.system.fuse_scene``: PNG reading, tracking, TSDF and
+label fusion; its steady frames/s after 2 warm-up frames), Open3D's loop reads each depth and colour PNG
+with ``open3d.t.io.read_image``. Both use the same voxel size, truncation (8 voxels: 0.04 m at 5 mm) and
+depth range, and start from the dataset's first pose; frames/s and ATE RMSE (Horn-aligned, TUM) are
+measured in one process, one system after the other. Ours first runs 5 frames untimed, which compiles
+its fused kernels (``darnn.compiled``; reported as ``warmup_seconds``).
 Open3D is an optional extra (``pip install -e '.[open3d]'``; it needs Debian's libusb-1.0-0).
 """
 from __future__ import annotations
@@ -53,6 +56,17 @@ def _ours(depths, poses, K, cfg: KinfuBenchConfig, centre) -> dict:
     return {"fps": len(depths) / seconds, "ate": ate(est, poses), "lost": len(kf.lost), "map_bytes": kf.volume.nbytes}
 
 
+def _ours_command(data: Path, name: str, cfg: KinfuBenchConfig, centre, out: Path) -> dict:
+    """``darnn-bench fuse --poses icp --labels gt`` on the whole video, as the CLI runs it."""
+    from darnn.system import fuse_scene
+
+    kcfg = KinFuConfig(volume=VolumeConfig(voxel_size=cfg.voxel_size, dims=cfg.dims), box_centre=centre,
+                       near=cfg.near, far=cfg.far, poses="icp")
+    stats = fuse_scene(data, name, out, kcfg, "gt", "frames", "cpu", progress=False)
+    return {"fps": stats["fps"], "frames": stats["frames"], "warmup_frames": stats["warmup_frames"],
+            "ate": stats["ate"], "lost": len(stats["lost_frames"]), "stage_fps": stats["stage_fps"]}
+
+
 def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
     try:
         import open3d as o3d
@@ -68,10 +82,15 @@ def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
     frame = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
     ray = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
     est, lost = [], 0
+    from_files = isinstance(raw_depths[0], (str, Path))  # PNG paths: read inside the timed loop
+
+    def image(x):
+        return o3d.t.io.read_image(str(x)) if from_files else o3d.t.geometry.Image(o3c.Tensor(x))
+
     t = time.perf_counter()
     for i, (d, c) in enumerate(zip(raw_depths, colors)):
-        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3c.Tensor(d)))
-        frame.set_data_from_image("color", o3d.t.geometry.Image(o3c.Tensor(c)))  # its integrate wants colour
+        frame.set_data_from_image("depth", image(d))
+        frame.set_data_from_image("color", image(c))  # its integrate wants colour
         if i > 0:
             res = model.track_frame_to_model(frame, ray, fmt.DEPTH_SCALE, cfg.far)
             if np.isfinite(res.fitness) and res.fitness > 0.1:
@@ -115,6 +134,11 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
             o3d_row = _open3d(raw, colors, poses, ds.K, cfg)
             rows.append({"scene": name, "frames": n, "ours": ours, "open3d": o3d_row,
                          "fps_ratio": ours["fps"] / o3d_row["fps"]})
+            # the command row: the whole video, both sides reading the PNGs in their loops
+            cmd = _ours_command(data, name, cfg, centre, Path(tmp) / "fuse" / name)
+            files = [fmt.frame_file(sc.path, p, i) for p in ("depth", "color") for i in range(len(sc))]
+            o3d_cmd = _open3d(files[:len(sc)], files[len(sc):], sc.poses, ds.K, cfg)
+            rows[-1]["command"] = {"ours": cmd, "open3d": o3d_cmd, "fps_ratio": cmd["fps"] / o3d_cmd["fps"]}
     result = {"config": asdict(cfg), "size": [ds.width, ds.height], "torch_threads": torch.get_num_threads(),
               "warmup_seconds": warmup, "rows": rows}
     if out is not None:
@@ -133,4 +157,9 @@ def report(result: dict) -> str:
                      f"{o['ate']['rmse'] * 1000:.2f} mm, {o['lost']} lost, map {o['map_bytes'] / 2 ** 20:.0f} MiB; "
                      f"Open3D {d['fps']:.2f} frames/s, ATE RMSE {d['ate']['rmse'] * 1000:.2f} mm, {d['lost']} lost; "
                      f"fps ratio {r['fps_ratio']:.2f}")
+        c_ = r["command"]
+        lines.append(f"    command (PNGs read; ours darnn-bench fuse --poses icp --labels gt, {c_['ours']['frames']} "
+                     f"frames): ours {c_['ours']['fps']:.2f} frames/s (steady, after {c_['ours']['warmup_frames']}), "
+                     f"ATE RMSE {c_['ours']['ate']['rmse'] * 1000:.2f} mm; Open3D {c_['open3d']['fps']:.2f} frames/s, "
+                     f"ATE RMSE {c_['open3d']['ate']['rmse'] * 1000:.2f} mm; fps ratio {c_['fps_ratio']:.2f}")
     return "\n".join(lines)

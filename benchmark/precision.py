@@ -79,7 +79,7 @@ def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = Tru
             seconds[precision] = tr["seconds"]
             evals[precision] = evaluate(out / precision / "checkpoint.pt", data, None, "test", False, cfg.device,
                                         progress, scenes=scenes, precision=precision)
-        clip = TrainSampler(ds, cfg.input, 3 if cfg.model in RECURRENT else 1, 0, jitter=False).clip()
+        clip = TrainSampler(ds, cfg.input, 3 if cfg.model in RECURRENT else 1, 0, jitter=False).batch()[0]
         times = _interleaved({p: _step(cfg, p, ds, clip, device) for p in ("fp32", "bf16")}, cfg.timing_steps)
     mats = {p: [evals[p]["scene_confusion_matrices"][s] for s in scenes] for p in evals}
     diff = paired_bootstrap(np.asarray(mats["bf16"]), np.asarray(mats["fp32"]))

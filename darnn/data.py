@@ -42,21 +42,40 @@ def load_sample(ds: Dataset, scene: Scene, index: int, modality: str,
 
 
 class TrainSampler:
-    """Random clips of ``length`` consecutive frames of one train video (length 1: single frames)."""
+    """Random clips of ``length`` consecutive frames of one train video (length 1: single frames).
 
-    def __init__(self, ds: Dataset, modality: str, length: int, seed: int, jitter: bool = True):
+    One random stream per slot of the global batch (``slots``: this rank's, ``rank * batch + b``): slot 0
+    is seeded by ``seed`` (a single-process, batch-1 run is what it always was), slot j by (seed, j). Two
+    ranks of batch 1 therefore draw exactly the clips one process of batch 2 draws.
+    """
+
+    def __init__(self, ds: Dataset, modality: str, length: int, seed: int, jitter: bool = True,
+                 slots: list[int] | None = None):
         self.ds, self.modality, self.length, self.jitter = ds, modality, length, jitter
         self.scenes = [ds.scene(n) for n in ds.scene_names("train")]
         if not self.scenes:
             raise ValueError("the dataset has no train scenes")
         if min(len(s) for s in self.scenes) < length:
             raise ValueError(f"train videos are shorter than a clip of {length} frames")
-        self.rng = np.random.default_rng(seed)
+        self.slots = list(slots) if slots is not None else [0]
+        self.rngs = {j: np.random.default_rng(seed if j == 0 else [seed, j]) for j in self.slots}
 
-    def clip(self) -> list[Sample]:
-        scene = self.scenes[int(self.rng.integers(len(self.scenes)))]
-        start = int(self.rng.integers(len(scene) - self.length + 1))
-        jitter_rng = np.random.default_rng(self.rng.integers(2**63)) if self.jitter else None
+    def state(self) -> dict:
+        """{slot: bit-generator state}, for a checkpoint."""
+        return {j: rng.bit_generator.state for j, rng in self.rngs.items()}
+
+    def set_state(self, state: dict) -> None:
+        for j, rng in self.rngs.items():
+            rng.bit_generator.state = state[j]
+
+    def batch(self) -> list[list[Sample]]:
+        """One clip per slot."""
+        return [self._clip(self.rngs[j]) for j in self.slots]
+
+    def _clip(self, rng: np.random.Generator) -> list[Sample]:
+        scene = self.scenes[int(rng.integers(len(self.scenes)))]
+        start = int(rng.integers(len(scene) - self.length + 1))
+        jitter_rng = np.random.default_rng(rng.integers(2**63)) if self.jitter else None
         # one jitter draw per clip: consecutive frames of a video share their lighting
         state = None if jitter_rng is None else jitter_rng.bit_generator.state
         out = []
@@ -65,3 +84,9 @@ class TrainSampler:
                 jitter_rng.bit_generator.state = state
             out.append(load_sample(self.ds, scene, i, self.modality, jitter_rng))
         return out
+
+
+def stack_samples(samples: list[Sample]) -> Sample:
+    """Samples of one time step of several clips as one batched Sample: every field gains a leading B."""
+    return Sample(*(torch.stack([getattr(s, f) for s in samples]) for f in ("x", "label", "depth", "instance",
+                                                                              "pose")))

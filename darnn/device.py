@@ -1,20 +1,31 @@
 """The one place that picks the torch device; everything else follows its inputs' device."""
 from __future__ import annotations
 
+import os
+
 import torch
 
 from scenegen.errors import UserError
 
 
 def pick_device(preference: str = "auto") -> torch.device:
-    """"auto": CUDA when present, else CPU; "cpu"; "cuda" or "cuda:N" (an error if there is none)."""
+    """"auto": CUDA when present, else CPU; "cpu"; "cuda" or "cuda:N" (an error if there is none).
+
+    Under torchrun, "auto" and "cuda" give each process the device of its LOCAL_RANK (one GPU per rank).
+    """
     if preference == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        preference = "cuda" if torch.cuda.is_available() else "cpu"
     if preference == "cpu":
         return torch.device("cpu")
     if preference.startswith("cuda"):
         if not torch.cuda.is_available():
             raise UserError(f"--device {preference}: no CUDA device is available here")
+        if preference == "cuda" and "LOCAL_RANK" in os.environ:
+            local = int(os.environ["LOCAL_RANK"])
+            if local >= torch.cuda.device_count():
+                raise UserError(f"LOCAL_RANK {local}: this node has {torch.cuda.device_count()} CUDA devices; "
+                                f"start at most that many processes per node")
+            return torch.device("cuda", local)
         return torch.device(preference)
     raise UserError(f"unknown --device {preference!r}; expected auto, cpu or cuda[:N]")
 

@@ -21,15 +21,21 @@ from .data import Sample, load_sample
 from .device import autocast
 
 
+def batched(t: torch.Tensor, ndim: int) -> torch.Tensor:
+    """``t`` with a leading batch axis: as is when it has ``ndim`` axes, else unsqueezed (one frame)."""
+    return t if t.ndim == ndim else t[None]
+
+
 def pad_to_grid(model, image: torch.Tensor) -> torch.Tensor:
-    """(H, W) -> (1, H', W'): zero-padded at the bottom and right to the recurrent states' grid."""
+    """(H, W) or (B, H, W) -> (1 or B, H', W'): zero-padded at the bottom and right to the recurrent states' grid."""
     ph, pw = model.pad_shape(*image.shape[-2:])
-    return F.pad(image, (0, pw - image.shape[-1], 0, ph - image.shape[-2]))[None]
+    return F.pad(batched(image, 3), (0, pw - image.shape[-1], 0, ph - image.shape[-2]))
 
 
 def carry_states(model, sample: Sample, prev: Sample | None, h, w, K: torch.Tensor, device: torch.device):
     """Associate ``sample`` with the previous frame (depth padded to the model's grid) and move the
-    states onto it; the first frame (prev None) has nothing to carry. Returns (h, w, association)."""
+    states onto it; the first frame (prev None) has nothing to carry. Returns (h, w, association).
+    A batched sample (``darnn.data.stack_samples``) associates each batch item with its own poses."""
     if prev is None:
         return None, None, None
     a = associate(pad_to_grid(model, sample.depth).to(device), pad_to_grid(model, prev.depth).to(device),
@@ -47,11 +53,11 @@ def frame_logits(model, sample: Sample, device: torch.device, precision: str = "
 
 def recurrent_step(model, sample: Sample, prev: Sample | None, h, w, K: torch.Tensor, device: torch.device,
                    precision: str = "fp32"):
-    """One frame of a recurrent model: carry the states from the previous frame (fp32), step.
-    Returns (float32 logits, h, w, association or None)."""
+    """One frame (or a batched time step) of a recurrent model: carry the states from the previous frame
+    (fp32), step. Returns (float32 logits (B, n, H, W), h, w, association or None)."""
     h, w, a = carry_states(model, sample, prev, h, w, K, device)
     with autocast(device, precision):
-        logits, h, w = model.step(sample.x[None].to(device), h, w)
+        logits, h, w = model.step(batched(sample.x, 4).to(device), h, w)
     return logits.float(), h, w, a
 
 

@@ -23,9 +23,10 @@ from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 
 from .allocator import retain_freed_memory
-from .data import TrainSampler
+from . import distributed
+from .data import TrainSampler, stack_samples
 from .device import autocast, pick_device, pick_precision
-from .inference import label_videos, recurrent_step
+from .inference import batched, label_videos, recurrent_step
 from .inputs import MODALITIES, streams
 from .metrics import ConfusionMatrix
 from .models import FCN, FCN8s, RecurrentFCN
@@ -64,6 +65,9 @@ class TrainConfig:
     # checkpoint of the same input instead of the backbone alone (a variant; the paper starts from VGG16)
     init_from: str | None = None
     init_sha256: str | None = None  # of that checkpoint, filled in by train()
+    batch: int = 1  # clips (recurrent) or frames per rank per iteration, the loss averaged over them
+    ranks: int = 1  # data-parallel processes (torchrun), filled in by train()
+    effective_batch: int = 1  # ranks x batch, filled in by train(); iterations and lr_step count global steps
 
     def validate(self) -> None:
         if self.model not in MODELS:
@@ -72,7 +76,7 @@ class TrainConfig:
             raise UserError(f"unknown input {self.input!r}; expected one of {', '.join(MODALITIES)}")
         if self.model == "fcn8s" and streams(self.input) != 1:
             raise UserError("fcn8s is single-stream; use rgb, depth or normal")
-        for name in ("iterations", "lr_step", "checkpoint_every", "clip_length", "dim", "val_scenes"):
+        for name in ("iterations", "lr_step", "checkpoint_every", "clip_length", "dim", "val_scenes", "batch"):
             if getattr(self, name) <= 0:
                 raise UserError(f"{name} must be positive, got {getattr(self, name)}")
         if self.val_every < 0:
@@ -119,20 +123,35 @@ def init_from_fcn(model: RecurrentFCN, cfg: TrainConfig, num_classes: int, devic
 
 def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool,
               precision: str = "fp32") -> torch.Tensor:
-    """Mean cross-entropy (fp32) over a clip; recurrent models carry their states along it. (Frame by
-    frame: running the clip's VGG part as one batch was slower on the CPU, forward and backward.)"""
+    """Mean cross-entropy (fp32) over a clip, a list of one Sample per time step, each a single frame or a
+    batch of B clips' frames (``darnn.data.stack_samples``): the mean is then over the batch too.
+    Recurrent models carry their states along it. (Frame by frame: running the clip's VGG part as one
+    batch was slower on the CPU, forward and backward.)"""
     if not recurrent:
         s = clip[0]
         with autocast(device, precision):
-            logits = model(s.x[None].to(device))
-        return F.cross_entropy(logits.float(), s.label[None].to(device))
+            logits = model(batched(s.x, 4).to(device))
+        return F.cross_entropy(logits.float(), batched(s.label, 3).to(device))
     h = w = prev = None
     total = 0.0
     for s in clip:
         logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device, precision)
-        total = total + F.cross_entropy(logits, s.label[None].to(device))
+        total = total + F.cross_entropy(logits, batched(s.label, 3).to(device))
         prev = s
     return total / len(clip)
+
+
+class ClipLoss(torch.nn.Module):
+    """The network and its training loss as one module, so that DistributedDataParallel sees the forward
+    of every step (the recurrent models step through ``model.step``, which DDP would not see)."""
+
+    def __init__(self, model: torch.nn.Module, K: torch.Tensor, recurrent: bool, precision: str):
+        super().__init__()
+        self.model, self.recurrent, self.precision = model, recurrent, precision
+        self.register_buffer("K", K, persistent=False)
+
+    def forward(self, clip) -> torch.Tensor:
+        return clip_loss(self.model, clip, self.K, self.K.device, self.recurrent, self.precision)
 
 
 def _save_atomic(obj, path: Path) -> None:
@@ -143,55 +162,78 @@ def _save_atomic(obj, path: Path) -> None:
 
 def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = False, progress: bool = True,
           stop_at: int | None = None) -> dict:
-    """Train, checkpointing into ``out``; returns {"checkpoint", "losses", "seconds", "frames_per_second"}.
+    """Train, checkpointing into ``out``; returns {"checkpoint", "losses", "seconds", "frames_per_second", ...}.
 
     ``stop_at``: end this call after that iteration (checkpointed), to continue later with ``resume``.
+    Under torchrun every rank calls this: DistributedDataParallel averages the ranks' gradients, each rank
+    draws its own clips (``TrainSampler`` slots), rank 0 alone writes files and runs the validation curve.
     """
     cfg.validate()
     out = Path(out)
     ds = Dataset(data)
     device = pick_device(cfg.device)
+    world = distributed.init(device)
     if cfg.init_from and not Path(cfg.init_from).is_file():
         raise UserError(f"--init-from: no checkpoint at {cfg.init_from}")
-    # recorded as used: the precision "auto" picked here, the backbone's and the starting FCN's checksums
+    # recorded as used: the precision "auto" picked here, the backbone's and the starting FCN's checksums, the batch
     cfg = replace(cfg, precision=pick_precision(cfg.precision, device),
                   backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None,
-                  init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from else None)
+                  init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from else None,
+                  ranks=world.size, effective_batch=world.size * cfg.batch)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
     np.random.seed(cfg.seed)
     model = build_model(cfg, len(ds.classes)).to(device)
     opt = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, cfg.lr_step, cfg.lr_gamma)
     recurrent = cfg.model in RECURRENT
-    sampler = TrainSampler(ds, cfg.input, cfg.clip_length if recurrent else 1, cfg.seed, cfg.jitter)
+    slots = list(range(world.rank * cfg.batch, (world.rank + 1) * cfg.batch))
+    sampler = TrainSampler(ds, cfg.input, cfg.clip_length if recurrent else 1, cfg.seed, cfg.jitter, slots)
     losses: list[float] = []
     validation: list[dict] = []  # {"iteration", "mean_iou"} on the first val_scenes test videos
+    digests: list[dict] = []  # data-parallel runs: {"iteration", "digests"} of every rank's weights
     val_names = ds.scene_names("test")[:cfg.val_scenes]
     start = 0
     ckpt_path = out / CHECKPOINT
-    if resume and ckpt_path.exists():
+    if resume and ckpt_path.exists():  # every rank reads the one checkpoint rank 0 wrote
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        if ck["config"] != asdict(cfg):
+        if config_as_today(ck["config"]) != asdict(cfg):
             raise UserError(f"{ckpt_path} was trained with other settings; use another --out or the same settings")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
-        sampler.rng.bit_generator.state = ck["sampler_rng"]
+        rng = ck["sampler_rng"]
+        sampler.set_state(rng if isinstance(rng, dict) and "state" not in rng else {0: rng})  # one stream, before
         torch.set_rng_state(ck["torch_rng"])
         losses, start, validation = ck["losses"], ck["iteration"], ck.get("validation", [])
+        digests = ck.get("rank_digests", [])
     elif cfg.init_from:
         init_from_fcn(model, cfg, len(ds.classes), device)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
+    if world.rank:
+        torch.manual_seed(cfg.seed + 7919 * world.rank)  # dropout (FCN-8s): other masks on every rank
     K = torch.as_tensor(ds.K, dtype=torch.float32)
+    net = ClipLoss(model, K, recurrent, cfg.precision).to(device)
+    if world.distributed:  # broadcasts rank 0's weights, then averages gradients in backward
+        net = torch.nn.parallel.DistributedDataParallel(net)
+    if world.main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
 
     def checkpoint(iteration: int) -> None:
-        _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                      "iteration": iteration, "losses": losses, "validation": validation, "config": asdict(cfg),
-                      "sampler_rng": sampler.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                      "num_classes": len(ds.classes)}, ckpt_path)
+        states = {j: st for part in distributed.gather_objects(sampler.state()) for j, st in part.items()}
+        if world.distributed:
+            ranks = distributed.gather_objects(distributed.weight_digest(model))
+            digests.append({"iteration": iteration, "digests": ranks})
+            if len(set(ranks)) > 1:
+                raise UserError(f"the {world.size} ranks hold different weights at iteration {iteration}: the "
+                                f"data-parallel run diverged (a rank saw other data or settings?)")
+        if world.main:
+            _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(),
+                          "scheduler": sched.state_dict(), "iteration": iteration, "losses": losses,
+                          "validation": validation, "rank_digests": digests, "config": asdict(cfg),
+                          "sampler_rng": states, "torch_rng": torch.get_rng_state(),
+                          "num_classes": len(ds.classes)}, ckpt_path)
 
     def validate(iteration: int) -> None:
         model.eval()
@@ -201,24 +243,26 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         validation.append({"iteration": iteration, "mean_iou": cm.mean_iou()})
         model.train()
 
-    model.train()
+    net.train()
     t0, frames = time.perf_counter(), 0
     end = cfg.iterations if stop_at is None else min(stop_at, cfg.iterations)
-    bar = tqdm(range(start, end), desc=f"train {cfg.model}-{cfg.input}", disable=not progress,
+    bar = tqdm(range(start, end), desc=f"train {cfg.model}-{cfg.input}", disable=not (progress and world.main),
                initial=start, total=cfg.iterations)
     for it in bar:
-        clip = sampler.clip()
-        loss = clip_loss(model, clip, K, device, recurrent, cfg.precision)
-        if not torch.isfinite(loss):
+        clip = [stack_samples(step) for step in zip(*sampler.batch())]  # per time step, (B, ...) tensors
+        loss = net(clip)
+        value = distributed.mean_scalar(loss.item(), device)  # the global batch's loss, the same on every rank
+        if not np.isfinite(value):
             kept = f"the last good checkpoint is {ckpt_path}" if ckpt_path.exists() else "no checkpoint was written"
-            raise UserError(f"non-finite loss ({loss.item()}) at iteration {it + 1}; stopped, {kept}")
+            raise UserError(f"non-finite loss ({value}) at iteration {it + 1}; stopped, {kept}")
         opt.zero_grad()
         loss.backward()
         opt.step()
         sched.step()
-        losses.append(loss.item())
-        frames += len(clip)
-        if val_names and cfg.val_every and ((it + 1) % cfg.val_every == 0 or it + 1 == cfg.iterations):
+        losses.append(value)
+        frames += len(clip) * cfg.effective_batch
+        if world.main and val_names and cfg.val_every and ((it + 1) % cfg.val_every == 0
+                                                            or it + 1 == cfg.iterations):
             t_val = time.perf_counter()
             validate(it + 1)
             t0 += time.perf_counter() - t_val  # training frames/s leaves validation out
@@ -228,10 +272,24 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
             checkpoint(it + 1)
     seconds = time.perf_counter() - t0
-    (out / "losses.json").write_text(json.dumps({"loss": losses, "validation": validation}) + "\n")
+    if world.main:
+        record = {"loss": losses, "validation": validation}
+        if world.distributed:
+            record["rank_weight_digests"] = digests
+        (out / "losses.json").write_text(json.dumps(record) + "\n")
+    distributed.barrier()  # the other ranks return once rank 0's files are in place
     return {"checkpoint": str(ckpt_path), "losses": losses, "validation": validation, "seconds": seconds,
             "frames_per_second": frames / seconds if seconds > 0 else 0.0, "precision": cfg.precision,
-            "backbone_sha256": cfg.backbone_sha256}
+            "backbone_sha256": cfg.backbone_sha256, "ranks": cfg.ranks, "batch": cfg.batch,
+            "effective_batch": cfg.effective_batch}
+
+
+def config_as_today(stored: dict) -> dict:
+    """A stored config as today's TrainConfig dict: fields added since take their defaults."""
+    try:
+        return asdict(TrainConfig(**stored))
+    except TypeError:
+        return stored
 
 
 def load_checkpoint(path: Path | str, device: str = "auto"):

@@ -11,7 +11,8 @@ from .classes import class_spec, classes
 from .config import AssetConfig, GeneratorConfig, RenderConfig
 from .dataset import validate
 from .cliutil import check_choice, check_positive, fail, run_app
-from .generate import check_output, default_workers, render_dataset
+from .generate import check_output, default_workers, merge_shards, render_dataset
+from .shards import parse_shard
 
 PROG = "scenegen"
 SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
@@ -40,21 +41,33 @@ def render(
     shapenet_root: Path | None = typer.Option(None, help=SHAPENET_HELP),
     assets_dir: Path | None = typer.Option(None, help=ASSETS_DIR_HELP),
     assets_up: str = typer.Option("z", help=ASSETS_UP_HELP),
+    shard: str | None = typer.Option(None, help="Render only shard K/N (scenes with index = K mod N), or auto: "
+                                     "from a Slurm array task or a Kubernetes Indexed Job; then scenegen merge."),
+    shard_count: int = typer.Option(0, help="N for --shard auto in a Kubernetes Indexed Job (its completions)."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Render RGB, depth, class-label and instance passes along camera orbits."""
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
     if workers < 0:
         fail(PROG, f"--workers must be >= 0, got {workers}")
+    if shard_count < 0:
+        fail(PROG, f"--shard-count must be >= 0, got {shard_count}")
+    if shard_count and shard is None:
+        fail(PROG, "--shard-count needs --shard")
+    part = parse_shard(shard, shard_count) if shard is not None else None
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height),
                              assets=_asset_config(shapenet_root, assets_dir, assets_up))
     check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
     platform = gl.resolve(gl_platform)
-    summary = render_dataset(config, out, platform, workers or default_workers(), progress)
+    summary = render_dataset(config, out, platform, workers or default_workers(), progress, part)
     gb = summary.bytes_on_disk / 1e9
+    where = f"shard {part} of {out}" if part else str(out)
     if summary.scenes_rendered == 0:
-        typer.echo(f"{out}: all {summary.scenes_total} scenes already rendered ({gb:.2f} GB); nothing to do")
+        typer.echo(f"{where}: all {summary.scenes_total} scenes already rendered ({gb:.2f} GB); nothing to do")
+    if part:
+        _merge_hint(out, part)
+    if summary.scenes_rendered == 0:
         return
     sources = ", ".join(f"{name} {c.source} ({len(c.train)}+{len(c.test)})"
                         for name, c in summary.selection.classes.items())
@@ -64,6 +77,23 @@ def render(
     typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
                f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} "
                f"[{platform}, peak worker memory {summary.peak_worker_rss / 2**20:.0f} MiB]")
+
+
+def _merge_hint(out: Path, part) -> None:
+    typer.echo(f"shard {part} of {out} is complete; when all {part.count} are, run scenegen merge DATASET {out} "
+               f"[the other shards' folders] (shards sharing one folder: scenegen merge {out})")
+
+
+@app.command("merge")
+def merge_cmd(
+    out: Path = typer.Argument(..., help="The dataset folder to write (may be a shard folder itself)."),
+    shard_dirs: list[Path] | None = typer.Argument(None, help="Shard folders (default: OUT, shared by all shards)."),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Check that shards hold every scene once, made with one recipe; copy them into OUT and write dataset.json."""
+    summary = merge_shards(out, list(shard_dirs or []), progress)
+    typer.echo(f"{out}: merged {summary.scenes} scenes from {summary.sources} folder"
+               f"{'s' if summary.sources > 1 else ''} ({summary.copied} copied); dataset.json written")
 
 
 assets_app = typer.Typer(no_args_is_help=True, help="Inspect the shapes scenes are built from.")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import struct
 import zlib
 from pathlib import Path
@@ -112,7 +113,8 @@ def read_png(path: Path) -> np.ndarray:
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write JSON to a temporary name beside ``path`` and rename it into place."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    # host and pid: shards on several machines may write the same file in a shared folder
+    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
     with open(tmp, "w") as f:
         json.dump(data, f, indent=1, sort_keys=False)
         f.write("\n")

@@ -19,9 +19,10 @@ from .compose import scene_name
 from .config import GeneratorConfig
 from .errors import UserError
 from .geometry import intrinsics_matrix
+from .shards import SHARDS_DIR, Shard, ShardError, clear_markers, copy_scene, locate_scenes, write_marker
 from .worker import init_worker, render_scene
 
-RUN_FILE = ".scenegen-run.json"  # the config of a run in progress, for resuming
+RUN_FILE = ".scenegen-run.json"  # the config of a run in progress (or of shards), for resuming and merging
 
 
 class OutputError(UserError, ValueError):
@@ -56,7 +57,7 @@ def check_output(out: Path) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out} is a file, not a folder")
-    if out.is_dir() and any(out.iterdir()):
+    if out.is_dir() and any(not _ours(p.name) for p in out.iterdir()):
         if not ((out / fmt.DATASET_FILE).exists() or (out / RUN_FILE).exists()):
             raise OutputError(f"--out {out} is a non-empty folder that holds no scenegen dataset")
     ancestor = out
@@ -68,6 +69,11 @@ def check_output(out: Path) -> None:
         os.rmdir(tempfile.mkdtemp(prefix=".scenegen-probe-", dir=ancestor))
     except OSError as e:
         raise OutputError(f"--out {out} is not writable ({ancestor}: {e.strerror})") from None
+
+
+def _ours(name: str) -> bool:
+    # What another shard starting in the same folder may have written before its RUN_FILE is in place.
+    return name.lstrip(".").startswith(RUN_FILE.lstrip(".")) or name == SHARDS_DIR
 
 
 def _stored_recipe(out: Path) -> dict | None:
@@ -100,36 +106,101 @@ def disk_usage(path: Path) -> int:
 
 
 def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: int | None = None,
-                   progress: bool = True) -> Summary:
-    """Render (or finish rendering) the dataset ``config`` describes into ``out``."""
+                   progress: bool = True, shard: Shard | None = None) -> Summary:
+    """Render (or finish rendering) the dataset ``config`` describes into ``out``.
+
+    With ``shard`` only that shard's scenes, and no ``dataset.json`` (``merge_shards`` writes it); without,
+    every scene not yet there, then the header.
+    """
     out = Path(out)
     check_output(out)
     # A broken manifest or asset folder fails here, before anything is written.
     selection = select_assets(list(classes()), config.assets, progress)
     wanted = {"config": config.to_dict(), "assets": selection.to_dict()}
-    stored = _stored_recipe(out)
+    _check_recipe(out, _stored_recipe(out), wanted)
+    names = [scene_name(i) for i in range(config.scenes)]
+    mine = shard.scenes(config.scenes) if shard else list(range(config.scenes))
+    todo = [i for i in mine if not fmt.scene_dir(out, names[i]).is_dir()]
+    start = time.perf_counter()
+    results = []
+    finished = (out / fmt.DATASET_FILE).exists() and not todo  # a shard again on the merged dataset: no-op
+    if todo or (shard and not finished):
+        out.mkdir(parents=True, exist_ok=True)
+        fmt.write_json_atomic(out / RUN_FILE, wanted)  # first: a shard starting beside this one sees a run
+        (out / fmt.SCENES_DIR).mkdir(exist_ok=True)
+    if todo:
+        results = run_pool(config, selection, out, platform, todo, workers or default_workers(), progress)
+    if shard and not finished:
+        write_marker(out, shard, [names[i] for i in mine])
+    elif not shard:
+        _write_header(out, config, wanted)
+    seconds = time.perf_counter() - start
+    return Summary(len(mine), len(todo), len(mine) - len(todo), sum(r["frames"] for r in results), seconds,
+                   disk_usage(out), max((r["rss"] for r in results), default=0), selection)
+
+
+def _check_recipe(out: Path, stored: dict | None, wanted: dict) -> None:
     if stored is not None and stored["config"] != wanted["config"]:
         raise OutputError(f"--out {out} holds a dataset made with other settings "
                           f"({_describe_difference(stored['config'], wanted['config'])}); choose another --out")
     if stored is not None and stored["assets"] != wanted["assets"]:
         raise OutputError(f"--out {out} was started with other shapes: the asset folders changed since; "
                           f"choose another --out")
+
+
+def _write_header(out: Path, config: GeneratorConfig, recipe: dict) -> None:
+    """dataset.json for ``out`` whose scenes are all there; the run's bookkeeping files go."""
     names = [scene_name(i) for i in range(config.scenes)]
-    todo = [i for i, n in enumerate(names) if not fmt.scene_dir(out, n).is_dir()]
-    start = time.perf_counter()
-    results = []
-    if todo:
-        (out / fmt.SCENES_DIR).mkdir(parents=True, exist_ok=True)
-        fmt.write_json_atomic(out / RUN_FILE, wanted)
-        results = run_pool(config, selection, out, platform, todo, workers or default_workers(), progress)
     K = intrinsics_matrix(*config.render.intrinsics())
     n_train = config.train_scenes
-    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(wanted["config"], wanted["assets"], K,
+    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(recipe["config"], recipe["assets"], K,
                                                                      names[:n_train], names[n_train:]))
     (out / RUN_FILE).unlink(missing_ok=True)
-    seconds = time.perf_counter() - start
-    return Summary(config.scenes, len(todo), config.scenes - len(todo), sum(r["frames"] for r in results), seconds,
-                   disk_usage(out), max((r["rss"] for r in results), default=0), selection)
+    clear_markers(out)
+
+
+@dataclass
+class MergeSummary:
+    scenes: int
+    copied: int  # scene folders copied from other shard folders into the output
+    sources: int
+
+
+def merge_shards(out: Path, sources: list[Path], progress: bool = True) -> MergeSummary:
+    """Merge shard folders into the dataset ``out`` (which may itself be one of them, or the folder all shards
+    shared); the shards are only read. Raises ShardError on shards of other recipes, a scene in two shards or
+    in none."""
+    out = Path(out)
+    sources = list(dict.fromkeys(Path(s).resolve() for s in (sources or [out])))
+    recipes = []
+    for src in sources:
+        if not src.is_dir():
+            raise ShardError(f"shard folder {src} does not exist")
+        recipe = _stored_recipe(src)
+        if recipe is None:
+            raise ShardError(f"{src} holds no scenegen shard (no {RUN_FILE} or {fmt.DATASET_FILE})")
+        recipes.append(recipe)
+    for src, recipe in zip(sources[1:], recipes[1:]):
+        if recipe["config"] != recipes[0]["config"]:
+            raise ShardError(f"{src} was made with other settings than {sources[0]} "
+                             f"({_describe_difference(recipes[0]['config'], recipe['config'])})")
+        if recipe["assets"] != recipes[0]["assets"]:
+            raise ShardError(f"{src} was made with other shapes than {sources[0]} (the asset folders differ)")
+    wanted = recipes[0]
+    config = GeneratorConfig.from_dict(wanted["config"])
+    resolved_out = out.resolve()
+    if resolved_out not in sources:
+        check_output(out)
+        _check_recipe(out, _stored_recipe(out), wanted)
+    found = locate_scenes(config.scenes, sources, resolved_out)
+    to_copy = {i: src for i, src in found.items() if src != resolved_out}
+    out.mkdir(parents=True, exist_ok=True)
+    fmt.write_json_atomic(out / RUN_FILE, wanted)
+    (out / fmt.SCENES_DIR).mkdir(exist_ok=True)
+    for i, src in tqdm(sorted(to_copy.items()), desc="merge", unit="scene", disable=not progress):
+        copy_scene(src, out, scene_name(i))
+    _write_header(out, config, wanted)
+    return MergeSummary(config.scenes, len(to_copy), len(sources))
 
 
 STALL_SECONDS = 300.0  # no frame from any worker for this long: a worker is stuck (seen once in Mesa)

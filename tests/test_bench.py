@@ -63,3 +63,25 @@ def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
     for p in ("fp32", "bf16"):
         assert json.loads((tmp_path / p / "train_config.json").read_text())["precision"] == p
     assert 0 < r["bf16_speedup_range"][0] <= r["bf16_speedup"] <= r["bf16_speedup_range"][1]
+
+
+def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "gpu-check",
+                           "--size", "64x48", "--frames", "3", "--volumes", "32,48", "--steps", "1", "--width", "0.125",
+                           "--precisions", "fp32", "--device", "cpu", "--out", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads((tmp_path / "gpu_check.json").read_text())
+    assert r["device"] == "cpu" and [n["precision"] for n in r["networks"]] == ["fp32"]
+    net = r["networks"][0]
+    assert net["fcn_step_s"] > 0 and net["darnn_step_s"] > 0 and net["darnn_eval_fps"] > 0
+    low, high = net["darnn_over_fcn_step_range"]
+    assert low <= net["darnn_over_fcn_step"] <= high
+    assert 0 < net["darnn_step_busy_fraction"] <= 1.5 and net["darnn_step_peak_memory_bytes"] > 0
+    assert [k["volume"] for k in r["kinfu"]] == [32, 48] and all(k["fps"] > 0 for k in r["kinfu"])
+    assert r["system"]["fps"] > 0 and r["system"]["volume"] == 32
+    assert r["targets"]["judged"] is False and "system_fps_met" not in r["targets"]
+    assert "targets not judged" in proc.stdout
+    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "gpu-check",
+                          "--precisions", "fp16"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2 and "--precisions" in bad.stderr

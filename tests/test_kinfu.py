@@ -8,7 +8,7 @@ import torch
 from conftest import ROOT, run_cli
 from darnn.kinfu import KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
 from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex_map
-from darnn.kinfu.run import fuse_scene
+from darnn.system import fuse_scene
 from darnn.kinfu.trajectory import ate, horn_alignment, read_tum, rpe, write_tum
 from darnn.association import association_quality
 from scenegen.dataset import Dataset

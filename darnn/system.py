@@ -1,4 +1,6 @@
-"""``darnn-bench fuse``: one scenegen video through KinectFusion with label fusion, evaluated and exported.
+"""The whole system (the paper's Fig. 1): a network's per-frame labels fused into a KinectFusion map, one
+scenegen video at a time, evaluated and exported (``darnn-bench fuse``). It joins ``darnn.train``'s
+networks with ``darnn.kinfu``'s geometry, so it sits above both.
 
 Writes ``trajectory.txt`` (TUM), ``map.ply`` (the semantic mesh), ``stats.json`` (fps per stage, ATE and
 RPE against the dataset's poses, lost frames, memory, 2D label IoU from the map, 3D point precision and
@@ -20,16 +22,16 @@ from scenegen import format as fmt
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 
-from ..association import carry
-from ..data import load_sample
-from ..allocator import retain_freed_memory
-from ..device import pick_device
-from ..metrics import ConfusionMatrix
-from ..inference import recurrent_step
-from ..train import RECURRENT, load_checkpoint
-from .fusion import KinectFusion, KinFuConfig
-from .semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
-from .trajectory import ate, rpe, write_tum
+from .association import carry
+from .data import load_sample
+from .allocator import retain_freed_memory
+from .device import pick_device
+from .metrics import ConfusionMatrix
+from .inference import recurrent_step
+from .train import RECURRENT, load_checkpoint
+from .kinfu.fusion import KinectFusion, KinFuConfig
+from .kinfu.semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
+from .kinfu.trajectory import ate, rpe, write_tum
 
 ASSOCIATIONS = ("frames", "map")
 

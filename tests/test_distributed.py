@@ -1,0 +1,116 @@
+"""Data-parallel training under torchrun (gloo, 2 CPU processes launched by the test), against one process."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from conftest import ROOT, run_cli
+from darnn.distributed import World, world_from_env
+from darnn.train import TrainConfig, train
+from scenegen.errors import UserError
+
+TINY = ["--model", "darnn", "--input", "rgb", "--width", "0.125", "--lr", "0.02", "--lr-step", "1000",
+        "--device", "cpu", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "ds"
+    proc = run_cli("render", "--scenes", "2", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
+                   "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def torchrun(*args, ranks=2, popen=False):
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks),
+           "--module", "benchmark.cli", *args]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if popen:
+        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                start_new_session=True)
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def weights(path):
+    return torch.load(path, map_location="cpu", weights_only=False)["model"]
+
+
+def test_world_from_the_environment():
+    assert world_from_env({}) == World(0, 1, 0) and world_from_env({}).main
+    w = world_from_env({"RANK": "3", "WORLD_SIZE": "4", "LOCAL_RANK": "1"})
+    assert (w.rank, w.size, w.local_rank, w.main, w.distributed) == (3, 4, 1, False, True)
+    with pytest.raises(UserError, match="do not fit together"):
+        world_from_env({"RANK": "4", "WORLD_SIZE": "4"})
+
+
+def test_two_ranks_of_batch_1_equal_one_process_of_batch_2(tmp_path, tiny_data):
+    ddp = tmp_path / "ddp"
+    out = torchrun("train", "--data", str(tiny_data), "--out", str(ddp), "--iterations", "4",
+                   "--checkpoint-every", "1", "--batch", "1", *TINY).stdout
+    assert out.count("trained darnn-rgb to iteration 4") == 1 and "2 ranks x batch 1" in out  # rank 0 alone prints
+    one = train(TrainConfig(model="darnn", input="rgb", width=0.125, iterations=4, lr=0.02, lr_step=1000,
+                            checkpoint_every=1, device="cpu", batch=2), tiny_data, tmp_path / "one", progress=False)
+    a, b = weights(ddp / "checkpoint.pt"), weights(tmp_path / "one" / "checkpoint.pt")
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
+    losses = json.loads((ddp / "losses.json").read_text())
+    assert losses["loss"] == pytest.approx(one["losses"], rel=1e-4)
+    # both ranks held the same weights, bit for bit, after every step
+    steps = losses["rank_weight_digests"]
+    assert [s["iteration"] for s in steps] == [1, 2, 3, 4]
+    assert all(len(s["digests"]) == 2 and s["digests"][0] == s["digests"][1] for s in steps)
+    cfg = json.loads((ddp / "train_config.json").read_text())
+    assert (cfg["ranks"], cfg["batch"], cfg["effective_batch"]) == (2, 1, 2)
+    assert one["effective_batch"] == 2 and one["ranks"] == 1
+    # a batch-1 single process draws slot 0's clips only: not the same run
+    single = train(TrainConfig(model="darnn", input="rgb", width=0.125, iterations=4, lr=0.02, lr_step=1000,
+                               checkpoint_every=4, device="cpu"), tiny_data, tmp_path / "single", progress=False)
+    assert single["losses"][1:] != pytest.approx(one["losses"][1:], rel=1e-4)
+
+
+def test_a_killed_two_rank_run_resumes_to_the_same_weights(tmp_path, tiny_data):
+    args = ["train", "--data", str(tiny_data), "--iterations", "12", "--checkpoint-every", "3", *TINY]
+    torchrun(*args, "--out", str(tmp_path / "full"))
+    part = tmp_path / "part"
+    proc = torchrun(*args, "--out", str(part), popen=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (part / "checkpoint.pt").is_file() and proc.poll() is None:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = torch.load(part / "checkpoint.pt", weights_only=False)["iteration"]
+    assert 3 <= done < 12  # killed part-way
+    torchrun(*args, "--out", str(part), "--resume")
+    a, b = weights(tmp_path / "full" / "checkpoint.pt"), weights(part / "checkpoint.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    full = json.loads((tmp_path / "full" / "losses.json").read_text())
+    resumed = json.loads((part / "losses.json").read_text())
+    assert resumed["loss"] == full["loss"]
+
+
+def test_darnn_bench_run_under_torchrun_trains_on_both_ranks_and_writes_once(tmp_path):
+    data, out = tmp_path / "data", tmp_path / "results"
+    proc = torchrun("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out),
+                    "--no-progress")
+    assert proc.stdout.count("preset smoke:") == 1 and proc.stdout.count("does not exist: rendering") == 1
+    assert proc.stdout.count("results.json") == 1  # rank 0 alone evaluates and writes
+    results = json.loads((out / "results.json").read_text())
+    assert (results["ranks"], results["batch"], results["effective_batch"]) == (2, 1, 2)
+    assert set(results["cells"]) == {"fcn-depth", "darnn-depth"}
+    for cell in results["cells"].values():
+        assert (cell["train_config"]["ranks"], cell["train_config"]["effective_batch"]) == (2, 2)
+        digests = json.loads((out / "train" / f"{cell['model']}-depth" / "seed0" / "losses.json").read_text())
+        assert all(d["digests"][0] == d["digests"][1] for d in digests["rank_weight_digests"])
+    # a single process may not reuse the 2-rank cells: they were made with another world size
+    single = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "run", "--input", "depth",
+                             "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert single.returncode == 2 and "made with other settings" in single.stderr
