@@ -276,6 +276,24 @@ def run_cmd(
     typer.echo(f"written {cfg.out / 'results.json'} and {len(written)} tables, plots and report.md in {cfg.out}")
 
 
+@app.command("compare")
+def compare_cmd(
+    results_a: Path = typer.Argument(..., help="A results folder written by darnn-bench run (A)."),
+    results_b: Path = typer.Argument(..., help="Another one (B); the table shows B - A."),
+    out: Path | None = typer.Option(None, help="Folder for compare.csv, compare.tex and compare.md."),
+    samples: int = typer.Option(2000, help="Bootstrap resamples of the test videos."),
+) -> None:
+    """Two runs cell by cell and class by class: B - A with 95% paired-bootstrap intervals over the test videos."""
+    from .compare import compare, markdown, write
+
+    check_positive(PROG, {"--samples": samples})
+    df = compare(results_a, results_b, samples)
+    typer.echo(markdown(df), nl=False)
+    if out is not None:
+        written = write(df, out, results_a, results_b)
+        typer.echo(f"written {', '.join(str(p) for p in written)}")
+
+
 @app.command("tables")
 def tables_cmd(results: Path = typer.Argument(..., help="A results folder written by darnn-bench run.")) -> None:
     """Rebuild every table, plot and report.md from results.json, without training."""

@@ -10,11 +10,16 @@ from __future__ import annotations
 
 import json
 import platform as platform_mod
+import statistics
 import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
+import numpy as np
+
+from scenegen import format as fmt
 from scenegen import gl
 from scenegen.assets.library import select_assets
 from scenegen.classes import classes
@@ -34,6 +39,48 @@ class SpeedConfig:
     protocol_frames: int = 100 * 100  # the size the "full protocol" estimate is made for
 
 
+ENCODE_FRAMES = 40  # frames of the written dataset the PNG encoders are compared on
+
+
+def _encoders(levels: tuple[int, ...]) -> dict:
+    """name -> function(image (H, W[, 3]) as stored, RGB) -> PNG bytes."""
+    def opencv(level):
+        def encode(a):
+            bgr = cv2.cvtColor(a, cv2.COLOR_RGB2BGR) if a.ndim == 3 else a  # OpenCV stores BGR
+            ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, level])
+            assert ok
+            return buf.tobytes()
+        return encode
+    out = {f"ours-{level}": (lambda a, level=level: fmt.encode_png(a, level)) for level in levels}
+    out.update({f"opencv-{level}": opencv(level) for level in levels})
+    return out
+
+
+def compare_encoders(frames: list[dict], levels: tuple[int, ...] = (1, 3), rounds: int = 3) -> dict:
+    """Our encoder (``format.encode_png``) against OpenCV's ``imencode`` at each zlib level, on the same frames
+    (every pass of each): frames/s of encoding alone (the median of ``rounds`` interleaved rounds) and bytes
+    per frame; each output is checked to decode (by OpenCV) to the frame exactly and to be the same bytes
+    when encoded again."""
+    encoders = _encoders(levels)
+    seconds = {k: [] for k in encoders}
+    sizes = {}
+    for r in range(rounds):
+        for name, enc in (list(encoders.items()) if r % 2 == 0 else list(encoders.items())[::-1]):
+            t = time.perf_counter()
+            blobs = [enc(a) for f in frames for a in f.values()]
+            seconds[name].append(time.perf_counter() - t)
+            sizes[name] = sum(len(b) for b in blobs) / len(frames)
+            if r == 0:
+                images = [a for f in frames for a in f.values()]
+                for a, b in zip(images, blobs):
+                    back = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_UNCHANGED)
+                    back = cv2.cvtColor(back, cv2.COLOR_BGR2RGB) if back.ndim == 3 else back
+                    assert np.array_equal(back, a), f"{name} is not lossless"
+                assert enc(images[0]) == blobs[0], f"{name} is not deterministic"
+    return {name: {"fps": len(frames) / statistics.median(t), "bytes_per_frame": sizes[name],
+                   "seconds_rounds": t} for name, t in seconds.items()}
+
+
 def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)  # fail before the minutes of rendering, not after
@@ -48,6 +95,10 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
                         write=False)
         bare_s = time.perf_counter() - t0
         summary = render_dataset(gen, Path(tmp) / "dataset", platform, workers, progress)
+        written = Path(tmp) / "dataset" / fmt.SCENES_DIR
+        frames = [{p: fmt.read_png(fmt.frame_file(sc, p, i)) for p in fmt.PASSES}
+                  for sc in sorted(written.iterdir()) for i in range(cfg.frames)][:ENCODE_FRAMES]
+        encoders = compare_encoders(frames)
     bare_fps = sum(r["frames"] for r in bare) / bare_s
     per_worker: dict[int, list[float]] = {}
     for r in bare:  # results arrive in completion order, so per worker they are in time order
@@ -67,6 +118,8 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         # resident memory of each worker after each of its scenes, in order (bare loop)
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
+        # encoding alone, in the main process, on the same frames: what `scenegen render` writes with vs OpenCV
+        "png_encoders": {"frames": len(frames), "in_use": f"ours-{gen.render.png_compression}", **encoders},
     }
     if out is not None:
         (out / "scenegen_speed.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -82,6 +135,11 @@ def report(result: dict) -> str:
         f"  scenegen render      {result['end_to_end_fps']:7.2f} frames/s   ratio {result['ratio']:.2f} (target >= 0.7)",
         f"  full protocol (100 x 100) at this rate: {result['protocol_minutes_estimate']:.1f} min (target <= 10)",
         f"  disk {result['bytes_per_frame'] / 1e3:.0f} kB/frame",
+    ] + [
+        f"  PNG encoding alone, same {result['png_encoders']['frames']} frames x 4 passes: " + "; ".join(
+            f"{k} {v['fps']:.0f} frames/s {v['bytes_per_frame'] / 1e3:.0f} kB/frame"
+            for k, v in result["png_encoders"].items() if isinstance(v, dict))
+        + f" (scenegen render uses {result['png_encoders']['in_use']})",
     ] + [
         f"  worker {k}: {len(rss)} scenes, memory after the first {rss[0]:.0f} MiB, half-way {rss[len(rss) // 2]:.0f} MiB, "
         f"last {rss[-1]:.0f} MiB" for k, rss in enumerate(result["worker_rss_mib"])

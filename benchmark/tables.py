@@ -5,28 +5,43 @@ in results.json): ``darnn-bench tables RESULTS`` rebuilds everything without tra
 """
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
+from .results import write_csv
 
 INPUT_NAMES = {"rgb": "RGB", "depth": "Depth", "normal": "Normal", "rgbd": "RGB-D"}
 MODEL_NAMES = {"fcn": "FCN", "darnn": "DA-RNN", "fcn8s": "FCN-8s", "gru": "GRU-RNN"}
 
 
 class Table:
-    """A small table: header, rows of cells (numbers or text), which cells to bold."""
+    """A results table as a pandas DataFrame (cells: numbers or text, one row label column first), which
+    cells are bold, and a note. Written with pandas: CSV (``to_csv``), LaTeX (``Styler.to_latex``, booktabs
+    rules, bold cells) and markdown (``to_markdown``, for the report)."""
 
     def __init__(self, name: str, header: list[str], rows: list[list], bold: set | None = None, note: str = ""):
-        self.name, self.header, self.rows, self.bold, self.note = name, header, rows, bold or set(), note
+        self.name, self.note = name, note
+        self.df = pd.DataFrame(rows, columns=header, dtype=object)
+        mask = np.zeros(self.df.shape, dtype=bool)
+        for i, j in bold or ():
+            mask[i, j] = True
+        self.bold = pd.DataFrame(mask, index=self.df.index, columns=self.df.columns)
+
+    @property
+    def header(self) -> list[str]:
+        return list(self.df.columns)
+
+    @property
+    def rows(self) -> list[list]:
+        return self.df.values.tolist()
 
     @staticmethod
     def fmt(v, digits: int = 1) -> str:
@@ -36,35 +51,23 @@ class Table:
             return f"{v:.{digits}f}"
         return str(v)
 
+    @staticmethod
+    def _csv_value(v):
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return ""
+        return f"{v:.4f}" if isinstance(v, float) else v
+
     def csv(self) -> str:
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(self.header)
-        for r in self.rows:
-            w.writerow(["" if v is None or (isinstance(v, float) and math.isnan(v)) else
-                        (f"{v:.4f}" if isinstance(v, float) else v) for v in r])
-        return buf.getvalue()
+        return self.df.map(self._csv_value).to_csv(index=False, lineterminator="\n")
 
     def latex(self) -> str:
-        esc = lambda s: str(s).replace("\\", r"\textbackslash{}").replace("&", r"\&").replace("%", r"\%") \
-            .replace("_", r"\_").replace("#", r"\#")  # noqa: E731
-        lines = [r"\begin{tabular}{|l||" + "c|" * (len(self.header) - 1) + "}", r"\hline",
-                 " & ".join(esc(h) for h in self.header) + r" \\", r"\hline\hline"]
-        for i, r in enumerate(self.rows):
-            cells = []
-            for j, v in enumerate(r):
-                s = esc(self.fmt(v))
-                cells.append(rf"\textbf{{{s}}}" if (i, j) in self.bold else s)
-            lines.append(" & ".join(cells) + r" \\ \hline")
-        lines.append(r"\end{tabular}")
-        return "\n".join(lines) + "\n"
+        sty = self.df.style.format(self.fmt, escape="latex").format_index(escape="latex", axis=1).hide(axis="index")
+        sty = sty.apply(lambda _: np.where(self.bold.to_numpy(), "textbf:--rwrap;", ""), axis=None)
+        return sty.to_latex(hrules=True, column_format="l" + "c" * (len(self.df.columns) - 1))
 
     def markdown(self) -> str:
-        out = ["| " + " | ".join(self.header) + " |", "|" + "---|" * len(self.header)]
-        for i, r in enumerate(self.rows):
-            out.append("| " + " | ".join(f"**{self.fmt(v)}**" if (i, j) in self.bold else self.fmt(v)
-                                         for j, v in enumerate(r)) + " |")
-        return "\n".join(out) + "\n"
+        shown = self.df.map(self.fmt).mask(self.bold, self.df.map(lambda v: f"**{self.fmt(v)}**"))
+        return shown.to_markdown(index=False, disable_numparse=True) + "\n"
 
 
 def interval_text(c: dict | None) -> str:
@@ -204,16 +207,15 @@ def runtime_table(results: dict) -> Table:
         rows.append([f"{MODEL_NAMES[c['model']]} {INPUT_NAMES[c['input']]}", c["train"]["frames_per_second"],
                      c["eval"]["frames_per_second"]])
     header = ["Method", "training frames/s", "inference frames/s"]
-    t = Table("runtime", header, rows)
     for poses, scenes in (results.get("mapping") or {}).items():
         for name, st in scenes.items():
             sf = st["stage_fps"]
             fusion = 1.0 / sum(1.0 / sf[k] for k in ("integrate", "raycast") if sf.get(k))
-            t.rows.append([f"system, {poses} poses, {name}: network {sf['network']:.1f}, tracking "
-                           f"{Table.fmt(sf.get('track'))}, fusion {fusion:.1f} frames/s", st["fps"], None])
-    t.note = (f"peak memory {results.get('peak_rss_bytes', 0) / 2 ** 30:.2f} GiB (the run's largest process); "
-              f"device {results.get('device')}, {results.get('torch_threads')} threads")
-    return t
+            rows.append([f"system, {poses} poses, {name}: network {sf['network']:.1f}, tracking "
+                         f"{Table.fmt(sf.get('track'))}, fusion {fusion:.1f} frames/s", st["fps"], None])
+    return Table("runtime", header, rows,
+                 note=f"peak memory {results.get('peak_rss_bytes', 0) / 2 ** 30:.2f} GiB (the run's largest process); "
+                      f"device {results.get('device')}, {results.get('torch_threads')} threads")
 
 
 TABLE_NAMES = ("iou", "architectures", "points", "ablations", "runtime")
@@ -451,7 +453,7 @@ def build(root: Path | str) -> list[Path]:
         tables = build_tables(results)
     except (ValueError, KeyError, TypeError) as e:
         raise UserError(f"{path} is malformed: {e}") from None
-    written = []
+    written = [write_csv(results, root)]  # the tidy table (benchmark.results)
     for t in tables:
         for ext, text in (("csv", t.csv()), ("tex", t.latex())):
             _write(root / f"{t.name}.{ext}", text)

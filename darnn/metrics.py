@@ -40,30 +40,40 @@ class ConfusionMatrix:
 
 def _batched_mean_iou(m: np.ndarray) -> np.ndarray:
     """(..., n, n) confusion matrices -> (...) mean IoU over the classes present in each."""
+    return np.nanmean(class_iou(m), axis=-1)
+
+
+def class_iou(m: np.ndarray) -> np.ndarray:
+    """(..., n, n) confusion matrices -> (..., n) per-class IoU (NaN for a class in neither truth nor prediction)."""
     tp = np.diagonal(m, axis1=-2, axis2=-1).astype(np.float64)
     union = m.sum(-2) + m.sum(-1) - tp
     with np.errstate(invalid="ignore", divide="ignore"):
-        iou = np.where(union > 0, tp / np.where(union > 0, union, 1), np.nan)
-    return np.nanmean(iou, axis=-1)
+        return np.where(union > 0, tp / np.where(union > 0, union, 1), np.nan)
 
 
 def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: float = 0.95,
-                     seed: int = 0) -> dict:
-    """Mean IoU of method a minus method b, with a paired bootstrap interval over test videos.
+                     seed: int = 0, cls: int | None = None) -> dict:
+    """Mean IoU (or, with ``cls``, that class's IoU) of method a minus method b, with a paired bootstrap
+    interval over test videos.
 
     a, b: (S, V, n, n) per-video confusion matrices of S seeds (or (V, n, n) for one) on the same V
-    videos. Each of ``samples`` resamples draws V videos with replacement (the same draw for a and b and
-    every seed), sums each seed's matrices, and takes the seeds' mean of the mean-IoU difference; the
-    interval is the resamples' central ``level`` percentile range.
+    videos (a and b may have different seed counts). Each of ``samples`` resamples draws V videos with
+    replacement (the same draw for a and b and every seed), sums each seed's matrices, and takes the
+    difference of the two seed means; the interval is the resamples' central ``level`` percentile range
+    (resamples where the class is absent from both are left out).
     Returns {"difference", "low", "high", "level", "samples", "videos", "seeds"}.
     """
     a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
     if a.ndim == 3:
-        a, b = a[None], b[None]
-    if a.shape != b.shape:
-        raise ValueError(f"paired bootstrap needs the same seeds and videos: {a.shape} vs {b.shape}")
+        a = a[None]
+    if b.ndim == 3:
+        b = b[None]
+    if a.shape[1:] != b.shape[1:]:
+        raise ValueError(f"paired bootstrap needs the same videos and classes: {a.shape} vs {b.shape}")
+    stat = _batched_mean_iou if cls is None else (lambda m: class_iou(m)[..., cls])
     s, v = a.shape[:2]
-    point = float(np.mean(_batched_mean_iou(a.sum(1)) - _batched_mean_iou(b.sum(1))))
+    with np.errstate(invalid="ignore"):
+        point = float(np.mean(stat(a.sum(1))) - np.mean(stat(b.sum(1))))
     rng = np.random.default_rng(seed)
     diffs = np.empty(samples)
     for start in range(0, samples, 256):  # chunks bound the (chunk, S, n, n) sums' memory
@@ -71,8 +81,9 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
         counts = np.stack([np.bincount(r, minlength=v) for r in idx])  # (k, V) how often each video is drawn
         sa = np.einsum("kv,svij->ksij", counts, a)
         sb = np.einsum("kv,svij->ksij", counts, b)
-        diffs[start:start + len(idx)] = (_batched_mean_iou(sa) - _batched_mean_iou(sb)).mean(1)
+        diffs[start:start + len(idx)] = stat(sa).mean(1) - stat(sb).mean(1)
     tail = 100 * (1 - level) / 2
-    low, high = np.percentile(diffs, [tail, 100 - tail])
+    finite = diffs[np.isfinite(diffs)]
+    low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
     return {"difference": point, "low": float(low), "high": float(high), "level": level, "samples": samples,
-            "videos": int(v), "seeds": int(s)}
+            "videos": int(v), "seeds": int(max(s, b.shape[0]))}

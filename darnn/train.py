@@ -29,6 +29,7 @@ from .device import autocast, pick_device, pick_precision
 from .inference import batched, label_videos, recurrent_step
 from .inputs import MODALITIES, streams
 from .metrics import ConfusionMatrix
+from .tblog import TrainLog
 from .models import FCN, FCN8s, RecurrentFCN
 from .models import backbone as backbone_lib
 
@@ -219,6 +220,8 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     if world.main:
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
+    log = TrainLog(out, enabled=world.main, purge_step=start + 1 if start else None)
+    picture_scene = ds.scene_names("test")[:1]  # the frames whose predicted labels go to TensorBoard
 
     def checkpoint(iteration: int) -> None:
         states = {j: st for part in distributed.gather_objects(sampler.state()) for j, st in part.items()}
@@ -234,6 +237,14 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
                           "validation": validation, "rank_digests": digests, "config": asdict(cfg),
                           "sampler_rng": states, "torch_rng": torch.get_rng_state(),
                           "num_classes": len(ds.classes)}, ckpt_path)
+
+    def pictures(iteration: int) -> None:
+        model.eval()
+        frames = list(label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision))
+        picked = [frames[i] for i in sorted({0, len(frames) // 2, len(frames) - 1})]
+        log.labels(iteration, [f.logits.argmax(1)[0].cpu().numpy() for f in picked],
+                   [f.sample.label.numpy() for f in picked], len(ds.classes))
+        model.train()
 
     def validate(iteration: int) -> None:
         model.eval()
@@ -257,21 +268,29 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
             raise UserError(f"non-finite loss ({value}) at iteration {it + 1}; stopped, {kept}")
         opt.zero_grad()
         loss.backward()
+        lr = opt.param_groups[0]["lr"]  # the one this step used
         opt.step()
         sched.step()
         losses.append(value)
+        log.scalars(it + 1, **{"train/loss": value, "train/lr": lr})
         frames += len(clip) * cfg.effective_batch
         if world.main and val_names and cfg.val_every and ((it + 1) % cfg.val_every == 0
                                                             or it + 1 == cfg.iterations):
             t_val = time.perf_counter()
             validate(it + 1)
+            log.scalars(it + 1, **{"val/mean_iou": validation[-1]["mean_iou"]})
             t0 += time.perf_counter() - t_val  # training frames/s leaves validation out
             bar.set_postfix(loss=f"{losses[-1]:.3f}", val_miou=f"{validation[-1]['mean_iou']:.3f}")
         else:
             bar.set_postfix(loss=f"{losses[-1]:.3f}")
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
+            if log.enabled and picture_scene:
+                t_pic = time.perf_counter()
+                pictures(it + 1)
+                t0 += time.perf_counter() - t_pic  # like validation, not training time
             checkpoint(it + 1)
     seconds = time.perf_counter() - t0
+    log.close()
     if world.main:
         record = {"loss": losses, "validation": validation}
         if world.distributed:

@@ -189,8 +189,14 @@ def validate(root: Path | str, pixels: bool = True, progress: bool = False) -> V
 
 
 def _check_frame(ds: Dataset, scene: Scene, index: int, class_ids: set[int], inst_class: dict[int, int]) -> list[str]:
-    problems = []
-    raw = {p: fmt.read_png(fmt.frame_file(scene.path, p, index)) for p in fmt.PASSES}
+    problems, raw = [], {}
+    for p in fmt.PASSES:
+        try:
+            raw[p] = fmt.read_png(fmt.frame_file(scene.path, p, index))
+        except fmt.UnreadableImage as e:
+            problems.append(str(e))
+    if problems:
+        return problems
     for name, (dtype, channels) in fmt.PASSES.items():
         shape = (ds.height, ds.width) if channels == 1 else (ds.height, ds.width, channels)
         if raw[name].shape != shape or raw[name].dtype != dtype:

@@ -24,10 +24,11 @@ import zlib
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
-from PIL import Image
 
 from .classes import classes
+from .errors import UserError
 
 FORMAT_NAME = "scenegen/shapenet-scene"
 FORMAT_VERSION = 1
@@ -105,9 +106,27 @@ def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
         f.write(encode_png(image, compression))
 
 
+cv2.setNumThreads(0)  # frames are small: OpenCV's own thread pool would only contend with torch's and the workers'
+
+
+class UnreadableImage(UserError, ValueError):
+    """A dataset image that is missing, truncated or corrupt."""
+
+
 def read_png(path: Path) -> np.ndarray:
-    with Image.open(path) as im:
-        return np.array(im)
+    """(H, W) uint8/uint16 or (H, W, 3) uint8 RGB, exactly as stored (OpenCV, ``IMREAD_UNCHANGED``).
+
+    Raises UnreadableImage naming the file when it is missing, truncated or not a PNG.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UnreadableImage(f"{path}: no such image")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise UnreadableImage(f"{path}: not a readable PNG (truncated or corrupt); render the scene again")
+    if image.ndim == 3:  # OpenCV orders colour channels BGR
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGBA)
+    return image
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

@@ -16,6 +16,12 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     assert result["bare_fps"] > 0 and result["end_to_end_fps"] > 0
     assert result["ratio"] == result["end_to_end_fps"] / result["bare_fps"]
     assert sum(len(r) for r in result["worker_rss_mib"]) == 2 and result["bytes_per_frame"] > 0
+    enc = result["png_encoders"]
+    assert enc["frames"] == 6 and enc["in_use"] == "ours-1" and "PNG encoding alone" in proc.stdout
+    for name in ("ours-1", "ours-3", "opencv-1", "opencv-3"):  # each checked lossless and deterministic in the run
+        assert enc[name]["fps"] > 0 and enc[name]["bytes_per_frame"] > 0
+    # the written dataset is our encoder at level 1: its PNG bytes per frame are what that encoder gives
+    assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):

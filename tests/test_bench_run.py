@@ -127,3 +127,57 @@ def test_bad_input_is_a_one_line_error(smoke, tmp_path):
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
     proc = bench("tables", str(tmp_path))
     assert proc.returncode == 2 and "results.json" in proc.stderr
+
+
+def test_the_tidy_csv_round_trips_through_pandas_to_results_json(smoke):
+    import pandas as pd
+
+    from benchmark.results import COLUMNS, load, tidy
+
+    _, out = smoke
+    results = json.loads((out / "results.json").read_text())
+    df = pd.read_csv(out / "results.csv")  # what a user does
+    assert list(df.columns) == COLUMNS and set(df["run"]) == {out.name}
+    loaded = load(out)
+    pd.testing.assert_frame_equal(loaded, tidy(results, out.name).astype({"seed": str}), check_dtype=False)
+    means = loaded[(loaded.metric == "iou") & (loaded.seed == "mean") & (loaded["class"] == "mean")]
+    assert {(r.model, r.input): r.value for r in means.itertuples()} == pytest.approx(
+        {(c["model"], c["input"]): c["eval"]["mean_iou"] for c in results["cells"].values()})
+    for seed in ("0", "1"):  # each seed's mean IoU, recomputed from its videos' confusion matrices
+        rows = loaded[(loaded.metric == "iou") & (loaded.seed == seed) & (loaded["class"] == "mean")]
+        for r in rows.itertuples():
+            assert r.value == pytest.approx(results["cells"][f"{r.model}-{r.input}"]["eval"]["mean_iou_seeds"][int(seed)])
+    diffs = loaded[loaded.metric == "iou_difference"].set_index(["model", "input"])
+    c = results["comparisons"]["darnn-vs-fcn-depth"]
+    assert tuple(diffs.loc[("darnn-vs-fcn", "depth"), ["value", "low", "high"]]) == pytest.approx(
+        (c["difference"], c["low"], c["high"]))
+    assert len(diffs) == len(results["comparisons"])
+
+
+def test_compare_a_run_with_itself_and_with_runs_that_do_not_pair(smoke, tmp_path):
+    import pandas as pd
+
+    _, out = smoke
+    proc = bench("compare", str(out), str(out), "--out", str(tmp_path / "cmp"), "--samples", "300")
+    assert proc.returncode == 0, proc.stderr
+    df = pd.read_csv(tmp_path / "cmp" / "compare.csv")
+    results = json.loads((out / "results.json").read_text())
+    assert len(df) == len(results["cells"]) * (1 + len(results["classes"]))
+    present = df.dropna(subset=["B - A"])
+    assert len(present) > len(results["cells"]) and (present[["B - A", "low", "high"]] == 0).all().all()
+    assert (df["A"].fillna(-1) == df["B"].fillna(-1)).all()
+    tex = (tmp_path / "cmp" / "compare.tex").read_text()
+    assert tex.startswith(r"\begin{tabular}") and r"\toprule" in tex and r"\bottomrule" in tex
+    assert tex.count(r"\\") == 1 + len(df) and r"\textbf{" in tex
+    assert "| cell" in (tmp_path / "cmp" / "compare.md").read_text()
+    for change, message in ((lambda r: r.update(classes=r["classes"][::-1]), "use other classes"),
+                            (lambda r: [c.update(test_scenes=c["test_scenes"][:1]) for c in r["cells"].values()],
+                             "other test videos")):
+        other = tmp_path / message.replace(" ", "-")
+        other.mkdir()
+        r = json.loads((out / "results.json").read_text())
+        change(r)
+        (other / "results.json").write_text(json.dumps(r))
+        proc = bench("compare", str(out), str(other))
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr

@@ -9,22 +9,13 @@ import time
 import pytest
 import torch
 
-from conftest import ROOT, run_cli
+from conftest import ROOT
 from darnn.distributed import World, world_from_env
 from darnn.train import TrainConfig, train
 from scenegen.errors import UserError
 
 TINY = ["--model", "darnn", "--input", "rgb", "--width", "0.125", "--lr", "0.02", "--lr-step", "1000",
         "--device", "cpu", "--no-progress"]
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "ds"
-    proc = run_cli("render", "--scenes", "2", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
-                   "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    return out
 
 
 def torchrun(*args, ranks=2, popen=False):

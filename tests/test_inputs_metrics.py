@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from darnn.inputs import PIXEL_MEANS, make_input, normals
-from darnn.metrics import ConfusionMatrix
+from darnn.metrics import ConfusionMatrix, paired_bootstrap
 from scenegen.geometry import intrinsics_matrix
 
 
@@ -71,5 +71,18 @@ def test_paired_bootstrap_of_two_videos_has_the_known_interval():
     # seeds: (S, V, n, n); the difference is the seeds' mean
     two = paired_bootstrap(np.stack([a, a]), np.stack([b, a]))
     assert two["difference"] == pytest.approx(r["difference"] / 2) and two["seeds"] == 2
-    with pytest.raises(ValueError, match="same seeds and videos"):
+    with pytest.raises(ValueError, match="same videos and classes"):
         paired_bootstrap(a, b[:1])
+
+
+def test_paired_bootstrap_of_one_class_and_of_unequal_seed_counts():
+    # class 1's IoU: video 0 perfect in both; video 1 perfect in a, class 1 all missed in b
+    good = np.array([[5, 0], [0, 5]])
+    missed = np.array([[5, 0], [5, 0]])
+    a, b = np.stack([good, good]), np.stack([good, missed])
+    r = paired_bootstrap(a, b, samples=500, cls=1)
+    assert r["difference"] == pytest.approx(1.0 - 5 / 10)  # b: 5 TP of class 1 over 10 true
+    assert r["low"] == pytest.approx(0.0) and r["high"] == pytest.approx(1.0)  # both draws v0 / both v1
+    # a with two identical seeds against b with one: the seeds' means are compared
+    r2 = paired_bootstrap(np.stack([a, a]), b, samples=500, cls=1)
+    assert r2["difference"] == pytest.approx(r["difference"]) and r2["seeds"] == 2

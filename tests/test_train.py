@@ -1,4 +1,5 @@
 """Training and evaluating real (tiny) networks on a real (tiny) rendered dataset."""
+import json
 import subprocess
 import sys
 
@@ -6,19 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, run_cli
+from conftest import ROOT
 from darnn.evaluate import evaluate, iou_from_predictions
 from darnn.train import TrainConfig, train
 from scenegen.errors import UserError
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data") / "ds"
-    proc = run_cli("render", "--scenes", "2", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
-                   "--out", str(out))
-    assert proc.returncode == 0, proc.stderr
-    return out
 
 
 def tiny(model, **kw):
@@ -147,3 +139,34 @@ def test_recurrent_model_started_from_a_trained_fcn(tmp_path, tiny_data):
         train(tiny("darnn", init_from=str(tmp_path / "missing.pt")), tiny_data, tmp_path / "y", progress=False)
     with pytest.raises(UserError, match="fcn is not one"):
         train(tiny("fcn", init_from=str(tmp_path / "fcn" / "checkpoint.pt")), tiny_data, tmp_path / "z", progress=False)
+
+
+def test_training_writes_tensorboard_events_when_tensorboard_is_installed(tmp_path, tiny_data):
+    pytest.importorskip("tensorboard", reason="tensorboard (the optional extra) is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    train(tiny("darnn", iterations=6, checkpoint_every=3, val_every=3, val_scenes=1), tiny_data, tmp_path / "run",
+          progress=False)
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    tags = events.Tags()
+    assert {"train/loss", "train/lr", "val/mean_iou"} <= set(tags["scalars"])
+    losses = json.loads((tmp_path / "run" / "losses.json").read_text())
+    assert [e.value for e in events.Scalars("train/loss")] == pytest.approx(losses["loss"])
+    assert [e.step for e in events.Scalars("val/mean_iou")] == [3, 6]
+    assert [e.value for e in events.Scalars("val/mean_iou")] == pytest.approx([v["mean_iou"] for v in losses["validation"]])
+    assert "labels/frame0" in tags["images"] and [e.step for e in events.Images("labels/frame0")] == [3, 6]
+    img = events.Images("labels/frame0")[0]
+    assert (img.width, img.height) == (64, 96)  # ground truth above the prediction
+
+
+def test_without_tensorboard_training_says_so_once(tmp_path, monkeypatch, caplog):
+    import darnn.tblog as tblog
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # what a missing package looks like
+    monkeypatch.setattr(tblog, "_warned", False)
+    with caplog.at_level("WARNING", logger="darnn"):
+        logs = [tblog.TrainLog(tmp_path / f"run{k}") for k in range(2)]
+    assert not any(log.enabled for log in logs) and not (tmp_path / "run0" / "tensorboard").exists()
+    assert [r.getMessage() for r in caplog.records].count(
+        "tensorboard is not installed: not writing TensorBoard logs (pip install -e '.[tensorboard]')") == 1

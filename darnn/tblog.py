@@ -1,0 +1,66 @@
+"""TensorBoard event files for a training run (``RUN/tensorboard/``), when the optional ``tensorboard``
+package is installed (``pip install -e '.[tensorboard]'``); without it training runs and says so once.
+
+Logged: the loss and lr every iteration, the validation mean IoU at each validation, and at every
+checkpoint the predicted labels of a few test frames beside their ground truth (class colours).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from scenegen.classes import classes
+
+LOG_DIR = "tensorboard"
+_warned = False
+
+
+def _colours(num_classes: int) -> np.ndarray:
+    by_id = {c.id: c.color for c in classes()}
+    return np.asarray([by_id.get(i, (128, 128, 128)) for i in range(num_classes)], dtype=np.uint8)
+
+
+class TrainLog:
+    """The run's TensorBoard writer, or nothing (``enabled`` False) where tensorboard is missing or on ranks > 0."""
+
+    def __init__(self, run_dir: Path, enabled: bool = True, purge_step: int | None = None):
+        self.writer = None
+        if not enabled:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # torch's writer needs the tensorboard package
+            global _warned
+            if not _warned:
+                logging.getLogger("darnn").warning("tensorboard is not installed: not writing TensorBoard logs "
+                                                   "(pip install -e '.[tensorboard]')")
+                _warned = True
+            return
+        # purge_step: a resumed run drops the events the interrupted one wrote after its last checkpoint
+        self.writer = SummaryWriter(str(Path(run_dir) / LOG_DIR), purge_step=purge_step)
+
+    @property
+    def enabled(self) -> bool:
+        return self.writer is not None
+
+    def scalars(self, step: int, **values: float) -> None:
+        if self.writer:
+            for name, v in values.items():
+                self.writer.add_scalar(name, v, step)
+
+    def labels(self, step: int, predicted: list[np.ndarray], truth: list[np.ndarray], num_classes: int) -> None:
+        """Predicted and true class ids (H, W) of a few frames, as one image per frame: truth above, prediction below."""
+        if not self.writer:
+            return
+        lut = _colours(num_classes)
+        for k, (p, t) in enumerate(zip(predicted, truth)):
+            image = np.concatenate([lut[t], lut[p]], axis=0)  # (2H, W, 3) uint8
+            self.writer.add_image(f"labels/frame{k}", torch.from_numpy(image), step, dataformats="HWC")
+
+    def close(self) -> None:
+        if self.writer:
+            self.writer.flush()
+            self.writer.close()
