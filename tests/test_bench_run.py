@@ -47,6 +47,12 @@ def test_smoke_run_writes_every_output(smoke):
     assert tex.startswith(r"\begin{tabular}") and tex.rstrip().endswith(r"\end{tabular}") and r"\textbf{" in tex
     assert "Improvement of DA-RNN over FCN" in tex and f"{100 * comp['difference']:+.1f} [" in tex
     assert "sd over seeds" in tex and "[" in (out / "ablations.csv").read_text()
+    body = tex[tex.index(r"\midrule"):tex.index(r"\bottomrule")].splitlines()[1:]  # booktabs rules
+    assert r"\toprule" in tex and [r.split(" & ")[0] for r in body][:len(results["classes"])] == [
+        c.capitalize() for c in results["classes"]]  # one row per class, then MEAN, sd, improvement
+    assert len(body) == len(results["classes"]) + 3 and body[len(results["classes"])].startswith("MEAN")
+    for row in body[:len(results["classes"]) + 1]:  # the best of each class row (and of MEAN) in bold
+        assert r"\textbf{" in row or " - " in row, row
     report = (out / "report.md").read_text()
     assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report and "## The paper's claims" in report
     c = results["cells"]["darnn-depth"]
