@@ -75,14 +75,14 @@ def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
         raise UserError(f"Open3D is not importable ({e}); pip install -e '.[open3d]' and apt-get install libusb-1.0-0")
     dev = o3c.Device("CPU:0")
     intr = o3c.Tensor(K, o3c.Dtype.Float64)
-    h, w = raw_depths[0].shape
+    from_files = isinstance(raw_depths[0], (str, Path))  # PNG paths: read inside the timed loop
+    h, w = fmt.read_png(raw_depths[0]).shape if from_files else raw_depths[0].shape
     trunc_mult = 0.04 / cfg.voxel_size
     T = o3c.Tensor(poses[0], o3c.Dtype.Float64)
     model = o3d.t.pipelines.slam.Model(cfg.voxel_size, 16, 60000, T, dev)
     frame = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
     ray = o3d.t.pipelines.slam.Frame(h, w, intr, dev)
     est, lost = [], 0
-    from_files = isinstance(raw_depths[0], (str, Path))  # PNG paths: read inside the timed loop
 
     def image(x):
         return o3d.t.io.read_image(str(x)) if from_files else o3d.t.geometry.Image(o3c.Tensor(x))
@@ -92,8 +92,11 @@ def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
         frame.set_data_from_image("depth", image(d))
         frame.set_data_from_image("color", image(c))  # its integrate wants colour
         if i > 0:
-            res = model.track_frame_to_model(frame, ray, fmt.DEPTH_SCALE, cfg.far)
-            if np.isfinite(res.fitness) and res.fitness > 0.1:
+            try:
+                res = model.track_frame_to_model(frame, ray, fmt.DEPTH_SCALE, cfg.far)
+            except RuntimeError:  # "Singular 6x6 linear system": too few correspondences, a lost frame
+                res = None
+            if res is not None and np.isfinite(res.fitness) and res.fitness > 0.1:
                 T = T @ res.transformation
             else:
                 lost += 1

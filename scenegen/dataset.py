@@ -52,11 +52,20 @@ class Scene:
         """The scene as a USD stage (open with ``pxr.Usd.Stage.Open``)."""
         return self.path / fmt.USD_FILE
 
-    def frame(self, index: int) -> Frame:
-        """All passes of frame ``index``."""
+    def image(self, index: int, pass_name: str) -> np.ndarray:
+        """One pass of frame ``index`` as stored: color (H, W, 3) uint8 RGB, depth (H, W) uint16, label or
+        instance (H, W) uint8. Reading one pass is a quarter of ``frame``'s decoding."""
         if not 0 <= index < len(self.poses):
             raise IndexError(f"{self.name} has {len(self.poses)} frames, no frame {index}")
-        read = lambda p: fmt.read_png(fmt.frame_file(self.path, p, index))  # noqa: E731
+        return fmt.read_png(fmt.frame_file(self.path, pass_name, index))
+
+    def depth(self, index: int) -> np.ndarray:
+        """(H, W) float32 metres, 0 = none."""
+        return fmt.decode_depth(self.image(index, "depth"))
+
+    def frame(self, index: int) -> Frame:
+        """All passes of frame ``index``."""
+        read = lambda p: self.image(index, p)  # noqa: E731
         return Frame(read("color"), fmt.decode_depth(read("depth")), read("label"), read("instance"), self.poses[index])
 
 

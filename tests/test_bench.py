@@ -1,5 +1,7 @@
 """darnn-bench scenegen-speed runs end to end (its figures are for the README, not asserted here)."""
 import json
+
+import pytest
 import subprocess
 import sys
 
@@ -91,3 +93,16 @@ def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
     bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "gpu-check",
                           "--precisions", "fp16"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--precisions" in bad.stderr
+
+
+def test_kinfu_vs_open3d_has_the_preloaded_and_the_command_rows(tiny_data, tmp_path):
+    pytest.importorskip("open3d", reason="open3d (the optional extra, make bench-kinfu) is not installed")
+    from benchmark.kinfu_vs_open3d import KinfuBenchConfig, report, run
+
+    r = run(KinfuBenchConfig(scenes=1, frames=6, dims=(64, 64, 64), voxel_size=0.02), tiny_data, tmp_path, False)
+    row = r["rows"][0]
+    assert row["frames"] == 6 and row["ours"]["fps"] > 0 and row["open3d"]["fps"] > 0
+    cmd = row["command"]  # both sides reading the PNGs: ours through darnn-bench fuse's code
+    assert cmd["ours"]["frames"] == 6 and cmd["ours"]["fps"] > 0 and cmd["open3d"]["fps"] > 0
+    assert cmd["fps_ratio"] == pytest.approx(cmd["ours"]["fps"] / cmd["open3d"]["fps"])
+    assert "command (PNGs read" in report(r) and (tmp_path / "kinfu_vs_open3d.json").is_file()
