@@ -17,6 +17,7 @@ from scenegen.errors import UserError
 
 from darnn.metrics import paired_bootstrap
 
+from .experiments import video_matrices
 from .tables import INPUT_NAMES, MODEL_NAMES
 
 COLUMNS = ["cell", "class", "A", "B", "B - A", "low", "high"]
@@ -62,8 +63,7 @@ def compare(a_root: Path, b_root: Path, samples: int = 2000) -> pd.DataFrame:
                             f"({len(ca['test_scenes'])} and {len(cb['test_scenes'])}, e.g. {ca['test_scenes'][0]} and "
                             f"{cb['test_scenes'][0]}); compare runs of one test split")
         scenes = ca["test_scenes"]
-        ma = np.asarray([[s[v] for v in scenes] for s in ca["eval"]["scene_confusion_matrices"]])
-        mb = np.asarray([[s[v] for v in scenes] for s in cb["eval"]["scene_confusion_matrices"]])
+        ma, mb = video_matrices(ca["eval"], scenes), video_matrices(cb["eval"], scenes)
         name = f"{MODEL_NAMES[ca['model']]} {INPUT_NAMES[ca['input']]}"
         for idx, cls in [(None, "MEAN")] + list(enumerate(classes)):
             r = paired_bootstrap(mb, ma, samples, cls=idx)

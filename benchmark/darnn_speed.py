@@ -60,15 +60,19 @@ def _interleaved(fns: dict, steps: int) -> dict[str, list[float]]:
     return times
 
 
-def _train_step(model, opt, clip, K, device, recurrent: bool):
+def _train_step(model, opt, clip, K, device, recurrent: bool, precision: str = "fp32"):
+    """One training step on the 3 frames: a DA-RNN clip, or 3 single-frame FCN iterations' worth; it waits
+    for the device, so that timing it times the step (gpu_check uses it on CUDA)."""
     def step():
         opt.zero_grad()
         if recurrent:
-            clip_loss(model, clip, K, device, True).backward()
+            clip_loss(model, clip, K, device, True, precision).backward()
         else:
             for s in clip:  # the same 3 frames, one per iteration
-                clip_loss(model, [s], K, device, False).backward()
+                clip_loss(model, [s], K, device, False, precision).backward()
         opt.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
     return step
 
 

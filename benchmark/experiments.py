@@ -152,6 +152,7 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     tr = train(tc, cfg.data, work, resume=True, progress=progress)
     ps = train(ps_tc, cfg.data, ps_work, resume=True, progress=progress) if ps_tc else None
     if distributed.world_from_env().main:
+        record.parent.mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(record, _evaluate_seed(cfg, model, inp, seed, progress, icp_poses, work, tr,
                                                      ps_work if ps_tc else None, ps, wanted, scenes))
     distributed.barrier()
@@ -191,7 +192,6 @@ def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bo
         run["paper_start_train"] = {k: ps[k] for k in keep}
         run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,
                                       scenes=scenes)
-    (cfg.out / "cells").mkdir(parents=True, exist_ok=True)
     return run
 
 
@@ -289,7 +289,7 @@ COMPARISONS = [(f"darnn-vs-fcn-{i}", f"darnn-{i}", "eval", f"fcn-{i}", "eval") f
     (f"paper-start-darnn-vs-fcn-{i}", f"darnn-{i}", "paper_start", f"fcn-{i}", "eval") for i in MODALITIES]
 
 
-def _matrices(part: dict, scenes: list[str]) -> list:
+def video_matrices(part: dict, scenes: list[str]) -> list:
     """(seeds, videos, n, n) per-video confusion matrices of one evaluation summary, videos in ``scenes``' order."""
     return [[per_seed[s] for s in scenes] for per_seed in part["scene_confusion_matrices"]]
 
@@ -304,7 +304,7 @@ def comparisons(cells: dict, samples: int = 2000) -> dict:
         scenes = cells[ka]["test_scenes"]
         if scenes != cells[kb]["test_scenes"] or len(a["scene_confusion_matrices"]) != len(b["scene_confusion_matrices"]):
             continue  # not paired: other test videos or other seeds
-        out[name] = paired_bootstrap(_matrices(a, scenes), _matrices(b, scenes), samples)
+        out[name] = paired_bootstrap(video_matrices(a, scenes), video_matrices(b, scenes), samples)
     return out
 
 
@@ -359,7 +359,8 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     cfg = dataclasses.replace(cfg, revision=revision)
     backbone = backbone_record(cfg)  # a missing or wrong backbone file is an error now, not after rendering
     # Under torchrun the ranks train together (darnn.train); everything else is rank 0's, the others wait.
-    main = distributed.init(pick_device(cfg.device)).main
+    world = distributed.init(pick_device(cfg.device))
+    main = world.main
     ds = ensure_data(cfg, progress) if main else None  # rendered once, by rank 0
     distributed.barrier()
     if ds is None:
@@ -380,8 +381,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
         "backbone": backbone, "data": str(cfg.data), "device": str(pick_device(cfg.device)),
-        "batch": cfg.batch, "ranks": distributed.world_from_env().size,
-        "effective_batch": cfg.batch * distributed.world_from_env().size,
+        "batch": cfg.batch, "ranks": world.size, "effective_batch": cfg.batch * world.size,
         "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": revision,
         "classes": [c["name"] for c in ds.classes], "cells": cells, "comparisons": comparisons(cells),
         "mapping": mapping,
@@ -395,5 +395,5 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
                                                         "seed": cfg.seed, "seeds": cfg.seeds,
                                                         "precision": cfg.precision, "backbone": cfg.backbone_weights,
                                                         "device": cfg.device, "batch": cfg.batch,
-                                                        "ranks": distributed.world_from_env().size})
+                                                        "ranks": world.size})
     return results

@@ -30,9 +30,9 @@ from darnn.device import pick_device, pick_precision
 from darnn.inference import frame_logits, recurrent_step
 from darnn.kinfu import KinFuConfig, VolumeConfig
 from darnn.system import fuse_scene
-from darnn.train import TrainConfig, build_model, clip_loss, train
+from darnn.train import TrainConfig, build_model, train
 
-from .darnn_speed import _interleaved
+from .darnn_speed import _interleaved, _train_step
 
 BOX_METRES = 1.28  # the volumes' side: 256 voxels of 5 mm (PROTOCOL.md), 512 of 2.5 mm
 TARGETS = {"system_fps": 30.0, "darnn_over_fcn_step": 1.2}  # on one H100-class GPU (issue 12)
@@ -73,20 +73,6 @@ class _Memory:
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
-
-
-def _step(model, opt, clip, K, device, recurrent: bool, precision: str):
-    """One training step on the 3 frames: a DA-RNN clip, or 3 single-frame FCN iterations' worth."""
-    def step():
-        opt.zero_grad()
-        if recurrent:
-            clip_loss(model, clip, K, device, True, precision).backward()
-        else:
-            for s in clip:
-                clip_loss(model, [s], K, device, False, precision).backward()
-        opt.step()
-        _sync(device)
-    return step
 
 
 @torch.no_grad()
@@ -135,7 +121,7 @@ def _networks(cfg: GpuCheckConfig, ds: Dataset, device: torch.device) -> list[di
         for kind in ("fcn", "darnn"):
             models[kind] = build_model(TrainConfig(model=kind, input="rgb", width=cfg.vgg_width), len(ds.classes)).to(device)
             opts[kind] = torch.optim.SGD(models[kind].parameters(), lr=1e-6, momentum=0.9)
-            steps[kind] = _step(models[kind], opts[kind], clip, K, device, kind == "darnn", precision)
+            steps[kind] = _train_step(models[kind], opts[kind], clip, K, device, kind == "darnn", precision)
             with _Memory(device) as m:
                 steps[kind]()
             memory[kind] = m.peak

@@ -201,7 +201,7 @@ def _check_frame(ds: Dataset, scene: Scene, index: int, class_ids: set[int], ins
     problems, raw = [], {}
     for p in fmt.PASSES:
         try:
-            raw[p] = fmt.read_png(fmt.frame_file(scene.path, p, index))
+            raw[p] = scene.image(index, p)
         except fmt.UnreadableImage as e:
             problems.append(str(e))
     if problems:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import format as fmt
+from .compose import scene_name
 from .errors import UserError
 
 SHARDS_DIR = ".scenegen-shards"  # one marker per finished shard
@@ -107,7 +108,7 @@ def clear_markers(root: Path) -> None:
 
 
 def _missing_message(missing: list[int], total: int, sources: list[Path]) -> str:
-    names = ", ".join(f"scene_{i:04d}" for i in missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5
+    names = ", ".join(scene_name(i) for i in missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5
                                                                 else "")
     counts = {s.count for src in sources for s in finished_shards(src)}
     hint = ""
@@ -124,7 +125,7 @@ def locate_scenes(total: int, sources: list[Path], out: Path) -> dict[int, Path]
     scene in ``out`` is kept there (when ``out`` is not a shard: what an interrupted merge already copied)."""
     found: dict[int, Path] = {}
     for i in range(total):
-        name = f"scene_{i:04d}"
+        name = scene_name(i)
         in_out = fmt.scene_dir(out, name).is_dir()
         holders = [src for src in sources if fmt.scene_dir(src, name).is_dir() and (src != out or in_out)]
         if len(holders) > 1:
