@@ -56,12 +56,12 @@ PRESETS = {
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
                     recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
-    # `--input depth` in about 40 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
+    # `--input depth` in about 45 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
     # evaluated, the ablations); how each number was chosen: README "The cpu preset". DA-RNN and GRU-RNN
     # are the trained FCN fine-tuned (150 iterations at 1e-4); the paper's start (VGG16, 400 at 1e-3) is
     # trained on depth as an ablation.
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
-                  iterations={"fcn": 1000, "fcn8s": 1000, "darnn": 150, "gru": 150}, lr=1e-3,
+                  iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
                   lrs={"darnn": 1e-4, "gru": 1e-4}, backbone="hed", recurrent_start="fcn",
                   paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=2,
