@@ -64,7 +64,7 @@ PRESETS = {
                   iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
                   lrs={"darnn": 1e-4, "gru": 1e-4}, backbone="hed", recurrent_start="fcn",
                   paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
-                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=2,
+                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,

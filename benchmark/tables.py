@@ -154,10 +154,8 @@ def points_table(results: dict) -> Table | None:
             for st in scenes.values():
                 pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
                 if pc and pc["points"]:
-                    true += pc["points"]
-                    tp += pc["recall"] * pc["points"]
-                    if pc["precision"] == pc["precision"] and pc["precision"] > 0:
-                        pred += pc["recall"] * pc["points"] / pc["precision"]
+                    c_tp, c_pred = _point_counts(pc)
+                    true, tp, pred = true + pc["points"], tp + c_tp, pred + c_pred
             if true:
                 P, R = (tp / pred if pred else float("nan")), tp / true
                 means[p][0].append(P)
@@ -169,6 +167,16 @@ def points_table(results: dict) -> Table | None:
     rows.append(["MEAN"] + [f"{Table.fmt(100 * _nanmean(m[0]))} / {100 * np.mean(m[1]):.1f}" if m[0] else "-"
                             for m in means.values()])
     return Table("points", header, rows)
+
+
+def _point_counts(pc: dict) -> tuple[float, float]:
+    """(correct, predicted) points of one class on one video. Stats written before the counts were
+    recorded give them back from precision and recall, except the predictions of a class with no correct
+    point (precision 0), which that form cannot recover."""
+    if "predicted" in pc:
+        return float(pc["correct"]), float(pc["predicted"])
+    tp = pc["recall"] * pc["points"]
+    return tp, (tp / pc["precision"] if pc["precision"] == pc["precision"] and pc["precision"] > 0 else 0.0)
 
 
 def ablation_table(results: dict) -> Table | None:

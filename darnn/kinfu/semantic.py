@@ -62,13 +62,15 @@ def visible(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: 
 
 def precision_recall(truth: np.ndarray, predicted: np.ndarray, class_ids: list[int]) -> dict[int, dict]:
     """Per class: precision = |pred c and true c| / |pred c|, recall = ... / |true c| (NaN when the
-    denominator is 0); predicted -1 means unlabelled (counts against recall only)."""
+    denominator is 0), and the counts (``points`` true, ``predicted``, ``correct``) so that several
+    videos pool exactly; predicted -1 means unlabelled (counts against recall only)."""
     out = {}
     for c in class_ids:
         tp = int(((truth == c) & (predicted == c)).sum())
         n_pred, n_true = int((predicted == c).sum()), int((truth == c).sum())
         out[c] = {"precision": tp / n_pred if n_pred else float("nan"),
-                  "recall": tp / n_true if n_true else float("nan"), "points": n_true}
+                  "recall": tp / n_true if n_true else float("nan"), "points": n_true, "predicted": n_pred,
+                  "correct": tp}
     return out
 
 

@@ -1,0 +1,31 @@
+"""3D point precision / recall (Table 4): per video, and pooled over videos by counts."""
+import numpy as np
+
+from benchmark.tables import points_table
+from darnn.kinfu.semantic import precision_recall
+
+
+def test_precision_recall_known_answer_with_unlabelled_points():
+    truth = np.array([1, 1, 1, 1, 2, 2, 3, 3])
+    pred = np.array([1, 1, 2, -1, 2, 1, 1, 1])  # class 3 never predicted; one class-1 point unlabelled
+    pr = precision_recall(truth, pred, [1, 2, 3])
+    assert pr[1] == {"precision": 2 / 5, "recall": 2 / 4, "points": 4, "predicted": 5, "correct": 2}
+    assert pr[2]["precision"] == 1 / 2 and pr[2]["recall"] == 1 / 2
+    assert np.isnan(pr[3]["precision"]) and pr[3]["recall"] == 0 and pr[3]["predicted"] == 0
+
+
+def _video(truth, pred, names):
+    pr = precision_recall(np.array(truth), np.array(pred), sorted(set(truth)))
+    return {"points_3d": {"per_class": {names[c]: v for c, v in pr.items()}}}
+
+
+def test_pooled_precision_counts_the_wrong_predictions_of_a_video_with_none_right():
+    names = {1: "table", 2: "can"}
+    # video a: 2 cans, both labelled can; video b: 2 table points labelled can and no can right there
+    a = _video([2, 2, 1, 1], [2, 2, 1, 1], names)
+    b = _video([1, 1, 1, 1, 2], [2, 2, 1, 1, 1], names)
+    results = {"classes": ["background", "table", "can"], "mapping": {"gt": {"a": a, "b": b}}}
+    rows = {r[0]: r[1] for r in points_table(results).rows}
+    # can: 2 correct of 4 predicted (b's two wrong ones count), 2 of 3 true; table: 4 of 5, 4 of 6
+    assert rows["Can"] == "50.0 / 66.7" and rows["Table"] == "80.0 / 66.7"
+    assert rows["MEAN"] == "65.0 / 66.7"
