@@ -138,7 +138,7 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
         "map_bytes": kf.volume.nbytes, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     }
     if labels != "none":
-        stats["map_labels_2d"] = _map_iou(kf, scene, est, ds)
+        stats["map_labels_2d"] = _map_iou(kf, scene, est, ds, depths)
         stats["points_3d"] = _points(ds, meshes, kf, depths, scene.poses, point_spacing)
     colours = np.asarray([c["color"] for c in classes], dtype=np.uint8)
     mesh = semantic_mesh(kf.volume, colours if labels != "none" else None)
@@ -150,15 +150,14 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     return stats
 
 
-def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, ds: Dataset) -> dict:
+def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, ds: Dataset, depths: list[np.ndarray]) -> dict:
     """2D labels read from the final map for every frame (with the poses the map was built with) against
     the label pass, over the pixels with depth; pixels the map has no label for count as background
     (reported as ``unlabelled_fraction``)."""
     cm = ConfusionMatrix(len(ds.classes))
-    for i, pose in enumerate(poses):
-        f = scene.frame(i)
-        lab = kf.volume.labels_for_frame(torch.from_numpy(f.depth), kf.K, torch.from_numpy(pose).float())
-        cm.update(f.label, lab.clamp_min(0).cpu().numpy(), mask=f.depth > 0)
+    for i, (pose, depth) in enumerate(zip(poses, depths)):  # the depths fusion read: (H, W) metres
+        lab = kf.volume.labels_for_frame(torch.from_numpy(depth), kf.K, torch.from_numpy(pose).float())
+        cm.update(scene.image(i, "label"), lab.clamp_min(0).cpu().numpy(), mask=depth > 0)
     # only pixels with depth are scored, where the truth is never background: its IoU is left out
     iou = {c["name"]: (None if np.isnan(v) or c["id"] == 0 else float(v)) for c, v in zip(ds.classes, cm.iou())}
     present = [v for v in iou.values() if v is not None]

@@ -66,7 +66,7 @@ class Scene:
     def frame(self, index: int) -> Frame:
         """All passes of frame ``index``."""
         read = lambda p: self.image(index, p)  # noqa: E731
-        return Frame(read("color"), fmt.decode_depth(read("depth")), read("label"), read("instance"), self.poses[index])
+        return Frame(read("color"), self.depth(index), read("label"), read("instance"), self.poses[index])
 
 
 class Dataset:
