@@ -209,18 +209,27 @@ def ablation_table(results: dict) -> Table | None:
                  note="Differences: mean IoU points, 95% paired-bootstrap interval over test videos in brackets.")
 
 
+def _median(values: list) -> float | None:
+    """The median of the values that are there (None and 0 dropped: a stage that did not run)."""
+    v = [x for x in values if x]
+    return float(np.median(v)) if v else None
+
+
 def runtime_table(results: dict) -> Table:
     rows = []
     for key, c in results["cells"].items():
         rows.append([f"{MODEL_NAMES[c['model']]} {INPUT_NAMES[c['input']]}", c["train"]["frames_per_second"],
                      c["eval"]["frames_per_second"]])
     header = ["Method", "training frames/s", "inference frames/s"]
+    # one row per pose source (medians over the fused videos: 8 rows of near-equal numbers say less); the
+    # whole system's frames/s is an inference figure, so it goes in that column
     for poses, scenes in (results.get("mapping") or {}).items():
-        for name, st in scenes.items():
-            sf = st["stage_fps"]
-            fusion = 1.0 / sum(1.0 / sf[k] for k in ("integrate", "raycast") if sf.get(k))
-            rows.append([f"system, {poses} poses, {name}: network {sf['network']:.1f}, tracking "
-                         f"{Table.fmt(sf.get('track'))}, fusion {fusion:.1f} frames/s", st["fps"], None])
+        sf = [st["stage_fps"] for st in scenes.values()]
+        fusion = [1.0 / sum(1.0 / f[k] for k in ("integrate", "raycast") if f.get(k)) for f in sf]
+        rows.append([f"system, {poses} poses ({len(sf)} video{'s' * (len(sf) != 1)}, medians): network "
+                     f"{Table.fmt(_median([f.get('network') for f in sf]))}, tracking "
+                     f"{Table.fmt(_median([f.get('track') for f in sf]))}, fusion {Table.fmt(_median(fusion))} frames/s",
+                     None, _median([st["fps"] for st in scenes.values()])])
     return Table("runtime", header, rows,
                  note=f"peak memory {results.get('peak_rss_bytes', 0) / 2 ** 30:.2f} GiB (the run's largest process); "
                       f"device {results.get('device')}, {results.get('torch_threads')} threads")

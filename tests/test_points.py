@@ -1,7 +1,7 @@
-"""3D point precision / recall (Table 4): per video, and pooled over videos by counts."""
+"""3D point precision / recall (Table 4): per video, and pooled over videos by counts; the system runtime rows."""
 import numpy as np
 
-from benchmark.tables import points_table
+from benchmark.tables import points_table, runtime_table
 from darnn.kinfu.semantic import precision_recall
 
 
@@ -29,3 +29,14 @@ def test_pooled_precision_counts_the_wrong_predictions_of_a_video_with_none_righ
     # can: 2 correct of 4 predicted (b's two wrong ones count), 2 of 3 true; table: 4 of 5, 4 of 6
     assert rows["Can"] == "50.0 / 66.7" and rows["Table"] == "80.0 / 66.7"
     assert rows["MEAN"] == "65.0 / 66.7"
+
+
+def test_runtime_table_has_one_system_row_per_pose_source_with_medians():
+    def video(fps, network, integrate):  # fusion = integrate and raycast in series
+        return {"fps": fps, "stage_fps": {"network": network, "track": None, "integrate": integrate, "raycast": integrate}}
+
+    results = {"cells": {}, "mapping": {"gt": {"a": video(1.0, 2.0, 10.0), "b": video(3.0, 4.0, 30.0),
+                                               "c": video(2.0, 9.0, 20.0)}}}
+    (row,) = runtime_table(results).rows
+    assert row[0] == "system, gt poses (3 videos, medians): network 4.0, tracking -, fusion 10.0 frames/s"
+    assert row[1] is None and row[2] == 2.0  # the whole system's frames/s is inference, not training
