@@ -204,6 +204,9 @@ def merge_shards(out: Path, sources: list[Path], progress: bool = True) -> Merge
 
 
 STALL_SECONDS = 300.0  # no frame from any worker for this long: a worker is stuck (seen once in Mesa)
+# Until a worker reports ready, silence is start-up (a spawned interpreter importing pyrender and making its
+# GL context), which on loaded cores takes longer than a short stall limit: it gets at least this long.
+STARTUP_SECONDS = 120.0
 
 
 def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform: str, todo: list[int], workers: int,
@@ -252,7 +255,7 @@ def _pool_pass(ctx, config, selection, out, platform, todo, workers, write, job,
     """One pool over ``todo``, appending to ``results``; False when it stalled (the pool is then killed)."""
     with ctx.Pool(workers, initializer=init_worker, initargs=(platform, config.to_dict(), selection.to_dict(), str(out), frames_q)) as pool:
         pending = pool.imap_unordered(partial(job, write=write), todo)
-        got, last = 0, time.monotonic()
+        got, last, heard = 0, time.monotonic(), False
         while got < len(todo):
             try:
                 results.append(pending.next(timeout=0.2))
@@ -261,20 +264,22 @@ def _pool_pass(ctx, config, selection, out, platform, todo, workers, write, job,
             except mp.TimeoutError:
                 pass
             if _drain(frames_q, bar):
-                last = time.monotonic()
-            if time.monotonic() - last > stall_seconds:
+                last, heard = time.monotonic(), True
+            if time.monotonic() - last > (stall_seconds if heard else max(stall_seconds, STARTUP_SECONDS)):
                 return False  # leaving the with block terminates the workers, the stuck one included
         _drain(frames_q, bar)
     return True
 
 
 def _drain(q, bar) -> int:
-    n = 0
+    """Empty the workers' queue (frame counts; 0 = a worker is ready) into the bar; returns how many messages."""
+    messages, frames = 0, 0
     while True:
         try:
-            n += q.get_nowait()
+            frames += q.get_nowait()
+            messages += 1
         except queue_mod.Empty:
             break
-    if n:
-        bar.update(n)
-    return n
+    if frames:
+        bar.update(frames)
+    return messages

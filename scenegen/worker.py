@@ -52,6 +52,8 @@ def init_worker(platform: str, config: dict, selection: dict, root: str, queue) 
         library=SelectedLibrary(Selection.from_dict(selection), {c.name: c for c in classes()}),
         renderer=FrameRenderer(cfg.render.width, cfg.render.height, K, cfg.render.znear, cfg.render.zfar),
     )
+    if queue is not None:
+        queue.put(0)  # ready (no frame yet): the main process's stall clock starts counting silence from here
 
 
 def rss_bytes() -> int:
