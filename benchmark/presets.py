@@ -62,7 +62,9 @@ PRESETS = {
     # trained on depth as an ablation.
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
                   iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
-                  lrs={"darnn": 1e-4, "gru": 1e-4}, backbone="hed", recurrent_start="fcn",
+                  # FCN-8s at 1e-3 did not learn (its random 4096-wide fc6/fc7 start with logits near 100);
+                  # at 1e-4 it does (docs/results.md "FCN-8s at this preset")
+                  lrs={"darnn": 1e-4, "gru": 1e-4, "fcn8s": 1e-4}, backbone="hed", recurrent_start="fcn",
                   paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
