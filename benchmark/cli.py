@@ -129,6 +129,9 @@ def train_cmd(
         None, help="darnn/gru: start the FCN part from this trained FCN checkpoint.pt of the same input."),
     batch: int = typer.Option(1, help="Clips (frames for fcn/fcn8s) per process per iteration; under torchrun "
                               "the effective batch is processes x this."),
+    gru_scale: float = typer.Option(1.0, help="gru: the ConvGRU reads its inputs divided by this (1: textbook)."),
+    gru_start: str = typer.Option("default", help="gru: default (PyTorch's init) or identity (candidate = input)."),
+    gru_update_bias: float = typer.Option(0.0, help="gru with --gru-start identity: the update gate's bias."),
     resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
     progress: bool = typer.Option(True),
 ) -> None:
@@ -139,7 +142,8 @@ def train_cmd(
     cfg = TrainConfig(model=model, input=input_, width=width, iterations=iterations, lr=lr,
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
                       device=device, backbone_weights=backbone_weights, precision=precision, val_every=val_every,
-                      val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch)
+                      val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch,
+                      gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias)
     result = train(cfg, data, out, resume=resume, progress=progress)
     losses = result["losses"]
     if distributed.world_from_env().main:

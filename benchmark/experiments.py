@@ -116,7 +116,8 @@ def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: b
                        lr_step=max(1, int(it * p.lr_step_fraction)), checkpoint_every=min(p.checkpoint_every, it),
                        jitter=p.jitter, seed=seed, device=cfg.device, backbone_weights=cfg.backbone_weights,
                        precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init,
-                       batch=cfg.batch, ranks=ranks, effective_batch=ranks * cfg.batch)
+                       batch=cfg.batch, ranks=ranks, effective_batch=ranks * cfg.batch,
+                       **(p.gru_config() if model == "gru" else {}))
 
 
 def has_paper_start(cfg: RunConfig, model: str, inp: str) -> bool:

@@ -30,6 +30,10 @@ class Preset:
     paper_start_inputs: tuple[str, ...] = ()
     paper_start_iterations: int = 0
     paper_start_lr: float = 1e-3
+    # GRU-RNN's ConvGRU (darnn.train.TrainConfig gru_*): input scale, start, update-gate bias
+    gru_scale: float = 1.0
+    gru_start: str = "default"
+    gru_update_bias: float = 0.0
     lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
     checkpoint_every: int = 1000
     jitter: bool = True
@@ -45,6 +49,9 @@ class Preset:
     def lr_for(self, model: str) -> float:
         return self.lrs.get(model, self.lr)
 
+    def gru_config(self) -> dict:
+        return {"gru_scale": self.gru_scale, "gru_start": self.gru_start, "gru_update_bias": self.gru_update_bias}
+
     def starts_from_fcn(self, model: str) -> bool:
         """Whether this preset starts ``model`` from the trained FCN of its input."""
         return self.recurrent_start == "fcn" and model in ("darnn", "gru")
@@ -55,6 +62,7 @@ PRESETS = {
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
                     recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
+                    gru_scale=20.0, gru_start="identity",
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
     # `--input depth` in about 45 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and
     # evaluated, the ablations); how each number was chosen: README "The cpu preset". DA-RNN and GRU-RNN
@@ -66,6 +74,10 @@ PRESETS = {
                   # at 1e-4 it does (docs/results.md "FCN-8s at this preset")
                   lrs={"darnn": 1e-4, "gru": 1e-4, "fcn8s": 1e-4}, backbone="hed", recurrent_start="fcn",
                   paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
+                  # GRU-RNN behind the trained FCN starts as DA-RNN does, a running mean of the associated
+                  # embeddings (z = 1/2, candidate = input), reading the embedding / 20 so that tanh does not
+                  # saturate; at PyTorch's init it starts at chance (docs/results.md "GRU-RNN at this preset")
+                  gru_scale=20.0, gru_start="identity", gru_update_bias=0.0,
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU

@@ -391,6 +391,11 @@ def _paragraphs(results: dict) -> dict[str, str]:
                                  f"({', '.join(f'{v}' for v in paper.TABLE1_MEAN.values())})."
                                  + "".join(f" {n.replace('-vs-', ' minus ').replace('-rgb', '')}: {interval_text(c)}, "
                                            f"{verdict(c)}." for n, c in steps))
+        p = results.get("preset") or {}
+        if "gru-rgb" in arch and p.get("gru_start") == "identity":
+            text["architectures"] += (f" GRU-RNN's ConvGRU starts as the identity on the FCN's embedding (read / "
+                                      f"{p.get('gru_scale', 1.0):g}, update gate sigmoid({p.get('gru_update_bias', 0.0):g}); "
+                                      f"preset gru_start = identity), not at PyTorch's init.")
     ab = [(c["input"], c) for c in cells.values() if c["model"] == "darnn" and "no_association" in c]
     if ab:
         ate = results.get("kinfu_ate_rmse") or {}

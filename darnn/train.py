@@ -35,6 +35,7 @@ from .models import backbone as backbone_lib
 
 MODELS = ("fcn", "fcn8s", "darnn", "gru")
 RECURRENT = ("darnn", "gru")
+GRU_STARTS = ("default", "identity")
 CHECKPOINT = "checkpoint.pt"
 
 
@@ -66,6 +67,11 @@ class TrainConfig:
     # checkpoint of the same input instead of the backbone alone (a variant; the paper starts from VGG16)
     init_from: str | None = None
     init_sha256: str | None = None  # of that checkpoint, filled in by train()
+    # GRU-RNN only: the ConvGRU's input scale s and its start, "default" (PyTorch's init) or "identity"
+    # (ConvGRU.start_as_identity: candidate = x, update gate sigmoid(gru_update_bias)); darnn.models.recurrent
+    gru_scale: float = 1.0
+    gru_start: str = "default"
+    gru_update_bias: float = 0.0
     batch: int = 1  # clips (recurrent) or frames per rank per iteration, the loss averaged over them
     ranks: int = 1  # data-parallel processes (torchrun), filled in by train()
     effective_batch: int = 1  # ranks x batch, filled in by train(); iterations and lr_step count global steps
@@ -84,6 +90,12 @@ class TrainConfig:
             raise UserError(f"val_every must be >= 0, got {self.val_every}")
         if not self.width > 0 or not self.lr > 0:
             raise UserError("width and lr must be positive")
+        if self.gru_start not in GRU_STARTS:
+            raise UserError(f"unknown gru_start {self.gru_start!r}; expected one of {', '.join(GRU_STARTS)}")
+        if not self.gru_scale > 0:
+            raise UserError(f"gru_scale must be positive, got {self.gru_scale}")
+        if self.model != "gru" and (self.gru_start != "default" or self.gru_scale != 1.0 or self.gru_update_bias):
+            raise UserError(f"gru_scale, gru_start and gru_update_bias configure GRU-RNN; {self.model} has no GRU")
         if self.init_from and self.model not in RECURRENT:
             raise UserError(f"--init-from starts a recurrent model from a trained FCN; {self.model} is not one")
 
@@ -95,7 +107,10 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
     elif cfg.model == "fcn8s":
         model = FCN8s(num_classes, cfg.width)
     else:
-        model = RecurrentFCN(num_classes, s, cfg.width, cfg.dim, cell="daru" if cfg.model == "darnn" else "gru")
+        model = RecurrentFCN(num_classes, s, cfg.width, cfg.dim, cell="daru" if cfg.model == "darnn" else "gru",
+                             gru_scale=cfg.gru_scale)
+        if cfg.model == "gru" and cfg.gru_start == "identity":
+            model.cell.start_as_identity(cfg.gru_update_bias)
     if cfg.backbone_weights:
         layers = backbone_lib.read_vgg16(backbone_lib.resolve(cfg.backbone_weights).path)
         stacks = [model.features] if cfg.model == "fcn8s" else list(

@@ -91,7 +91,7 @@ def test_daru_and_gru_gradients_in_float64():
     torch.manual_seed(2)
     fused, eager = DARU(2).double(), DARU(2).double()
     fused.fused, eager.fused = True, False  # both implementations of the elementwise update
-    for cell in (fused, eager, ConvGRU(2).double()):
+    for cell in (fused, eager, ConvGRU(2).double(), ConvGRU(2, scale=3.0).double()):
         for p in cell.parameters():
             p.data.normal_(0, 0.5)
         x = torch.randn(1, 2, 3, 3, dtype=torch.float64, requires_grad=True)  # both sides of the ReLU
@@ -103,6 +103,47 @@ def test_daru_and_gru_gradients_in_float64():
         names = [n for n, _ in cell.named_parameters()]
         assert torch.autograd.gradcheck(
             lambda *ps: torch.func.functional_call(cell, dict(zip(names, ps)), (x, h, w)), tuple(params))
+
+
+def test_gru_scale_is_the_textbook_cell_on_scaled_inputs_and_state():
+    """ConvGRU(s)(x, h) = s * ConvGRU(1)(x / s, h / s) with the same weights: the state lives in x's units."""
+    torch.manual_seed(5)
+    plain, scaled = ConvGRU(3).double(), ConvGRU(3, scale=7.0).double()
+    scaled.load_state_dict(plain.state_dict())
+    x, h = torch.randn(2, 3, 5, 4, dtype=torch.float64) * 40, torch.randn(2, 3, 5, 4, dtype=torch.float64) * 40
+    out, _ = scaled(x, h, None)
+    ref, _ = plain(x / 7.0, h / 7.0, None)
+    torch.testing.assert_close(out, 7.0 * ref)
+    with pytest.raises(ValueError, match="scale"):
+        ConvGRU(3, scale=0.0)
+
+
+def test_gru_identity_start_known_answers():
+    """start_as_identity: candidate n = s tanh(x / s), z = sigmoid(bias): a running mean at bias 0, x at a large one."""
+    torch.manual_seed(6)
+    cell = ConvGRU(4, scale=20.0).double()
+    x, h = torch.rand(1, 4, 6, 5, dtype=torch.float64) * 100, torch.rand(1, 4, 6, 5, dtype=torch.float64) * 100
+    cell.start_as_identity(0.0)
+    n = 20.0 * torch.tanh(x / 20.0)
+    torch.testing.assert_close(cell(x, h, None)[0], (h + n) / 2)
+    torch.testing.assert_close(cell(x, None, None)[0], n / 2)  # first frame: nothing carried
+    cell.start_as_identity(40.0)
+    torch.testing.assert_close(cell(x, h, None)[0], n)
+    wide = ConvGRU(4, scale=1e6).double()
+    wide.start_as_identity(40.0)
+    torch.testing.assert_close(wide(x, h, None)[0], x)  # |x| << s: a pass-through of x
+
+
+def test_gru_identity_start_behind_an_fcn_predicts_what_the_fcn_does():
+    torch.manual_seed(7)
+    net = RecurrentFCN(5, 1, 0.125, 16, cell="gru", gru_scale=1e5)
+    net.cell.start_as_identity(40.0)
+    fcn = FCN(5, 1, 0.125, 16)
+    fcn.load_state_dict(net.fcn.state_dict())
+    x = torch.randn(1, 3, 48, 64)
+    with torch.no_grad():
+        logits, _, _ = net.step(x)
+        torch.testing.assert_close(logits, fcn(x), rtol=1e-4, atol=1e-4)
 
 
 def test_daru_fused_kernels_equal_eager_ops():

@@ -63,6 +63,12 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
         train(tiny("lstm"), tiny_data, tmp_path / "x", progress=False)
     with pytest.raises(UserError, match="fcn8s is single-stream"):
         train(tiny("fcn8s", input="rgbd"), tiny_data, tmp_path / "x", progress=False)
+    with pytest.raises(UserError, match="darnn has no GRU"):
+        train(tiny("darnn", gru_start="identity"), tiny_data, tmp_path / "x", progress=False)
+    with pytest.raises(UserError, match="unknown gru_start"):
+        train(tiny("gru", gru_start="zeros"), tiny_data, tmp_path / "x", progress=False)
+    with pytest.raises(UserError, match="gru_scale must be positive"):
+        train(tiny("gru", gru_scale=-1.0), tiny_data, tmp_path / "x", progress=False)
     proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
                            str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
@@ -123,6 +129,12 @@ def test_recurrent_model_started_from_a_trained_fcn(tmp_path, tiny_data):
     with torch.no_grad():
         logits, _, _ = darnn.step(x)
         torch.testing.assert_close(logits, fcn(x), rtol=1e-5, atol=1e-5)
+    # GRU-RNN with the identity start and an update gate near 1 is that FCN too (s large: tanh is linear)
+    cfg_gru = tiny("gru", init_from=cfg.init_from, gru_scale=1e5, gru_start="identity", gru_update_bias=40.0)
+    gru = build_model(cfg_gru, len(ds.classes))
+    init_from_fcn(gru, cfg_gru, len(ds.classes), torch.device("cpu"))
+    with torch.no_grad():
+        torch.testing.assert_close(gru.eval().step(x)[0], fcn(x), rtol=1e-4, atol=1e-4)
     r = train(tiny("darnn", iterations=1, init_from=str(tmp_path / "fcn" / "checkpoint.pt")), tiny_data,
               tmp_path / "darnn", progress=False)
     fresh = train(tiny("darnn", iterations=1), tiny_data, tmp_path / "fresh", progress=False)

@@ -15,13 +15,14 @@ class RecurrentFCN(nn.Module):
     the first frame -> (logits (B, n, H, W), h, w). ``pad_shape`` gives H', W'.
     """
 
-    def __init__(self, num_classes: int, streams: int = 1, width: float = 1.0, dim: int = 64, cell: str = "daru"):
+    def __init__(self, num_classes: int, streams: int = 1, width: float = 1.0, dim: int = 64, cell: str = "daru",
+                 gru_scale: float = 1.0):
         super().__init__()
         self.fcn = FCN(num_classes, streams, width, dim)
         if cell == "daru":
             self.cell = DARU(dim)
         elif cell == "gru":
-            self.cell = ConvGRU(dim)
+            self.cell = ConvGRU(dim, scale=gru_scale)
         else:
             raise ValueError(f"unknown recurrent cell {cell!r}; expected daru or gru")
         self.dim = dim

@@ -63,17 +63,39 @@ def _unpixels(a: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 class ConvGRU(nn.Module):
     """Convolutional GRU (the paper's Table 1 baseline): k x k convolutions over [h~, x].
 
-        z = sigmoid(Wz [h~, x]),  r = sigmoid(Wr [h~, x]),  n = tanh(Wn [r * h~, x]),  h = (1 - z) h~ + z n
+        z = sigmoid(Wz [h~/s, x/s]),  r = sigmoid(Wr [h~/s, x/s]),  n = s tanh(Wn [r * h~/s, x/s]),
+        h = (1 - z) h~ + z n
 
-    forward(x, h~, w~) -> (h, w~): the weight state is passed through untouched, so both cells share
-    one interface and one data association; None states are zeros.
+    ``scale`` s keeps the state in the embedding's units: s = 1 is the textbook cell; the FCN's ReLU
+    embedding reaches ~100, where tanh saturates, so a GRU put behind a trained FCN reads it divided by s
+    (a fixed constant, not learned: it rescales the tanh, and the gradients of the convolutions stay
+    those of a linear layer on x). forward(x, h~, w~) -> (h, w~): the weight state is passed through
+    untouched, so both cells share one interface and one data association; None states are zeros.
     """
 
-    def __init__(self, dim: int = 64, kernel: int = 3):
+    def __init__(self, dim: int = 64, kernel: int = 3, scale: float = 1.0):
         super().__init__()
+        if not scale > 0:
+            raise ValueError(f"ConvGRU scale must be positive, got {scale}")
         self.gates = nn.Conv2d(2 * dim, 2 * dim, kernel, padding=kernel // 2)
         self.candidate = nn.Conv2d(2 * dim, dim, kernel, padding=kernel // 2)
-        self.dim = dim
+        self.dim, self.scale = dim, float(scale)
+
+    @torch.no_grad()
+    def start_as_identity(self, update_bias: float = 0.0) -> None:
+        """Gates zero but z's bias, candidate the identity on x: n = s tanh(x/s) (= x where |x| << s), and
+        h = (1 - z) h~ + z n with z = sigmoid(update_bias) everywhere: update_bias 0 starts the cell as the
+        running mean h = (h~ + n) / 2 of the associated states, a large one as a pass-through of x. The
+        network behind a trained FCN then starts near that FCN instead of at chance."""
+        d = self.dim
+        nn.init.zeros_(self.gates.weight)
+        nn.init.zeros_(self.gates.bias)
+        self.gates.bias[:d] = update_bias  # z is the first half of the gates' channels
+        nn.init.zeros_(self.candidate.weight)
+        nn.init.zeros_(self.candidate.bias)
+        k = self.candidate.kernel_size[0] // 2
+        idx = torch.arange(d)
+        self.candidate.weight[idx, d + idx, k, k] = 1.0  # output channel i reads x's channel i, centre tap
 
     def forward(self, x: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -81,6 +103,7 @@ class ConvGRU(nn.Module):
             h = torch.zeros_like(x)
         if w is None:
             w = torch.zeros_like(x)
-        z, r = torch.sigmoid(self.gates(torch.cat([h, x], dim=1))).chunk(2, dim=1)
-        n = torch.tanh(self.candidate(torch.cat([r * h, x], dim=1)))
+        xs, hs = x / self.scale, h / self.scale
+        z, r = torch.sigmoid(self.gates(torch.cat([hs, xs], dim=1))).chunk(2, dim=1)
+        n = self.scale * torch.tanh(self.candidate(torch.cat([r * hs, xs], dim=1)))
         return (1 - z) * h + z * n, w
