@@ -68,8 +68,8 @@ class ConvGRU(nn.Module):
 
     ``scale`` s keeps the state in the embedding's units: s = 1 is the textbook cell; the FCN's ReLU
     embedding reaches ~100, where tanh saturates, so a GRU put behind a trained FCN reads it divided by s
-    (a fixed constant, not learned: it rescales the tanh, and the gradients of the convolutions stay
-    those of a linear layer on x). forward(x, h~, w~) -> (h, w~): the weight state is passed through
+    (a fixed constant, not learned; near ``start_as_identity`` the candidate's gradients are then those
+    of a linear layer on x, whatever s). forward(x, h~, w~) -> (h, w~): the weight state is passed through
     untouched, so both cells share one interface and one data association; None states are zeros.
     """
 
