@@ -393,9 +393,10 @@ def _paragraphs(results: dict) -> dict[str, str]:
                                            f"{verdict(c)}." for n, c in steps))
         p = results.get("preset") or {}
         if "gru-rgb" in arch and p.get("gru_start") == "identity":
+            scale, bias = p.get("gru_scale", 1.0), p.get("gru_update_bias", 0.0)
             text["architectures"] += (f" GRU-RNN's ConvGRU starts as the identity on the FCN's embedding (read / "
-                                      f"{p.get('gru_scale', 1.0):g}, update gate sigmoid({p.get('gru_update_bias', 0.0):g}); "
-                                      f"preset gru_start = identity), not at PyTorch's init.")
+                                      f"{scale:g}, update gate sigmoid({bias:g}); preset gru_start = identity), "
+                                      "not at PyTorch's init.")
     ab = [(c["input"], c) for c in cells.values() if c["model"] == "darnn" and "no_association" in c]
     if ab:
         ate = results.get("kinfu_ate_rmse") or {}
