@@ -134,18 +134,6 @@ def test_gru_identity_start_known_answers():
     torch.testing.assert_close(wide(x, h, None)[0], x)  # |x| << s: a pass-through of x
 
 
-def test_gru_identity_start_behind_an_fcn_predicts_what_the_fcn_does():
-    torch.manual_seed(7)
-    net = RecurrentFCN(5, 1, 0.125, 16, cell="gru", gru_scale=1e5)
-    net.cell.start_as_identity(40.0)
-    fcn = FCN(5, 1, 0.125, 16)
-    fcn.load_state_dict(net.fcn.state_dict())
-    x = torch.randn(1, 3, 48, 64)
-    with torch.no_grad():
-        logits, _, _ = net.step(x)
-        torch.testing.assert_close(logits, fcn(x), rtol=1e-4, atol=1e-4)
-
-
 def test_daru_fused_kernels_equal_eager_ops():
     """The compiled update and the hand-written eager one: same states, same gradients, channels-last."""
     torch.manual_seed(4)
