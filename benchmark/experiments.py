@@ -27,7 +27,8 @@ from scenegen.errors import UserError
 from scenegen.generate import RUN_FILE, default_workers, render_dataset
 
 from darnn.device import pick_device
-from darnn.evaluate import evaluate
+from darnn.evaluate import evaluate, evaluate_variants
+from darnn.inference import Variant
 from darnn.inputs import MODALITIES
 from darnn.metrics import paired_bootstrap
 from darnn import distributed
@@ -176,19 +177,19 @@ def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bo
     """One trained cell's record: its test evaluation with predictions saved, and the ablations."""
     name = f"{model}-{inp}"
     ckpt = work / "checkpoint.pt"
-    ev = evaluate(ckpt, cfg.data, None, "test", True, cfg.device, progress, scenes=scenes,
-                  prediction_dir=cfg.out / "predictions" / name / f"seed{seed}")
+    # the network's test evaluation (predictions saved) and its ablations, in one pass over the videos
+    variants = {"eval": Variant()}
+    if model in ("darnn", "gru"):  # ablation: the same network without data association
+        variants["no_association"] = Variant(carry=False)
+    if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
+        variants["icp_poses"] = Variant(poses=icp_poses)
+    evs = evaluate_variants(ckpt, cfg.data, variants, "test", cfg.device, progress, scenes,
+                            {"eval": cfg.out / "predictions" / name / f"seed{seed}"})
     keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256", "ranks",
             "batch", "effective_batch")
     run = {"model": model, "input": inp, "seed": seed, "train_config": fmt.read_json(work / "train_config.json"),
-           "train": {k: tr[k] for k in keep}, "eval": ev, "test_scenes": scenes, "requested": wanted,
-           "git_revision": cfg.revision}
-    if model in ("darnn", "gru"):  # ablation: the same network without data association
-        run["no_association"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress,
-                                         carry_states=False, scenes=scenes)
-    if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
-        run["icp_poses"] = evaluate(ckpt, cfg.data, None, "test", False, cfg.device, progress, poses=icp_poses,
-                                    scenes=scenes)
+           "train": {k: tr[k] for k in keep}, "eval": evs.pop("eval"), "test_scenes": scenes, "requested": wanted,
+           "git_revision": cfg.revision, **evs}
     if ps_work is not None:  # ablation: the paper's start, from the backbone instead of the FCN
         run["paper_start_train"] = {k: ps[k] for k in keep}
         run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,

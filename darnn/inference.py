@@ -8,7 +8,8 @@ losses and metrics stay in fp32.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 from typing import Iterator
 
 import torch
@@ -69,25 +70,55 @@ class LabelledFrame:
     prev: Sample | None  # the frame the states were carried from (recurrent models), else None
     logits: torch.Tensor  # (1, n, H, W) float32
     association: Association | None
+    seconds: float = 0.0  # spent on this variant alone (``label_videos_variants``): association and recurrence
+
+
+@dataclass(eq=False)
+class Variant:
+    """One way to run a recurrent network along a video: states carried by data association with the
+    dataset's poses or with ``poses`` {scene: (N, 4, 4)} (e.g. KinectFusion's), or (``carry=False``)
+    every frame from zero states, the no-association ablation. Single-frame networks ignore it."""
+
+    carry: bool = True
+    poses: dict | None = None
 
 
 @torch.no_grad()
 def label_videos(model, recurrent: bool, modality: str, ds: Dataset, scenes: list[str], device: torch.device,
                  precision: str = "fp32", carry: bool = True, poses: dict | None = None) -> Iterator[LabelledFrame]:
-    """Each video frame by frame, recurrent states carried along the whole video (``carry=False``: every
-    frame from zero states, the no-association ablation); ``poses`` {scene: (N, 4, 4)} replaces the
-    dataset's poses in the association."""
+    """Each video frame by frame, recurrent states carried along the whole video (one ``Variant``)."""
+    for frames in label_videos_variants(model, recurrent, modality, ds, scenes, device, precision,
+                                        [Variant(carry, poses)]):
+        yield frames[0]
+
+
+@torch.no_grad()
+def label_videos_variants(model, recurrent: bool, modality: str, ds: Dataset, scenes: list[str],
+                          device: torch.device, precision: str, variants: list[Variant]) -> Iterator[list[LabelledFrame]]:
+    """Each video frame by frame under several variants at once: one LabelledFrame per variant and frame.
+    A frame is loaded and sent through the network's FCN half once, then through the recurrence once
+    per variant, each with its own states; the logits equal those of separate runs, bit for bit, at
+    about the cost of one run (the FCN half is nearly all of it)."""
     K = torch.as_tensor(ds.K, dtype=torch.float32, device=device)
     for name in scenes:
         scene = ds.scene(name)
-        h = w = prev = None
+        states = [(None, None, None)] * len(variants)  # (h, w, previous sample) per variant
         for i in range(len(scene)):
             s = load_sample(ds, scene, i, modality)
-            if poses is not None:
-                s.pose = torch.as_tensor(poses[name][i], dtype=torch.float64)
-            if recurrent and carry:
-                logits, h, w, a = recurrent_step(model, s, prev, h, w, K, device, precision)
-                yield LabelledFrame(name, i, s, prev, logits, a)
-                prev = s
-            else:
-                yield LabelledFrame(name, i, s, None, frame_logits(model, s, device, precision), None)
+            if not recurrent:
+                f = LabelledFrame(name, i, s, None, frame_logits(model, s, device, precision), None)
+                yield [f] * len(variants)
+                continue
+            with autocast(device, precision):
+                e, size = model.embed(batched(s.x, 4).to(device))
+            out = []
+            for j, v in enumerate(variants):
+                t0 = time.perf_counter()
+                sv = s if v.poses is None else replace(s, pose=torch.as_tensor(v.poses[name][i], dtype=torch.float64))
+                h, w, prev = states[j]
+                h, w, a = carry_states(model, sv, prev, h, w, K, device) if v.carry else (None, None, None)
+                logits, h, w = model.recur(e, h, w, size)
+                states[j] = (h, w, sv)
+                out.append(LabelledFrame(name, i, sv, prev if v.carry else None, logits.float(), a,
+                                         time.perf_counter() - t0))
+            yield out

@@ -58,6 +58,34 @@ def test_evaluation_matches_saved_predictions_and_reports_association(tmp_path, 
     assert 0.5 < r["association"]["associated_fraction"] <= 1.0 and r["association"]["instance_agreement"] > 0.9
 
 
+def test_variants_in_one_pass_equal_separate_evaluations(tmp_path, tiny_data):
+    from darnn.evaluate import evaluate_variants
+    from darnn.inference import Variant
+    from scenegen.dataset import Dataset
+
+    train(tiny("darnn", iterations=10), tiny_data, tmp_path / "run", progress=False)
+    ck = tmp_path / "run" / "checkpoint.pt"
+    ds = Dataset(tiny_data)
+    # poses off by 1 cm more each frame: another association, so the variants' states must stay apart
+    shifted = {}
+    for name in ds.scene_names("test"):
+        p = ds.scene(name).poses.copy()
+        p[:, 0, 3] += 0.01 * np.arange(len(p))
+        shifted[name] = p
+    joint = evaluate_variants(ck, tiny_data, {"gt": Variant(), "none": Variant(carry=False),
+                                              "shifted": Variant(poses=shifted)}, device="cpu", progress=False,
+                              prediction_dirs={"gt": tmp_path / "pred"})
+    alone = {"gt": evaluate(ck, tiny_data, device="cpu", progress=False),
+             "none": evaluate(ck, tiny_data, device="cpu", progress=False, carry_states=False),
+             "shifted": evaluate(ck, tiny_data, device="cpu", progress=False, poses=shifted)}
+    for k, r in alone.items():
+        assert joint[k]["scene_confusion_matrices"] == r["scene_confusion_matrices"], k
+        assert joint[k].get("association") == r.get("association") and joint[k]["poses"] == r["poses"], k
+    assert "association" not in joint["none"]
+    assert joint["shifted"]["association"] != joint["gt"]["association"]
+    assert iou_from_predictions(tmp_path / "pred", tiny_data) == joint["gt"]["per_class_iou"]
+
+
 def test_bad_settings_are_user_errors(tmp_path, tiny_data):
     with pytest.raises(UserError, match="unknown model"):
         train(tiny("lstm"), tiny_data, tmp_path / "x", progress=False)

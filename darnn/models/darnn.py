@@ -36,12 +36,18 @@ class RecurrentFCN(nn.Module):
         return height + (-height) % s, width + (-width) % s
 
     def step(self, x: torch.Tensor, h: torch.Tensor | None = None, w: torch.Tensor | None = None):
-        e, (height, width) = self.fcn.embed(x)
-        # Per-pixel states are kept channels-last (the embedding already is): the association's sparse
-        # product and the DA-RU's gate then work on pixel-major views without transposing copies. Under
-        # bf16 autocast only the FCN part runs in bf16: the recurrence and classifier stay fp32.
+        e, size = self.embed(x)
+        # Under bf16 autocast only the FCN part runs in bf16: the recurrence and classifier stay fp32.
         with torch.autocast(e.device.type, enabled=False):
-            return self.recur(e.float().contiguous(memory_format=torch.channels_last), h, w, (height, width))
+            return self.recur(e, h, w, size)
+
+    def embed(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, int]]:
+        """The FCN half: (B, 3s, H, W) -> float32 channels-last embedding (B, d, H', W') and (H, W).
+        ``step`` is ``recur`` on this; one embedding can feed several recurrences (other states)."""
+        e, size = self.fcn.embed(x)
+        # Per-pixel states are kept channels-last (the embedding already is): the association's sparse
+        # product and the DA-RU's gate then work on pixel-major views without transposing copies.
+        return e.float().contiguous(memory_format=torch.channels_last), size
 
     def recur(self, e: torch.Tensor, h: torch.Tensor | None, w: torch.Tensor | None, size: tuple[int, int]):
         """The recurrent half on a precomputed embedding e (B, d, H', W'); None states are zeros."""
