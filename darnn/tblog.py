@@ -1,8 +1,9 @@
 """TensorBoard event files for a training run (``RUN/tensorboard/``), when the optional ``tensorboard``
 package is installed (``pip install -e '.[tensorboard]'``); without it training runs and says so once.
 
-Logged: the loss and lr every iteration, the validation mean IoU at each validation, and at every
-checkpoint the predicted labels of a few test frames beside their ground truth (class colours).
+Logged: the loss and lr every iteration, the validation mean IoU at each validation, and the predicted
+labels of a few test frames beside their ground truth (class colours) at each validation (at every
+checkpoint when training runs no validation curve).
 """
 from __future__ import annotations
 

@@ -253,22 +253,31 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
                           "sampler_rng": states, "torch_rng": torch.get_rng_state(),
                           "num_classes": len(ds.classes)}, ckpt_path)
 
-    def pictures(iteration: int) -> None:
-        model.eval()
-        frames = list(label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision))
+    def pictures(iteration: int, frames: list | None = None) -> None:
+        """Three frames of the first test video to TensorBoard (``frames``: that video, already labelled)."""
+        if frames is None:
+            model.eval()
+            frames = [(f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy())
+                      for f in label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision)]
+            model.train()
         picked = [frames[i] for i in sorted({0, len(frames) // 2, len(frames) - 1})]
-        log.labels(iteration, [f.logits.argmax(1)[0].cpu().numpy() for f in picked],
-                   [f.sample.label.numpy() for f in picked], len(ds.classes))
-        model.train()
+        log.labels(iteration, [p for p, _ in picked], [t for _, t in picked], len(ds.classes))
 
     def validate(iteration: int) -> None:
         model.eval()
         cm = ConfusionMatrix(len(ds.classes))
+        first = []  # the first validation video is the pictures' video: its labels are logged from here
         for f in label_videos(model, recurrent, cfg.input, ds, val_names, device, cfg.precision):
-            cm.update(f.sample.label.numpy(), f.logits.argmax(1)[0].cpu().numpy())
+            pred, truth = f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy()
+            cm.update(truth, pred)
+            if [f.scene] == picture_scene:
+                first.append((pred, truth))
         validation.append({"iteration": iteration, "mean_iou": cm.mean_iou()})
         model.train()
+        if log.enabled and first:
+            pictures(iteration, first)
 
+    validating = bool(world.main and val_names and cfg.val_every)
     net.train()
     t0, frames = time.perf_counter(), 0
     end = cfg.iterations if stop_at is None else min(stop_at, cfg.iterations)
@@ -289,8 +298,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         losses.append(value)
         log.scalars(it + 1, **{"train/loss": value, "train/lr": lr})
         frames += len(clip) * cfg.effective_batch
-        if world.main and val_names and cfg.val_every and ((it + 1) % cfg.val_every == 0
-                                                            or it + 1 == cfg.iterations):
+        if validating and ((it + 1) % cfg.val_every == 0 or it + 1 == cfg.iterations):
             t_val = time.perf_counter()
             validate(it + 1)
             log.scalars(it + 1, **{"val/mean_iou": validation[-1]["mean_iou"]})
@@ -299,7 +307,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
         else:
             bar.set_postfix(loss=f"{losses[-1]:.3f}")
         if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
-            if log.enabled and picture_scene:
+            if log.enabled and picture_scene and not validating:  # with a validation curve: pictures there
                 t_pic = time.perf_counter()
                 pictures(it + 1)
                 t0 += time.perf_counter() - t_pic  # like validation, not training time

@@ -185,7 +185,8 @@ def test_training_writes_tensorboard_events_when_tensorboard_is_installed(tmp_pa
     pytest.importorskip("tensorboard", reason="tensorboard (the optional extra) is not installed")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    train(tiny("darnn", iterations=6, checkpoint_every=3, val_every=3, val_scenes=1), tiny_data, tmp_path / "run",
+    # with a validation curve the label pictures come with it (steps 3, 6), not with the checkpoints (2, 4, 6)
+    train(tiny("darnn", iterations=6, checkpoint_every=2, val_every=3, val_scenes=1), tiny_data, tmp_path / "run",
           progress=False)
     events = EventAccumulator(str(tmp_path / "run" / "tensorboard"), size_guidance={"images": 0})
     events.Reload()
@@ -198,6 +199,10 @@ def test_training_writes_tensorboard_events_when_tensorboard_is_installed(tmp_pa
     assert "labels/frame0" in tags["images"] and [e.step for e in events.Images("labels/frame0")] == [3, 6]
     img = events.Images("labels/frame0")[0]
     assert (img.width, img.height) == (64, 96)  # ground truth above the prediction
+    train(tiny("fcn", iterations=4, checkpoint_every=2), tiny_data, tmp_path / "noval", progress=False)
+    events = EventAccumulator(str(tmp_path / "noval" / "tensorboard"), size_guidance={"images": 0})
+    events.Reload()
+    assert [e.step for e in events.Images("labels/frame0")] == [2, 4]  # no validation: at the checkpoints
 
 
 def test_without_tensorboard_training_says_so_once(tmp_path, monkeypatch, caplog):
