@@ -132,6 +132,9 @@ def train_cmd(
     gru_scale: float = typer.Option(1.0, help="gru: the ConvGRU reads its inputs divided by this (1: textbook)."),
     gru_start: str = typer.Option("default", help="gru: default (PyTorch's init) or identity (candidate = input)."),
     gru_update_bias: float = typer.Option(0.0, help="gru with --gru-start identity: the update gate's bias."),
+    class_weight_power: float = typer.Option(
+        0.0, help="Class-balanced loss: weights (median frequency / class frequency) ** this over the train "
+                  "split (0: plain cross-entropy, the paper's; 1: median-frequency balancing)."),
     resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
     progress: bool = typer.Option(True),
 ) -> None:
@@ -143,7 +146,8 @@ def train_cmd(
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
                       device=device, backbone_weights=backbone_weights, precision=precision, val_every=val_every,
                       val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch,
-                      gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias)
+                      gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias,
+                      class_weight_power=class_weight_power)
     result = train(cfg, data, out, resume=resume, progress=progress)
     losses = result["losses"]
     if distributed.world_from_env().main:

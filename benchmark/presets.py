@@ -34,6 +34,7 @@ class Preset:
     gru_scale: float = 1.0
     gru_start: str = "default"
     gru_update_bias: float = 0.0
+    class_weight_power: float = 0.0  # class-balanced loss (darnn.train.TrainConfig); 0: the paper's plain cross-entropy
     lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
     checkpoint_every: int = 1000
     jitter: bool = True

@@ -90,3 +90,26 @@ def stack_samples(samples: list[Sample]) -> Sample:
     """Samples of one time step of several clips as one batched Sample: every field gains a leading B."""
     return Sample(*(torch.stack([getattr(s, f) for s in samples]) for f in ("x", "label", "depth", "instance",
                                                                               "pose")))
+
+
+def class_weights(ds: Dataset, power: float, split: str = "train") -> list[float]:
+    """Per-class loss weights (median frequency / frequency) ** power over ``split``'s label passes, where a
+    class's frequency is its pixels over the pixels of the frames it appears in (Eigen & Fergus 2015's
+    median-frequency balancing at power 1; power 0: all ones). A class absent from the split gets 1."""
+    n = len(ds.classes)
+    if power == 0:
+        return [1.0] * n
+    pixels, seen = np.zeros(n), np.zeros(n)
+    for name in ds.scene_names(split):
+        scene = ds.scene(name)
+        for i in range(len(scene)):
+            label = scene.image(i, "label")
+            c = np.bincount(label.ravel(), minlength=n)[:n]
+            pixels += c
+            seen += (c > 0) * label.size
+    present = pixels > 0
+    freq = np.where(present, pixels / np.maximum(seen, 1), 0.0)
+    w = np.ones(n)
+    w[present] = (np.median(freq[present]) / freq[present]) ** power
+    return [float(x) for x in w]
+

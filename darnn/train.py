@@ -24,7 +24,7 @@ from scenegen.errors import UserError
 
 from .allocator import retain_freed_memory
 from . import distributed
-from .data import TrainSampler, stack_samples
+from .data import TrainSampler, class_weights, stack_samples
 from .device import autocast, pick_device, pick_precision
 from .inference import batched, label_videos, recurrent_step
 from .inputs import MODALITIES, streams
@@ -72,6 +72,10 @@ class TrainConfig:
     gru_scale: float = 1.0
     gru_start: str = "default"
     gru_update_bias: float = 0.0
+    # A class-balanced loss (a variant; the paper's is plain cross-entropy): pixels of class c weighted by
+    # (median frequency / frequency of c) ** class_weight_power over the train split (darnn.data.class_weights)
+    class_weight_power: float = 0.0
+    class_weights: list | None = None  # the weights that gives, filled in by train()
     batch: int = 1  # clips (recurrent) or frames per rank per iteration, the loss averaged over them
     ranks: int = 1  # data-parallel processes (torchrun), filled in by train()
     effective_batch: int = 1  # ranks x batch, filled in by train(); iterations and lr_step count global steps
@@ -86,6 +90,8 @@ class TrainConfig:
         for name in ("iterations", "lr_step", "checkpoint_every", "clip_length", "dim", "val_scenes", "batch"):
             if getattr(self, name) <= 0:
                 raise UserError(f"{name} must be positive, got {getattr(self, name)}")
+        if not self.class_weight_power >= 0:
+            raise UserError(f"class_weight_power must be >= 0, got {self.class_weight_power}")
         if self.val_every < 0:
             raise UserError(f"val_every must be >= 0, got {self.val_every}")
         if not self.width > 0 or not self.lr > 0:
@@ -138,21 +144,22 @@ def init_from_fcn(model: RecurrentFCN, cfg: TrainConfig, num_classes: int, devic
 
 
 def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: bool,
-              precision: str = "fp32") -> torch.Tensor:
+              precision: str = "fp32", weight: torch.Tensor | None = None) -> torch.Tensor:
     """Mean cross-entropy (fp32) over a clip, a list of one Sample per time step, each a single frame or a
     batch of B clips' frames (``darnn.data.stack_samples``): the mean is then over the batch too.
-    Recurrent models carry their states along it. (Frame by frame: running the clip's VGG part as one
-    batch was slower on the CPU, forward and backward.)"""
+    Recurrent models carry their states along it. ``weight`` (n,): per-class weights, the mean then
+    weighted (``torch.nn.functional.cross_entropy``). (Frame by frame: running the clip's VGG part as
+    one batch was slower on the CPU, forward and backward.)"""
     if not recurrent:
         s = clip[0]
         with autocast(device, precision):
             logits = model(batched(s.x, 4).to(device))
-        return F.cross_entropy(logits.float(), batched(s.label, 3).to(device))
+        return F.cross_entropy(logits.float(), batched(s.label, 3).to(device), weight=weight)
     h = w = prev = None
     total = 0.0
     for s in clip:
         logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device, precision)
-        total = total + F.cross_entropy(logits, batched(s.label, 3).to(device))
+        total = total + F.cross_entropy(logits, batched(s.label, 3).to(device), weight=weight)
         prev = s
     return total / len(clip)
 
@@ -161,13 +168,15 @@ class ClipLoss(torch.nn.Module):
     """The network and its training loss as one module, so that DistributedDataParallel sees the forward
     of every step (the recurrent models step through ``model.step``, which DDP would not see)."""
 
-    def __init__(self, model: torch.nn.Module, K: torch.Tensor, recurrent: bool, precision: str):
+    def __init__(self, model: torch.nn.Module, K: torch.Tensor, recurrent: bool, precision: str,
+                 weight: torch.Tensor | None = None):
         super().__init__()
         self.model, self.recurrent, self.precision = model, recurrent, precision
         self.register_buffer("K", K, persistent=False)
+        self.register_buffer("weight", weight, persistent=False)
 
     def forward(self, clip) -> torch.Tensor:
-        return clip_loss(self.model, clip, self.K, self.K.device, self.recurrent, self.precision)
+        return clip_loss(self.model, clip, self.K, self.K.device, self.recurrent, self.precision, self.weight)
 
 
 def _save_atomic(obj, path: Path) -> None:
@@ -195,6 +204,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     cfg = replace(cfg, precision=pick_precision(cfg.precision, device),
                   backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None,
                   init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from else None,
+                  class_weights=class_weights(ds, cfg.class_weight_power) if cfg.class_weight_power else None,
                   ranks=world.size, effective_batch=world.size * cfg.batch)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
@@ -229,7 +239,8 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     if world.rank:
         torch.manual_seed(cfg.seed + 7919 * world.rank)  # dropout (FCN-8s): other masks on every rank
     K = torch.as_tensor(ds.K, dtype=torch.float32)
-    net = ClipLoss(model, K, recurrent, cfg.precision).to(device)
+    weight = torch.tensor(cfg.class_weights, dtype=torch.float32) if cfg.class_weights else None
+    net = ClipLoss(model, K, recurrent, cfg.precision, weight).to(device)
     if world.distributed:  # broadcasts rank 0's weights, then averages gradients in backward
         net = torch.nn.parallel.DistributedDataParallel(net)
     if world.main:

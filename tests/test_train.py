@@ -215,3 +215,47 @@ def test_without_tensorboard_training_says_so_once(tmp_path, monkeypatch, caplog
     assert not any(log.enabled for log in logs) and not (tmp_path / "run0" / "tensorboard").exists()
     assert [r.getMessage() for r in caplog.records].count(
         "tensorboard is not installed: not writing TensorBoard logs (pip install -e '.[tensorboard]')") == 1
+
+
+def test_class_weights_known_answer():
+    from darnn.data import class_weights
+
+    class Scene:  # two 2x2 label frames: class 0 in both, 1 in the first, 2 in the second, 3 nowhere
+        frames = [np.array([[0, 0], [0, 1]], np.uint8), np.array([[0, 0], [2, 2]], np.uint8)]
+
+        def __len__(self):
+            return 2
+
+        def image(self, i, name):
+            assert name == "label"
+            return self.frames[i]
+
+    class Data:
+        classes = [{"name": str(c)} for c in range(4)]
+
+        def scene_names(self, split):
+            return ["a"]
+
+        def scene(self, name):
+            return Scene()
+
+    # frequencies over the frames each class appears in: 5/8, 1/4, 2/4; median 1/2
+    assert class_weights(Data(), 1.0) == pytest.approx([0.8, 2.0, 1.0, 1.0])
+    assert class_weights(Data(), 0.5) == pytest.approx([0.8 ** 0.5, 2.0 ** 0.5, 1.0, 1.0])
+    assert class_weights(Data(), 0.0) == [1.0] * 4
+
+
+def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
+    from darnn.data import class_weights
+    from scenegen.dataset import Dataset
+
+    plain = train(tiny("fcn", iterations=3), tiny_data, tmp_path / "plain", progress=False)
+    zero = train(tiny("fcn", iterations=3, class_weight_power=0.0), tiny_data, tmp_path / "zero", progress=False)
+    weighted = train(tiny("fcn", iterations=3, class_weight_power=1.0), tiny_data, tmp_path / "w", progress=False)
+    assert zero["losses"] == plain["losses"]  # power 0 is the paper's loss, bit for bit
+    assert weighted["losses"][0] != plain["losses"][0]  # same weights and frame, another loss
+    saved = json.loads((tmp_path / "w" / "train_config.json").read_text())
+    assert saved["class_weights"] == pytest.approx(class_weights(Dataset(tiny_data), 1.0))
+    assert max(saved["class_weights"]) > 1.5 * min(saved["class_weights"])
+    with pytest.raises(UserError, match="class_weight_power must be >= 0"):
+        train(tiny("fcn", class_weight_power=-1.0), tiny_data, tmp_path / "x", progress=False)
