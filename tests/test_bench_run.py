@@ -187,3 +187,13 @@ def test_compare_a_run_with_itself_and_with_runs_that_do_not_pair(smoke, tmp_pat
         proc = bench("compare", str(out), str(other))
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_report_says_when_the_preset_weights_the_loss(smoke):
+    from benchmark.tables import _paragraphs
+
+    _, out = smoke
+    results = json.loads((out / "results.json").read_text())
+    assert "class-balanced" not in _paragraphs(results)["iou"]  # the smoke preset trains with the paper's loss
+    results["preset"]["class_weight_power"] = 0.5
+    assert "class-balanced cross-entropy, class weights (median frequency / frequency) ** 0.5" in _paragraphs(results)["iou"]
