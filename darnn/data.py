@@ -112,4 +112,3 @@ def class_weights(ds: Dataset, power: float, split: str = "train") -> list[float
     w = np.ones(n)
     w[present] = (np.median(freq[present]) / freq[present]) ** power
     return [float(x) for x in w]
-

@@ -32,7 +32,8 @@ def evaluate(checkpoint: Path | str, data: Path | str, out: Path | str | None = 
     association); ``poses`` {scene: (N, 4, 4)} replaces the dataset's poses in the association (e.g.
     KinectFusion's). ``scenes`` limits the split to those scenes. ``precision``: None runs at the one
     the network was trained at (or fp32 where this device has no native bf16)."""
-    pred_root = Path(prediction_dir) if prediction_dir is not None else (Path(out) / "predictions" if out is not None else None)
+    pred_root = Path(prediction_dir) if prediction_dir is not None else (
+        Path(out) / "predictions" if out is not None else None)
     result = evaluate_variants(checkpoint, data, {"eval": Variant(carry_states, poses)}, split, device, progress,
                                scenes, {"eval": pred_root} if save_predictions and pred_root is not None else None,
                                precision)["eval"]

@@ -94,7 +94,8 @@ def label_videos(model, recurrent: bool, modality: str, ds: Dataset, scenes: lis
 
 @torch.no_grad()
 def label_videos_variants(model, recurrent: bool, modality: str, ds: Dataset, scenes: list[str],
-                          device: torch.device, precision: str, variants: list[Variant]) -> Iterator[list[LabelledFrame]]:
+                          device: torch.device, precision: str,
+                          variants: list[Variant]) -> Iterator[list[LabelledFrame]]:
     """Each video frame by frame under several variants at once: one LabelledFrame per variant and frame.
     A frame is loaded and sent through the network's FCN half once, then through the recurrence once
     per variant, each with its own states; the logits equal those of separate runs, bit for bit, at
