@@ -80,6 +80,9 @@ PRESETS = {
                   # embeddings (z = 1/2, candidate = input), reading the embedding / 20 so that tanh does not
                   # saturate; at PyTorch's init it starts at chance (docs/results.md "GRU-RNN at this preset")
                   gru_scale=20.0, gru_start="identity", gru_update_bias=0.0,
+                  # cross-entropy weighted (median freq / freq)^0.5: +3.3 FCN RGB, +2.6 FCN Depth on one seed
+                  # (docs/results.md "A class-balanced loss"); a variant of the paper's plain loss
+                  class_weight_power=0.5,
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU

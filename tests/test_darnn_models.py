@@ -5,7 +5,7 @@ import torch
 from darnn.models import DARU, FCN, FCN8s, ConvGRU, RecurrentFCN
 from darnn.models.daru_update import DARUUpdate
 from darnn.models.fcn import Encoder
-from darnn.models.layers import BilinearUp, pad_to_multiple
+from darnn.models.layers import BilinearUp, MatmulConv2d, pad_to_multiple
 
 
 @pytest.mark.parametrize("h,w", [(45, 61), (48, 64), (17, 33)])
@@ -168,3 +168,40 @@ def test_daru_none_states_equal_zero_states():
         out.append((h, w, cell.gate.weight.grad.clone(), cell.gate.bias.grad.clone()))
     for a, b in zip(*out):
         assert torch.allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.parametrize("cin,cout,k,p,h,w", [(5, 7, 7, 3, 4, 5), (3, 4, 3, 0, 6, 9), (2, 3, 1, 0, 2, 3)])
+def test_matmul_conv_equals_conv2d_forward_and_gradients(cin, cout, k, p, h, w):
+    """FCN-8s's fc6 as unfold + matmul: the same function and gradients as nn.Conv2d, in float64."""
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(cin, cout, k, padding=p).double()
+    mm = MatmulConv2d(cin, cout, k, padding=p).double()
+    mm.load_state_dict(conv.state_dict())  # same parameters, same keys
+    x = torch.randn(2, cin, h, w, dtype=torch.float64, requires_grad=True)
+    x2 = x.detach().clone().requires_grad_()
+    y, y2 = conv(x), mm(x2)
+    assert y2.shape == y.shape
+    torch.testing.assert_close(y2, y, rtol=1e-12, atol=1e-12)
+    g = torch.randn_like(y)
+    y.backward(g)
+    y2.backward(g)
+    torch.testing.assert_close(x2.grad, x.grad, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(mm.weight.grad, conv.weight.grad, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(mm.bias.grad, conv.bias.grad, rtol=1e-12, atol=1e-12)
+
+
+def test_matmul_conv_refuses_strides_it_does_not_compute():
+    with pytest.raises(ValueError, match="stride 1"):
+        MatmulConv2d(3, 4, 3, stride=2)
+
+
+def test_fcn8s_fc6_loads_a_conv2d_state_dict():
+    """The fc6 swap keeps FCN-8s's state dict: a model saved before it loads and gives the same logits."""
+    torch.manual_seed(0)
+    m = FCN8s(4, width=0.125, fc_width=64).eval()
+    ref = torch.nn.Conv2d(m.fc[0].in_channels, m.fc[0].out_channels, 7, padding=3)
+    ref.load_state_dict(m.fc[0].state_dict())
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        f = m.features(x)["pool5"]
+        torch.testing.assert_close(m.fc[0](f), ref(f), rtol=1e-5, atol=1e-5)

@@ -9,7 +9,7 @@ import torch
 
 from conftest import ROOT
 from darnn.evaluate import evaluate, iou_from_predictions
-from darnn.train import TrainConfig, train
+from darnn.train import TrainConfig, sgd, train
 from scenegen.errors import UserError
 
 
@@ -259,3 +259,22 @@ def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
     assert max(saved["class_weights"]) > 1.5 * min(saved["class_weights"])
     with pytest.raises(UserError, match="class_weight_power must be >= 0"):
         train(tiny("fcn", class_weight_power=-1.0), tiny_data, tmp_path / "x", progress=False)
+
+
+def test_fused_sgd_steps_equal_the_plain_optimiser_bit_for_bit():
+    """darnn.train.sgd's fused kernel is a speed change only: the same weights as torch's default SGD."""
+    torch.manual_seed(0)
+    a = [torch.nn.Parameter(torch.randn(50, 33)), torch.nn.Parameter(torch.randn(7))]
+    b = [torch.nn.Parameter(p.detach().clone()) for p in a]
+    start = a[0].detach().clone()
+    fused = sgd(a, 1e-3, 0.9, 5e-4)
+    assert fused.defaults["fused"]  # torch has the CPU kernel: the comparison below is not plain vs plain
+    plain = torch.optim.SGD(b, lr=1e-3, momentum=0.9, weight_decay=5e-4)
+    for _ in range(4):
+        for pa, pb in zip(a, b):
+            pa.grad = torch.randn_like(pa)
+            pb.grad = pa.grad.clone()
+        fused.step()
+        plain.step()
+    assert all(torch.equal(pa, pb) for pa, pb in zip(a, b))
+    assert not torch.equal(a[0], start)

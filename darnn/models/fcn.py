@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import BilinearUp, pad_to_multiple
+from .layers import BilinearUp, MatmulConv2d, pad_to_multiple
 from .vgg import VGGFeatures, scaled
 
 
@@ -79,7 +79,7 @@ class FCN8s(nn.Module):
         self.features = VGGFeatures(3, width, pool5=True)
         fc = scaled(fc_width, width)
         self.fc = nn.Sequential(
-            nn.Conv2d(self.features.out_channels, fc, 7, padding=3), nn.ReLU(inplace=True), nn.Dropout2d(dropout),
+            MatmulConv2d(self.features.out_channels, fc, 7, padding=3), nn.ReLU(inplace=True), nn.Dropout2d(dropout),
             nn.Conv2d(fc, fc, 1), nn.ReLU(inplace=True), nn.Dropout2d(dropout))
         self.score_fr = nn.Conv2d(fc, num_classes, 1)
         self.score_pool4 = nn.Conv2d(scaled(512, width), num_classes, 1)

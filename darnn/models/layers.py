@@ -1,4 +1,5 @@
-"""Small building blocks: fixed bilinear upsampling and padding to a multiple of the network stride."""
+"""Small building blocks: fixed bilinear upsampling, padding to a multiple of the network stride, a large-kernel
+convolution computed as a matrix product."""
 from __future__ import annotations
 
 import torch
@@ -43,3 +44,27 @@ def pad_to_multiple(x: torch.Tensor, multiple: int) -> tuple[torch.Tensor, tuple
     h, w = x.shape[-2:]
     ph, pw = (-h) % multiple, (-w) % multiple
     return (F.pad(x, (0, pw, 0, ph)) if ph or pw else x), (h, w)
+
+
+class MatmulConv2d(nn.Conv2d):
+    """``nn.Conv2d`` (same parameters, same state dict) computed as unfold + one matrix product.
+
+    For FCN-8s's fc6, a 7x7 convolution from 512 to 4096 channels over pool5's few positions: oneDNN's
+    CPU backward for that shape took 13 s a step on a 2-core EPYC, the matrix product 0.5 s (the sums
+    are the same; the float rounding differs by ~1e-6). Stride 1, no dilation or groups.
+    forward: (B, C, H, W) -> (B, out_channels, H + 2p - k + 1, W + 2p - k + 1).
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.stride != (1, 1) or self.dilation != (1, 1) or self.groups != 1 or self.padding_mode != "zeros":
+            raise ValueError("MatmulConv2d supports stride 1, dilation 1, groups 1 and zero padding only")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, _, h, w = x.shape
+        (kh, kw), (ph, pw) = self.kernel_size, self.padding
+        cols = F.unfold(x, self.kernel_size, padding=self.padding)  # (B, C*kh*kw, L)
+        y = torch.matmul(self.weight.view(self.out_channels, -1), cols)  # (B, out, L)
+        if self.bias is not None:
+            y = y + self.bias[:, None]
+        return y.view(b, self.out_channels, h + 2 * ph - kh + 1, w + 2 * pw - kw + 1)
