@@ -45,6 +45,28 @@ def darnn_speed(
                     out / "darnn_speed.json")
 
 
+@app.command("fcn8s-speed")
+def fcn8s_speed(
+    size: str = typer.Option("160x120", help="Image size WxH."),
+    width: float = typer.Option(1.0, help="VGG channel multiplier."),
+    steps: int = typer.Option(5, help="Timed rounds (one training step of each variant, order alternating)."),
+    device: str = typer.Option("auto"),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for fcn8s_speed.json."),
+) -> None:
+    """FCN-8s's training step against the step before fc6 became a matrix product and SGD fused."""
+    from .fcn8s_speed import Fcn8sSpeedConfig, report, run
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+        assert w > 0 and h > 0
+    except (ValueError, AssertionError):
+        fail(PROG, f"--size {size!r}: expected WxH with positive integers")
+    check_positive(PROG, {"--steps": steps})
+    if not width > 0:
+        fail(PROG, f"--width must be positive, got {width}")
+    _run_and_report(lambda: run(Fcn8sSpeedConfig(w, h, width, steps, device), out), report, out / "fcn8s_speed.json")
+
+
 @app.command("gpu-check")
 def gpu_check_cmd(
     size: str = typer.Option("640x480", help="Image size WxH."),

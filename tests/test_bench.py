@@ -58,6 +58,20 @@ def test_darnn_speed_benchmark_reports_both_models(tmp_path):
     assert bad.returncode == 2 and "--sizes" in bad.stderr
 
 
+def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "fcn8s-speed",
+                           "--size", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
+                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads((tmp_path / "fcn8s_speed.json").read_text())
+    assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
+    assert r["now_step_s"] > 0 and r["before_step_s"] > 0
+    assert r["speedup_range"][0] <= r["speedup"] <= r["speedup_range"][1]
+    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "fcn8s-speed", "--size",
+                          "64"], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2 and "--size" in bad.stderr
+
+
 def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
     proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "precision",
                            "--scenes", "2", "--frames", "4", "--size", "64x48", "--width", "0.125", "--iterations", "3",
