@@ -67,7 +67,8 @@ PRESETS = {
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
     # `--input depth` within 45 minutes on 2 CPU cores (timed: 31.0 at a9e8b26, 47.5 before the shared
     # evaluation pass on a slower day, docs/results.md; data rendered, FCN and DA-RNN trained and
-    # evaluated, the ablations); how each number was chosen: README "The cpu preset". DA-RNN and
+    # evaluated, the ablations; `--input all`: 1 h 56 min at cf8eebe, within 3 hours); how each number
+    # was chosen: docs/results.md "The cpu preset". DA-RNN and
     # GRU-RNN are the trained FCN fine-tuned (150 iterations at 1e-4); the paper's start (VGG16, 400 at
     # 1e-3) is trained on depth as an ablation.
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
