@@ -23,6 +23,16 @@ def _run_and_report(job, report, written: Path) -> None:
     typer.echo(f"written {written}")
 
 
+def _size(option: str, value: str) -> tuple[int, int]:
+    """``"WxH"`` as (W, H) positive integers; otherwise a one-line error naming ``option``."""
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+        assert w > 0 and h > 0
+    except (ValueError, AssertionError):
+        fail(PROG, f"{option} {value!r}: expected WxH with positive integers")
+    return w, h
+
+
 @app.command("darnn-speed")
 def darnn_speed(
     sizes: str = typer.Option("160x128,320x240", help="Image sizes, WxH, comma-separated."),
@@ -35,11 +45,7 @@ def darnn_speed(
     """DA-RNN training-step time against the FCN's on the same 3 frames, and evaluation frames/s."""
     from .darnn_speed import DarnnSpeedConfig, report, run
 
-    try:
-        parsed = tuple(tuple(int(v) for v in s.lower().split("x")) for s in sizes.split(","))
-        assert all(len(p) == 2 and p[0] > 0 and p[1] > 0 for p in parsed)
-    except (ValueError, AssertionError):
-        fail(PROG, f"--sizes {sizes!r}: expected WxH[,WxH...] with positive integers")
+    parsed = tuple(_size("--sizes", s) for s in sizes.split(","))
     check_positive(PROG, {"--steps": steps})
     _run_and_report(lambda: run(DarnnSpeedConfig(parsed, width, input_, steps, device=device), out), report,
                     out / "darnn_speed.json")
@@ -56,11 +62,7 @@ def fcn8s_speed(
     """FCN-8s's training step against the step before fc6 became a matrix product and SGD fused."""
     from .fcn8s_speed import Fcn8sSpeedConfig, report, run
 
-    try:
-        w, h = (int(v) for v in size.lower().split("x"))
-        assert w > 0 and h > 0
-    except (ValueError, AssertionError):
-        fail(PROG, f"--size {size!r}: expected WxH with positive integers")
+    w, h = _size("--size", size)
     check_positive(PROG, {"--steps": steps})
     if not width > 0:
         fail(PROG, f"--width must be positive, got {width}")
@@ -83,12 +85,12 @@ def gpu_check_cmd(
 
     from .gpu_check import GpuCheckConfig, report, run
 
+    w, h = _size("--size", size)
     try:
-        w, h = (int(v) for v in size.lower().split("x"))
         vols = tuple(int(v) for v in volumes.split(","))
-        assert w > 0 and h > 0 and vols and all(v > 0 for v in vols)
+        assert vols and all(v > 0 for v in vols)
     except (ValueError, AssertionError):
-        fail(PROG, f"--size {size!r} / --volumes {volumes!r}: expected WxH and N[,N...] with positive integers")
+        fail(PROG, f"--volumes {volumes!r}: expected N[,N...] with positive integers")
     precs = tuple(precisions.split(","))
     for prec in precs:
         check_choice(PROG, "--precisions", prec, tuple(p for p in PRECISIONS if p != "auto"))
@@ -118,11 +120,7 @@ def precision_cmd(
     from .precision import PrecisionConfig, report, run
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--iterations": iterations, "--steps": steps})
-    try:
-        w, h = (int(v) for v in size.lower().split("x"))
-        assert w > 0 and h > 0
-    except (ValueError, AssertionError):
-        fail(PROG, f"--size {size!r}: expected WxH with positive integers")
+    w, h = _size("--size", size)
     cfg = PrecisionConfig(scenes, frames, w, h, model=model, input=input_, iterations=iterations, lr=lr, vgg_width=width,
                           backbone=None if backbone_weights == "none" else backbone_weights, timing_steps=steps,
                           device=device)
