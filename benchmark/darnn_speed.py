@@ -24,7 +24,7 @@ from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.inference import recurrent_step
-from darnn.train import TrainConfig, build_model, clip_loss
+from darnn.train import TrainConfig, build_model, clip_loss, sgd
 
 
 @dataclass
@@ -97,7 +97,7 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
             for kind in ("fcn", "darnn"):
                 tc = TrainConfig(model=kind, input=cfg.input, width=cfg.width, device=str(device))
                 models[kind] = build_model(tc, len(ds.classes)).to(device)
-                opt = torch.optim.SGD(models[kind].parameters(), lr=1e-4, momentum=0.9)
+                opt = sgd(models[kind].parameters(), 1e-4, 0.9, 0.0)  # as darnn.train steps
                 steps[kind] = _train_step(models[kind], opt, clip, K, device, kind == "darnn")
             times = _interleaved(steps, cfg.steps)
             for kind, t in times.items():

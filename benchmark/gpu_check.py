@@ -30,7 +30,7 @@ from darnn.device import pick_device, pick_precision
 from darnn.inference import frame_logits, recurrent_step
 from darnn.kinfu import KinFuConfig, VolumeConfig
 from darnn.system import fuse_scene
-from darnn.train import TrainConfig, build_model, train
+from darnn.train import TrainConfig, build_model, sgd, train
 
 from .darnn_speed import _interleaved, _train_step
 
@@ -120,7 +120,7 @@ def _networks(cfg: GpuCheckConfig, ds: Dataset, device: torch.device) -> list[di
         models, opts, steps, memory = {}, {}, {}, {}
         for kind in ("fcn", "darnn"):
             models[kind] = build_model(TrainConfig(model=kind, input="rgb", width=cfg.vgg_width), len(ds.classes)).to(device)
-            opts[kind] = torch.optim.SGD(models[kind].parameters(), lr=1e-6, momentum=0.9)
+            opts[kind] = sgd(models[kind].parameters(), 1e-6, 0.9, 0.0)
             steps[kind] = _train_step(models[kind], opts[kind], clip, K, device, kind == "darnn", precision)
             with _Memory(device) as m:
                 steps[kind]()

@@ -21,7 +21,7 @@ from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.evaluate import evaluate
 from darnn.metrics import paired_bootstrap
-from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, train
+from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, sgd, train
 
 from .darnn_speed import _interleaved
 
@@ -51,7 +51,7 @@ def _train_config(cfg: PrecisionConfig, precision: str) -> TrainConfig:
 def _step(cfg: PrecisionConfig, precision: str, ds: Dataset, clip, device):
     tc = _train_config(cfg, precision)
     model = build_model(tc, len(ds.classes)).to(device)
-    opt = torch.optim.SGD(model.parameters(), lr=1e-6, momentum=0.9)
+    opt = sgd(model.parameters(), 1e-6, 0.9, 0.0)  # the optimiser darnn.train uses
     K = torch.as_tensor(ds.K, dtype=torch.float32)
 
     def step():
