@@ -193,6 +193,8 @@ def test_matmul_conv_equals_conv2d_forward_and_gradients(cin, cout, k, p, h, w):
 def test_matmul_conv_refuses_strides_it_does_not_compute():
     with pytest.raises(ValueError, match="stride 1"):
         MatmulConv2d(3, 4, 3, stride=2)
+    with pytest.raises(ValueError, match="numeric zero padding"):
+        MatmulConv2d(3, 4, 3, padding="same")
 
 
 def test_fcn8s_fc6_loads_a_conv2d_state_dict():

@@ -57,8 +57,9 @@ class MatmulConv2d(nn.Conv2d):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        if self.stride != (1, 1) or self.dilation != (1, 1) or self.groups != 1 or self.padding_mode != "zeros":
-            raise ValueError("MatmulConv2d supports stride 1, dilation 1, groups 1 and zero padding only")
+        if (self.stride != (1, 1) or self.dilation != (1, 1) or self.groups != 1 or self.padding_mode != "zeros"
+                or isinstance(self.padding, str)):  # forward's output size needs numeric padding
+            raise ValueError("MatmulConv2d supports stride 1, dilation 1, groups 1 and numeric zero padding only")
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, _, h, w = x.shape
