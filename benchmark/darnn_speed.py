@@ -15,16 +15,14 @@ from pathlib import Path
 
 import torch
 
-from scenegen import gl
-from scenegen.config import GeneratorConfig, RenderConfig
-from scenegen.dataset import Dataset
-from scenegen.generate import default_workers, render_dataset
 
 from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.inference import recurrent_step
 from darnn.train import TrainConfig, build_model, clip_loss, sgd
+
+from .render import render
 
 
 @dataclass
@@ -87,9 +85,7 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
     with tempfile.TemporaryDirectory(prefix="darnn-bench-") as tmp:
         for w, h in cfg.sizes:
             data = Path(tmp) / f"{w}x{h}"
-            gen = GeneratorConfig(scenes=2, frames=max(cfg.eval_frames, 3), render=RenderConfig(width=w, height=h))
-            render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=False)
-            ds = Dataset(data)
+            ds = render(data, 2, max(cfg.eval_frames, 3), (w, h))
             K = torch.as_tensor(ds.K, dtype=torch.float32)
             clip = TrainSampler(ds, cfg.input, 3, 0, jitter=False).batch()[0]
             row = {"size": f"{w}x{h}"}

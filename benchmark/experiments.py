@@ -20,11 +20,9 @@ import torch
 from tqdm import tqdm
 
 from scenegen import format as fmt
-from scenegen import gl
-from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset, DatasetError
 from scenegen.errors import UserError
-from scenegen.generate import RUN_FILE, default_workers, render_dataset
+from scenegen.generate import RUN_FILE
 
 from darnn.device import pick_device
 from darnn.evaluate import evaluate, evaluate_variants
@@ -34,6 +32,7 @@ from darnn.metrics import paired_bootstrap
 from darnn import distributed
 from darnn.train import TrainConfig, config_as_today, train
 
+from .render import render
 from .presets import Preset
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all")
@@ -91,9 +90,7 @@ def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
         state = "does not exist" if not cfg.data.exists() else "is partly rendered"
         print(f"{cfg.data} {state}: rendering {p.scenes} scenes x {p.frames} frames at {p.width}x{p.height} "
               f"(preset {p.name}) with scenegen")
-        gen = GeneratorConfig(scenes=p.scenes, frames=p.frames, seed=cfg.seed,
-                              render=RenderConfig(width=p.width, height=p.height))
-        render_dataset(gen, cfg.data, gl.resolve("auto"), default_workers(), progress=progress)
+        render(cfg.data, p.scenes, p.frames, (p.width, p.height), cfg.seed, progress)
     try:
         ds = Dataset(cfg.data)
         if not ds.scene_names("train") or not ds.scene_names("test"):

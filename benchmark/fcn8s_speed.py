@@ -15,10 +15,6 @@ from pathlib import Path
 
 import torch
 
-from scenegen import gl
-from scenegen.config import GeneratorConfig, RenderConfig
-from scenegen.dataset import Dataset
-from scenegen.generate import default_workers, render_dataset
 
 from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
@@ -26,6 +22,7 @@ from darnn.device import pick_device
 from darnn.train import TrainConfig, build_model, sgd
 
 from .darnn_speed import _interleaved, _train_step
+from .render import render
 
 
 @dataclass
@@ -55,9 +52,7 @@ def run(cfg: Fcn8sSpeedConfig, out: Path | None = None) -> dict:
         retain_freed_memory()  # as darnn.train does
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory(prefix="darnn-bench-") as tmp:
-        gen = GeneratorConfig(scenes=2, frames=2, render=RenderConfig(width=cfg.width, height=cfg.height))
-        render_dataset(gen, Path(tmp) / "data", gl.resolve("auto"), default_workers(), progress=False)
-        ds = Dataset(Path(tmp) / "data")
+        ds = render(Path(tmp) / "data", 2, 2, (cfg.width, cfg.height))
         K = torch.as_tensor(ds.K, dtype=torch.float32)
         frame = TrainSampler(ds, "rgb", 1, 0, jitter=False).batch()[0]
     tc = TrainConfig(model="fcn8s", input="rgb", width=cfg.vgg_width, device=str(device))

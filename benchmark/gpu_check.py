@@ -19,10 +19,7 @@ from pathlib import Path
 
 import torch
 
-from scenegen import gl
-from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset
-from scenegen.generate import default_workers, render_dataset
 
 from darnn.allocator import retain_freed_memory
 from darnn.data import TrainSampler
@@ -33,6 +30,7 @@ from darnn.system import fuse_scene
 from darnn.train import TrainConfig, build_model, sgd, train
 
 from .darnn_speed import _interleaved, _train_step
+from .render import render
 
 BOX_METRES = 1.28  # the volumes' side: 256 voxels of 5 mm (PROTOCOL.md), 512 of 2.5 mm
 TARGETS = {"system_fps": 30.0, "darnn_over_fcn_step": 1.2}  # on one H100-class GPU (issue 12)
@@ -163,9 +161,7 @@ def run(cfg: GpuCheckConfig, out: Path | None = None, progress: bool = True) -> 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="darnn-gpu-check-") as tmp:
         data = Path(tmp) / "data"
-        gen = GeneratorConfig(scenes=2, frames=max(cfg.frames, 3), render=RenderConfig(width=cfg.width, height=cfg.height))
-        render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=False)
-        ds = Dataset(data)
+        ds = render(data, 2, max(cfg.frames, 3), (cfg.width, cfg.height))
         networks = _networks(cfg_used, ds, device)
         test = ds.scene_names("test")[0]
         kinfu = [_fuse(cfg, data, test, Path(tmp) / f"kinfu-{n}", n, "none", device) for n in cfg.volumes]

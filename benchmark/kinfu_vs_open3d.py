@@ -22,16 +22,15 @@ import torch
 from tqdm import tqdm
 
 from scenegen import format as fmt
-from scenegen import gl
-from scenegen.config import GeneratorConfig
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
-from scenegen.generate import default_workers, render_dataset
 
 from darnn.allocator import retain_freed_memory
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
 from darnn.kinfu.semantic import scene_centre
 from darnn.kinfu.trajectory import ate
+
+from .render import render
 
 
 @dataclass
@@ -115,8 +114,7 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
     with tempfile.TemporaryDirectory(prefix="kinfu-bench-") as tmp:
         if data is None:  # the protocol's test half: scenes whose objects never appear in training
             data = Path(tmp) / "data"
-            render_dataset(GeneratorConfig(scenes=2 * cfg.scenes, frames=cfg.frames), data, gl.resolve("auto"),
-                           default_workers(), progress=progress)
+            render(data, 2 * cfg.scenes, cfg.frames, progress=progress)
         ds = Dataset(data)
         names = ds.scene_names("test")[:cfg.scenes]
         rows = []

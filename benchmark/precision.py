@@ -12,10 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scenegen import gl
-from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset
-from scenegen.generate import default_workers, render_dataset
 
 from darnn.data import TrainSampler
 from darnn.device import pick_device
@@ -24,6 +21,7 @@ from darnn.metrics import paired_bootstrap
 from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, sgd, train
 
 from .darnn_speed import _interleaved
+from .render import render
 
 
 @dataclass
@@ -68,9 +66,7 @@ def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = Tru
     with tempfile.TemporaryDirectory(prefix="darnn-precision-") as tmp:
         if data is None:
             data = Path(tmp) / "data"
-            gen = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames,
-                                  render=RenderConfig(width=cfg.width, height=cfg.height))
-            render_dataset(gen, data, gl.resolve("auto"), default_workers(), progress=progress)
+            render(data, cfg.scenes, cfg.frames, (cfg.width, cfg.height), progress=progress)
         ds = Dataset(data)
         scenes = ds.scene_names("test")
         evals, seconds = {}, {}

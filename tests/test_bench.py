@@ -120,3 +120,21 @@ def test_kinfu_vs_open3d_has_the_preloaded_and_the_command_rows(tiny_data, tmp_p
     assert cmd["ours"]["frames"] == 6 and cmd["ours"]["fps"] > 0 and cmd["open3d"]["fps"] > 0
     assert cmd["fps_ratio"] == pytest.approx(cmd["ours"]["fps"] / cmd["open3d"]["fps"])
     assert "command (PNGs read" in report(r) and (tmp_path / "kinfu_vs_open3d.json").is_file()
+
+
+def test_benchmark_render_helper_is_sized_seeded_and_resumable(tmp_path):
+    from benchmark.render import render
+    from scenegen import format as fmt
+
+    a = render(tmp_path / "a", 2, 2, (64, 48), seed=3)
+    b = render(tmp_path / "b", 2, 2, (64, 48), seed=3)
+    assert (a.width, a.height) == (64, 48) and len(a.scene_names()) == 2
+    assert all(len(a.scene(n)) == 2 for n in a.scene_names())
+    name = a.scene_names()[0]
+    assert a.scene(name).image(1, "color").tobytes() == b.scene(name).image(1, "color").tobytes()  # same seed, same pixels
+    c = render(tmp_path / "c", 2, 2, (64, 48), seed=4)
+    assert c.scene(c.scene_names()[0]).image(1, "color").tobytes() != a.scene(name).image(1, "color").tobytes()
+    frame = fmt.frame_file(a.scene(name).path, "color", 1)
+    before = frame.stat().st_mtime_ns
+    again = render(tmp_path / "a", 2, 2, (64, 48), seed=3)  # a finished dataset's frames are kept, not re-rendered
+    assert frame.stat().st_mtime_ns == before and again.scene_names() == a.scene_names()
