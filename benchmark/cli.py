@@ -1,6 +1,7 @@
 """The ``darnn-bench`` command line."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import typer
@@ -271,6 +272,9 @@ def run_cmd(
     device: str = typer.Option("auto"),
     batch: int = typer.Option(1, help="Clips per process per iteration (the paper: 1); under torchrun the "
                               "effective batch is processes x this."),
+    class_weight_power: float | None = typer.Option(
+        None, help="Override the preset's class-balanced loss: weights (median frequency / frequency) ** this "
+                   "(0: the paper's plain cross-entropy); recorded as the preset's in results.json."),
     progress: bool = typer.Option(True),
 ) -> None:
     """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable;
@@ -290,6 +294,10 @@ def run_cmd(
     check_choice(PROG, "--precision", precision, PRECISIONS)
     check_positive(PROG, {"--seeds": seeds, "--batch": batch})
     p = get_preset(preset, pick_device(device).type)
+    if class_weight_power is not None:
+        if not class_weight_power >= 0:
+            fail(PROG, f"--class-weight-power must be >= 0, got {class_weight_power:g}")
+        p = dataclasses.replace(p, class_weight_power=class_weight_power)
     main = distributed.world_from_env().main
     if main:
         typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "

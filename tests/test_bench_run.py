@@ -118,6 +118,19 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
         run_seed(cfg, Dataset(data), "fcn", "depth", 0, False)
 
 
+def test_class_weight_power_overrides_the_preset_in_every_cell(smoke):
+    data, out = smoke
+    # the smoke cells were trained with the plain loss: weighted, they are other settings, and nothing is rewritten
+    before = (out / "results.json").read_bytes()
+    proc = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out),
+                 "--class-weight-power", "0.5", "--no-progress")
+    assert proc.returncode == 2 and "made with other settings" in proc.stderr, proc.stderr
+    assert (out / "results.json").read_bytes() == before
+    proc = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out",
+                 str(out), "--class-weight-power", "0", "--no-progress")  # the smoke preset's own value: all kept
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     data, out = smoke
     (tmp_path / "file").write_text("")
@@ -125,7 +138,7 @@ def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     broken.mkdir()
     (broken / "dataset.json").write_text("{not json")
     for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"], ["--precision", "fp16"],
-                 ["--seeds", "0"], ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
+                 ["--seeds", "0"], ["--class-weight-power", "-1"], ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
                  ["--data", str(broken), "--out", str(tmp_path / "o")],
                  ["--data", str(data), "--out", str(tmp_path / "file" / "x")]):
         proc = bench("run", "--preset", "smoke", "--no-progress", *args) if "--preset" not in args else \
