@@ -32,8 +32,8 @@ from darnn.metrics import paired_bootstrap
 from darnn import distributed
 from darnn.train import TrainConfig, config_as_today, train
 
-from .render import render
 from .presets import Preset
+from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all")
 ROOT = Path(__file__).resolve().parents[1]
