@@ -140,7 +140,7 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
               "paper_start": dataclasses.asdict(ps_tc) if ps_tc else None}
     if record.is_file():
         done = fmt.read_json(record)
-        if _normalised(done.get("requested")) != wanted:
+        if _normalised(done.get("requested")) != _normalised(wanted):
             raise UserError(f"{record} was made with other settings (another preset or option); use "
                             f"another --out, or delete {cfg.out} to redo the run")
         return done
@@ -160,13 +160,17 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
 
 
 def _normalised(requested: dict | None) -> dict | None:
-    """A stored cell's settings as today's: TrainConfig fields added since it was made take their defaults."""
+    """A cell's settings as compared: TrainConfig fields added since it was made take their defaults, and
+    the FCN a recurrent cell starts from is named by its place in the results folder
+    (``train/fcn-<input>/seed<S>/checkpoint.pt``), so a moved or renamed folder keeps its cells."""
     if not requested:
         return requested
     out = dict(requested)
     for key in ("train", "paper_start"):
         if out.get(key):
-            out[key] = config_as_today(out[key])
+            out[key] = dict(config_as_today(out[key]))  # a copy: the record itself is returned as stored
+            if out[key].get("init_from"):
+                out[key]["init_from"] = "/".join(Path(out[key]["init_from"]).parts[-4:])
     return out
 
 

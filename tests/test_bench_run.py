@@ -118,6 +118,26 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
         run_seed(cfg, Dataset(data), "fcn", "depth", 0, False)
 
 
+def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
+    import shutil
+
+    from benchmark.experiments import RunConfig, run_seed
+    from benchmark.presets import PRESETS
+    from scenegen.dataset import Dataset
+
+    data, out = smoke
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved)
+    record = json.loads((moved / "cells" / "darnn-depth-seed0.json").read_text())
+    assert record["requested"]["train"]["init_from"].startswith(str(out))  # made in the old folder
+    cfg = RunConfig(preset=PRESETS["smoke"], inputs=("depth",), data=data, out=moved)
+    assert run_seed(cfg, Dataset(data), "darnn", "depth", 0, False) == record  # reused, not retrained
+    record["requested"]["train"]["init_from"] = str(moved / "train" / "fcn-rgb" / "seed0" / "checkpoint.pt")
+    (moved / "cells" / "darnn-depth-seed0.json").write_text(json.dumps(record))
+    with pytest.raises(Exception, match="made with other settings"):  # started from another FCN: not the same cell
+        run_seed(cfg, Dataset(data), "darnn", "depth", 0, False)
+
+
 def test_class_weight_power_overrides_the_preset_in_every_cell(smoke):
     data, out = smoke
     # the smoke cells were trained with the plain loss: weighted, they are other settings, and nothing is rewritten
