@@ -302,7 +302,7 @@ def run_cmd(
     if main:
         typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
                    f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
-                   f"seeds {seeds}")
+                   f"seeds {seeds}" + (f", class weights ** {p.class_weight_power:g}" if p.class_weight_power else ""))
     cfg = RunConfig(p, tuple(inputs), experiment, data or Path("data") / p.name, out or Path("results") / p.name,
                     seed, device, seeds, precision, backbone_weights, batch=batch)
     run(cfg, progress)

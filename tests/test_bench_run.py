@@ -145,10 +145,11 @@ def test_class_weight_power_overrides_the_preset_in_every_cell(smoke):
     proc = bench("run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out),
                  "--class-weight-power", "0.5", "--no-progress")
     assert proc.returncode == 2 and "made with other settings" in proc.stderr, proc.stderr
+    assert "class weights ** 0.5" in proc.stdout  # the preset line names the loss it trains with
     assert (out / "results.json").read_bytes() == before
     proc = bench("run", "--input", "depth", "--preset", "smoke", "--seeds", "2", "--data", str(data), "--out",
                  str(out), "--class-weight-power", "0", "--no-progress")  # the smoke preset's own value: all kept
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0 and "class weights" not in proc.stdout, proc.stderr
 
 
 def test_bad_input_is_a_one_line_error(smoke, tmp_path):
