@@ -124,6 +124,7 @@ def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
     from scenegen.dataset import Dataset
+    from scenegen.errors import UserError
 
     data, out = smoke
     moved = tmp_path / "moved"
@@ -134,7 +135,7 @@ def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
     assert run_seed(cfg, Dataset(data), "darnn", "depth", 0, False) == record  # reused, not retrained
     record["requested"]["train"]["init_from"] = str(moved / "train" / "fcn-rgb" / "seed0" / "checkpoint.pt")
     (moved / "cells" / "darnn-depth-seed0.json").write_text(json.dumps(record))
-    with pytest.raises(Exception, match="made with other settings"):  # started from another FCN: not the same cell
+    with pytest.raises(UserError, match="made with other settings"):  # started from another FCN: not the same cell
         run_seed(cfg, Dataset(data), "darnn", "depth", 0, False)
 
 
@@ -159,7 +160,8 @@ def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     broken.mkdir()
     (broken / "dataset.json").write_text("{not json")
     for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"], ["--precision", "fp16"],
-                 ["--seeds", "0"], ["--class-weight-power", "-1"], ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
+                 ["--seeds", "0"], ["--class-weight-power", "-1"],
+                 ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
                  ["--data", str(broken), "--out", str(tmp_path / "o")],
                  ["--data", str(data), "--out", str(tmp_path / "file" / "x")]):
         proc = bench("run", "--preset", "smoke", "--no-progress", *args) if "--preset" not in args else \
