@@ -1,7 +1,6 @@
 """The ``darnn-bench`` command line."""
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import typer
@@ -273,8 +272,8 @@ def run_cmd(
     batch: int = typer.Option(1, help="Clips per process per iteration (the paper: 1); under torchrun the "
                               "effective batch is processes x this."),
     class_weight_power: float | None = typer.Option(
-        None, help="Override the preset's class-balanced loss: weights (median frequency / frequency) ** this "
-                   "(0: the paper's plain cross-entropy); recorded as the preset's in results.json."),
+        None, help="Override the preset's class-balanced loss on every input: weights (median frequency / "
+                   "frequency) ** this (0: the paper's plain cross-entropy); recorded as the preset's in results.json."),
     progress: bool = typer.Option(True),
 ) -> None:
     """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable;
@@ -284,7 +283,7 @@ def run_cmd(
     from darnn.inputs import MODALITIES
 
     from .experiments import EXPERIMENTS, RunConfig, run
-    from .presets import get_preset
+    from .presets import class_weights_text, get_preset
     from .tables import build
 
     inputs = MODALITIES if input_ == "all" else (input_,)
@@ -297,12 +296,12 @@ def run_cmd(
     if class_weight_power is not None:
         if not class_weight_power >= 0:
             fail(PROG, f"--class-weight-power must be >= 0, got {class_weight_power:g}")
-        p = dataclasses.replace(p, class_weight_power=class_weight_power)
+        p = p.with_class_weight_power(class_weight_power)
     main = distributed.world_from_env().main
     if main:
         typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
                    f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
-                   f"seeds {seeds}" + (f", class weights ** {p.class_weight_power:g}" if p.class_weight_power else ""))
+                   f"seeds {seeds}" + (f", class weights {w}" if (w := class_weights_text(p.to_dict())) else ""))
     cfg = RunConfig(p, tuple(inputs), experiment, data or Path("data") / p.name, out or Path("results") / p.name,
                     seed, device, seeds, precision, backbone_weights, batch=batch)
     run(cfg, progress)

@@ -115,7 +115,7 @@ def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: b
                        jitter=p.jitter, seed=seed, device=cfg.device, backbone_weights=cfg.backbone_weights,
                        precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init,
                        batch=cfg.batch, ranks=ranks, effective_batch=ranks * cfg.batch,
-                       class_weight_power=p.class_weight_power,
+                       class_weight_power=p.class_weight_power_for(inp),
                        **(p.gru_config() if model == "gru" else {}))
 
 

@@ -1,7 +1,7 @@
 """``darnn-bench run`` presets: every size and schedule choice of an experiment, recorded with its results."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from scenegen.errors import UserError
 
@@ -35,6 +35,7 @@ class Preset:
     gru_start: str = "default"
     gru_update_bias: float = 0.0
     class_weight_power: float = 0.0  # class-balanced loss (darnn.train.TrainConfig); 0: the paper's plain cross-entropy
+    class_weight_powers: dict = field(default_factory=dict)  # per input where it differs from ``class_weight_power``
     lr_step_fraction: float = 0.75  # lr x 0.1 after this fraction of the iterations (the paper: 30k of 40k)
     checkpoint_every: int = 1000
     jitter: bool = True
@@ -49,6 +50,13 @@ class Preset:
 
     def lr_for(self, model: str) -> float:
         return self.lrs.get(model, self.lr)
+
+    def class_weight_power_for(self, inp: str) -> float:
+        return self.class_weight_powers.get(inp, self.class_weight_power)
+
+    def with_class_weight_power(self, power: float) -> Preset:
+        """This preset with one class-weight power on every input (``darnn-bench run --class-weight-power``)."""
+        return replace(self, class_weight_power=power, class_weight_powers={})
 
     def gru_config(self) -> dict:
         return {"gru_scale": self.gru_scale, "gru_start": self.gru_start, "gru_update_bias": self.gru_update_bias}
@@ -82,8 +90,10 @@ PRESETS = {
                   # saturate; at PyTorch's init it starts at chance (docs/results.md "GRU-RNN at this preset")
                   gru_scale=20.0, gru_start="identity", gru_update_bias=0.0,
                   # cross-entropy weighted (median freq / freq)^0.5: +3.3 FCN RGB, +2.6 FCN Depth on one seed
-                  # (docs/results.md "A class-balanced loss"); a variant of the paper's plain loss
-                  class_weight_power=0.5,
+                  # (docs/results.md "A class-balanced loss"); a variant of the paper's plain loss. RGB-D at
+                  # ^1.0: +1.5 FCN, +1.8 DA-RNN and Table 4's recall 82.0 -> 86.6, where ^1.0 costs RGB 1.2 and
+                  # Depth 3.3 points (docs/results.md "One power per input")
+                  class_weight_power=0.5, class_weight_powers={"rgbd": 1.0},
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
@@ -93,6 +103,14 @@ PRESETS = {
                     checkpoint_every=1000, mapping_scenes=50, voxel_size=0.005, volume_dims=(256, 256, 256),
                     runtime_frames=100),
 }
+
+
+def class_weights_text(p: dict) -> str:
+    """How a preset (as recorded: ``Preset.to_dict``) weights its loss, e.g. ``** 0.5, rgbd ** 1``; '' for the
+    paper's plain cross-entropy on every input."""
+    base, per = p.get("class_weight_power") or 0.0, p.get("class_weight_powers") or {}
+    others = [f"{inp} ** {v:g}" for inp, v in per.items() if v != base]
+    return ", ".join(([f"** {base:g}"] if base or not others else []) + others) if base or others else ""
 
 
 def get_preset(name: str | None, device_type: str) -> Preset:

@@ -16,6 +16,7 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
+from .presets import class_weights_text
 from .results import write_csv
 
 INPUT_NAMES = {"rgb": "RGB", "depth": "Depth", "normal": "Normal", "rgbd": "RGB-D"}
@@ -382,10 +383,11 @@ def _paragraphs(results: dict) -> dict[str, str]:
                             f"fine-tuned for {p['iterations'].get('darnn')} iterations at lr "
                             f"{p.get('lrs', {}).get('darnn', p['lr'])} (preset recurrent_start = fcn), a variant: the "
                             f"paper starts them from VGG16; that start is in the ablation table.")
-        if p.get("class_weight_power"):
-            text["iou"] += (f" Every network is trained with a class-balanced cross-entropy, class weights (median "
-                            f"frequency / frequency) ** {p['class_weight_power']:g} over the train split (preset "
-                            f"class_weight_power), a variant: the paper's loss is unweighted.")
+        if class_weights_text(p):
+            text["iou"] += (f" The networks are trained with a class-balanced cross-entropy, class weights (median "
+                            f"frequency / frequency) {class_weights_text(p)} over the train split (preset "
+                            f"class_weight_power{', class_weight_powers per input' if p.get('class_weight_powers') else ''}"
+                            f"), a variant: the paper's loss is unweighted.")
     arch = [k for k in ("fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb") if k in cells]
     if {"fcn8s-rgb", "gru-rgb"} & set(arch):
         order = sorted(arch, key=lambda k: cells[k]["eval"]["mean_iou"])

@@ -153,6 +153,19 @@ def test_class_weight_power_overrides_the_preset_in_every_cell(smoke):
     assert proc.returncode == 0 and "class weights" not in proc.stdout, proc.stderr
 
 
+def test_class_weight_powers_are_per_input_and_the_option_sets_them_all():
+    from benchmark.experiments import RunConfig, train_config
+    from benchmark.presets import PRESETS
+    from darnn.inputs import MODALITIES
+
+    cpu = PRESETS["cpu"]
+    powers = {i: train_config(RunConfig(cpu), m, i, 0).class_weight_power for m in ("fcn", "darnn") for i in MODALITIES}
+    assert powers == {i: cpu.class_weight_powers.get(i, cpu.class_weight_power) for i in MODALITIES}
+    assert len(set(powers.values())) > 1  # the cpu preset weights RGB-D's loss apart from the others
+    one = cpu.with_class_weight_power(0.25)
+    assert {train_config(RunConfig(one), "darnn", i, 0).class_weight_power for i in MODALITIES} == {0.25}
+
+
 def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     data, out = smoke
     (tmp_path / "file").write_text("")
@@ -232,4 +245,6 @@ def test_report_says_when_the_preset_weights_the_loss(smoke):
     results = json.loads((out / "results.json").read_text())
     assert "class-balanced" not in _paragraphs(results)["iou"]  # the smoke preset trains with the paper's loss
     results["preset"]["class_weight_power"] = 0.5
-    assert "class-balanced cross-entropy, class weights (median frequency / frequency) ** 0.5" in _paragraphs(results)["iou"]
+    assert "class-balanced cross-entropy, class weights (median frequency / frequency) ** 0.5 over" in _paragraphs(results)["iou"]
+    results["preset"]["class_weight_powers"] = {"rgbd": 1.0, "depth": 0.5}  # only the one that differs is named
+    assert "(median frequency / frequency) ** 0.5, rgbd ** 1 over" in _paragraphs(results)["iou"]
