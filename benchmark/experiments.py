@@ -267,17 +267,22 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
 def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     """DA-RNN RGB-D labels fused into KinectFusion maps of test videos, with gt and icp poses (Table 4)."""
     from darnn.kinfu import KinFuConfig, VolumeConfig
+    from darnn.models.backbone import file_sha256
     from darnn.system import fuse_scene
 
     ckpt = cfg.out / "train" / "darnn-rgbd" / f"seed{cfg.seed}" / "checkpoint.pt"
+    sha = file_sha256(ckpt)
     result = {}
     for poses in ("gt", "icp"):
         for name in test_scenes(cfg, ds)[:cfg.preset.mapping_scenes]:
             out = cfg.out / "mapping" / poses / name
-            if not (out / "stats.json").is_file():
+            done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
+            # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
+            if not done or done.get("labels_sha256") != sha:
                 kc = KinFuConfig(volume=VolumeConfig(cfg.preset.voxel_size, cfg.preset.volume_dims), poses=poses)
                 fuse_scene(cfg.data, name, out, kc, str(ckpt), "frames", cfg.device, progress)
-            result.setdefault(poses, {})[name] = fmt.read_json(out / "stats.json")
+                done = fmt.read_json(out / "stats.json")
+            result.setdefault(poses, {})[name] = done
     return result
 
 

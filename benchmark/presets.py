@@ -94,7 +94,8 @@ PRESETS = {
                   # ^1.0: +1.5 FCN, +1.8 DA-RNN and Table 4's recall 82.0 -> 86.6, where ^1.0 costs RGB 1.2 and
                   # Depth 3.3 points (docs/results.md "One power per input")
                   class_weight_power=0.5, class_weight_powers={"rgbd": 1.0},
-                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=8,
+                  # Table 4 fuses the 30 test videos Table 3 scores (8 before: recall's interval was 16 points wide)
+                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from darnn.metrics import precision_recall_bootstrap
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
@@ -136,9 +137,22 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
                  "test videos in brackets." if comparisons else "")
 
 
-def _nanmean(values: list[float]) -> float:
-    finite = [v for v in values if v == v]
-    return float(np.mean(finite)) if finite else float("nan")
+def point_counts(scenes: dict, classes: list[str]) -> np.ndarray:
+    """(V, C, 3) (correct, predicted, true) 3D point counts per fused video (``results["mapping"][poses]``) and class."""
+    out = np.zeros((len(scenes), len(classes), 3))
+    for v, st in enumerate(scenes.values()):
+        for c, cls in enumerate(classes):
+            pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
+            if pc and pc["points"]:
+                out[v, c] = (*_point_counts(pc), pc["points"])
+    return out
+
+
+def points_intervals(results: dict) -> dict:
+    """Per pose source: Table 4's mean precision and recall with a 95% bootstrap interval over the fused videos."""
+    classes = [c for c in results["classes"] if c != "background"]
+    return {p: precision_recall_bootstrap(point_counts(scenes, classes))
+            for p, scenes in (results.get("mapping") or {}).items()}
 
 
 def points_table(results: dict) -> Table | None:
@@ -147,26 +161,20 @@ def points_table(results: dict) -> Table | None:
         return None
     header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping]
     classes = [c for c in results["classes"] if c != "background"]
-    rows, means = [], {p: ([], []) for p in mapping}
-    for cls in classes:
+    pooled = {p: point_counts(scenes, classes).sum(0) for p, scenes in mapping.items()}
+    rows = []
+    for c, cls in enumerate(classes):
         row = [cls.capitalize()]
-        for p, scenes in mapping.items():
-            tp = pred = true = 0.0
-            for st in scenes.values():
-                pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
-                if pc and pc["points"]:
-                    c_tp, c_pred = _point_counts(pc)
-                    true, tp, pred = true + pc["points"], tp + c_tp, pred + c_pred
-            if true:
-                P, R = (tp / pred if pred else float("nan")), tp / true
-                means[p][0].append(P)
-                means[p][1].append(R)
-                row.append(f"{Table.fmt(100 * P)} / {100 * R:.1f}")
-            else:
-                row.append("-")
+        for p in mapping:
+            tp, pred, true = pooled[p][c]
+            row.append(f"{Table.fmt(100 * tp / pred if pred else None)} / {100 * tp / true:.1f}" if true else "-")
         rows.append(row)
-    rows.append(["MEAN"] + [f"{Table.fmt(100 * _nanmean(m[0]))} / {100 * np.mean(m[1]):.1f}" if m[0] else "-"
-                            for m in means.values()])
+    ci = points_intervals(results)
+    rows.append(["MEAN"] + [f"{Table.fmt(100 * ci[p]['precision']['value'])} / {100 * ci[p]['recall']['value']:.1f}"
+                            for p in mapping])
+    rows.append(["MEAN, 95% CI over videos"] + [" / ".join(
+        f"[{Table.fmt(100 * ci[p][k]['low'])}, {Table.fmt(100 * ci[p][k]['high'])}]" for k in ("precision", "recall"))
+        for p in mapping])
     return Table("points", header, rows)
 
 
@@ -436,7 +444,8 @@ def _paragraphs(results: dict) -> dict[str, str]:
                           f"map; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "
                           f"{paper.TABLE4_MEAN['recall']} for DA-RNN RGB-D. A class the network never predicts "
                           "on a video has recall 0 and no precision (-); the mean precision is over the classes "
-                          "predicted.")
+                          "predicted. The means' intervals: 95% bootstrap over the fused videos (resample videos, "
+                          "pool their point counts, average over classes).")
     return text
 
 
@@ -464,10 +473,13 @@ def claims(results: dict) -> list[str]:
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
             out.append(f"The recurrence through the association helps DA-RNN {INPUT_NAMES[i]}: {ok}, {interval_text(c)}.")
-    pt = points_table(results)
-    if pt is not None:
-        out.append("3D point precision / recall (Table 4: 95.2 / 92.4): " + ", ".join(
-            f"{h.split(', ')[-1].split(' (')[0]} {v}" for h, v in zip(pt.header[1:], pt.rows[-1][1:])) + ".")
+    ci = points_intervals(results)
+    if ci:
+        def pct(x: dict) -> str:
+            return f"{Table.fmt(100 * x['value'])} [{Table.fmt(100 * x['low'])}, {Table.fmt(100 * x['high'])}]"
+        out.append(f"3D point precision / recall (Table 4: {paper.TABLE4_MEAN['precision']} / "
+                   f"{paper.TABLE4_MEAN['recall']}; 95% bootstrap interval over the fused videos): " + ", ".join(
+                       f"{p} poses {pct(c['precision'])} / {pct(c['recall'])}" for p, c in ci.items()) + ".")
     return out or ["no comparison in this run"]
 
 

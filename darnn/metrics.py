@@ -87,3 +87,36 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
     low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
     return {"difference": point, "low": float(low), "high": float(high), "level": level, "samples": samples,
             "videos": int(v), "seeds": int(max(s, b.shape[0]))}
+
+
+def _mean_precision_recall(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., C, 3) pooled (correct, predicted, true) counts -> (...) mean recall over the classes present
+    and mean precision over those of them predicted (NaN where there are none)."""
+    correct, pred, true = counts[..., 0], counts[..., 1], counts[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = np.where((pred > 0) & (true > 0), correct / np.where(pred > 0, pred, 1), np.nan)
+        r = np.where(true > 0, correct / np.where(true > 0, true, 1), np.nan)
+        return np.nanmean(p, axis=-1), np.nanmean(r, axis=-1)
+
+
+def precision_recall_bootstrap(counts: np.ndarray, samples: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
+    """Mean precision and recall over classes (Table 4's MEAN row) with a bootstrap interval over videos.
+
+    counts: (V, C, 3) per video and class the (correct, predicted, true) point counts. Each resample draws
+    V videos with replacement and pools their counts before dividing, as the point estimate does.
+    Returns {"precision": {"value", "low", "high"}, "recall": {...}, "level", "samples", "videos"}.
+    """
+    counts = np.asarray(counts, dtype=np.float64)
+    v = counts.shape[0]
+    with np.errstate(invalid="ignore"):  # a class nowhere predicted has no precision: left out of the mean
+        point = _mean_precision_recall(counts.sum(0))
+        draws = np.random.default_rng(seed).integers(v, size=(samples, v))
+        weights = np.stack([np.bincount(d, minlength=v) for d in draws]).astype(np.float64)  # (samples, V)
+        boot = _mean_precision_recall(np.einsum("kv,vcx->kcx", weights, counts))
+    tail = 100 * (1 - level) / 2
+    out = {"level": level, "samples": samples, "videos": int(v)}
+    for name, value, b in zip(("precision", "recall"), point, boot):
+        finite = b[np.isfinite(b)]
+        low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
+        out[name] = {"value": float(value), "low": float(low), "high": float(high)}
+    return out

@@ -26,6 +26,7 @@ from .data import load_sample
 from .allocator import retain_freed_memory
 from .device import pick_device
 from .metrics import ConfusionMatrix
+from .models.backbone import file_sha256
 from .inference import recurrent_step
 from .train import RECURRENT, load_checkpoint
 from .kinfu.fusion import KinectFusion, KinFuConfig
@@ -137,6 +138,8 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
         "ate": ate(est, scene.poses), "rpe": rpe(est, scene.poses),
         "map_bytes": kf.volume.nbytes, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     }
+    if labels not in ("gt", "none"):  # which network labelled the map (a path alone can be retrained over)
+        stats["labels_sha256"] = file_sha256(Path(labels))
     if labels != "none":
         stats["map_labels_2d"] = _map_iou(kf, scene, est, ds, depths)
         stats["points_3d"] = _points(ds, meshes, kf, depths, scene.poses, point_spacing)

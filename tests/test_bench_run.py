@@ -118,6 +118,30 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
         run_seed(cfg, Dataset(data), "fcn", "depth", 0, False)
 
 
+def test_a_map_is_kept_only_while_the_folders_darnn_labelled_it(smoke, tmp_path):
+    from benchmark.experiments import RunConfig, run
+    from benchmark.presets import PRESETS
+    from darnn.models.backbone import file_sha256
+
+    data, _ = smoke
+    cfg = RunConfig(preset=PRESETS["smoke"], inputs=("rgbd",), experiment="mapping", data=data, out=tmp_path)
+    results = run(cfg, progress=False)
+    sha = file_sha256(tmp_path / "train" / "darnn-rgbd" / "seed0" / "checkpoint.pt")
+    assert {st["labels_sha256"] for v in results["mapping"].values() for st in v.values()} == {sha}
+    maps = sorted((tmp_path / "mapping").rglob("map.ply"))
+    assert len(maps) == 2 * PRESETS["smoke"].mapping_scenes  # dataset and KinectFusion poses
+    stamps = [m.stat().st_mtime_ns for m in maps]
+    run(cfg, progress=False)
+    assert [m.stat().st_mtime_ns for m in maps] == stamps  # the same network: every map kept
+    stats = maps[0].parent / "stats.json"
+    st = json.loads(stats.read_text())
+    stats.write_text(json.dumps({**st, "labels_sha256": "0" * 64}))  # as if another DA-RNN had labelled it
+    again = run(cfg, progress=False)
+    assert [m.stat().st_mtime_ns != t for m, t in zip(maps, stamps)] == [True] + [False] * (len(maps) - 1)
+    assert json.loads(stats.read_text())["labels_sha256"] == sha
+    assert {st["labels_sha256"] for v in again["mapping"].values() for st in v.values()} == {sha}
+
+
 def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
     import shutil
 

@@ -40,3 +40,28 @@ def test_runtime_table_has_one_system_row_per_pose_source_with_medians():
     (row,) = runtime_table(results).rows
     assert row[0] == "system, gt poses (3 videos, medians): network 4.0, tracking -, fusion 10.0 frames/s"
     assert row[1] is None and row[2] == 2.0  # the whole system's frames/s is inference, not training
+
+
+def test_mean_precision_recall_bootstrap_known_answers():
+    from darnn.metrics import precision_recall_bootstrap
+
+    alike = np.array([[[2, 4, 5]]] * 3)  # (videos, classes, (correct, predicted, true)): every resample the same
+    ci = precision_recall_bootstrap(alike, samples=200)
+    assert ci["precision"] == {"value": 0.5, "low": 0.5, "high": 0.5} and ci["videos"] == 3
+    assert ci["recall"]["low"] == ci["recall"]["high"] == ci["recall"]["value"] == 0.4
+    # one video right, one wrong: resamples give 1, 0.5 or 0 (aa, ab, bb), so the 95% interval is [0, 1]
+    ci = precision_recall_bootstrap(np.array([[[1, 1, 1]], [[0, 1, 1]]]), samples=2000)
+    assert ci["precision"] == {"value": 0.5, "low": 0.0, "high": 1.0}
+    # a class only video b has: resamples without b score class 0 alone, not a NaN or a 0 for class 1
+    ci = precision_recall_bootstrap(np.array([[[1, 1, 1], [0, 0, 0]], [[1, 2, 1], [1, 1, 2]]]), samples=500)
+    assert np.isclose(ci["precision"]["value"], (2 / 3 + 1) / 2) and np.isclose(ci["recall"]["value"], 0.75)
+    assert ci["precision"]["high"] == 1.0 and ci["recall"]["high"] == 1.0 and ci["recall"]["low"] >= 0.5
+
+
+def test_points_table_has_the_means_interval_over_videos():
+    names = {1: "table", 2: "can"}
+    a = _video([2, 2, 1, 1], [2, 2, 1, 1], names)  # all right
+    b = _video([1, 1, 2, 2], [2, 2, 1, 1], names)  # all wrong
+    results = {"classes": ["background", "table", "can"], "mapping": {"gt": {"a": a, "b": b}}}
+    rows = {r[0]: r[1] for r in points_table(results).rows}
+    assert rows["MEAN"] == "50.0 / 50.0" and rows["MEAN, 95% CI over videos"] == "[0.0, 100.0] / [0.0, 100.0]"
