@@ -15,10 +15,10 @@ import pandas as pd
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
-from darnn.metrics import paired_bootstrap
+from darnn.metrics import paired_bootstrap, precision_recall_bootstrap
 
 from .experiments import video_matrices
-from .tables import INPUT_NAMES, MODEL_NAMES
+from .tables import INPUT_NAMES, MODEL_NAMES, point_counts
 
 COLUMNS = ["cell", "class", "A", "B", "B - A", "low", "high"]
 
@@ -71,7 +71,28 @@ def compare(a_root: Path, b_root: Path, samples: int = 2000) -> pd.DataFrame:
             vb = cb["eval"]["mean_iou"] if idx is None else cb["eval"]["per_class_iou"].get(cls)
             rows.append([name, cls if idx is None else cls.capitalize(), _pct(va), _pct(vb),
                          100 * r["difference"], 100 * r["low"], 100 * r["high"]])
+    rows += _points_rows(a, b, samples)
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def _points_rows(a: dict, b: dict, samples: int) -> list[list]:
+    """Table 4's mean 3D precision and recall of B minus A, per pose source both fused, on the videos both
+    fused (the same draws for both runs)."""
+    classes = [c for c in a["classes"] if c != "background"]
+    rows = []
+    for poses, scenes_a in (a.get("mapping") or {}).items():
+        scenes_b = (b.get("mapping") or {}).get(poses, {})
+        both = [s for s in scenes_a if s in scenes_b]
+        if not both:
+            continue
+        ca = point_counts({s: scenes_a[s] for s in both}, classes)
+        cb = point_counts({s: scenes_b[s] for s in both}, classes)
+        d = precision_recall_bootstrap(cb, samples, minus=ca)
+        va, vb = precision_recall_bootstrap(ca, 1), precision_recall_bootstrap(cb, 1)
+        for k in ("precision", "recall"):
+            rows.append([f"3D points, {poses} poses ({len(both)} videos)", f"MEAN {k}", 100 * va[k]["value"],
+                         100 * vb[k]["value"], 100 * d[k]["value"], 100 * d[k]["low"], 100 * d[k]["high"]])
+    return rows
 
 
 def _pct(v):
@@ -92,7 +113,8 @@ def markdown(df: pd.DataFrame) -> str:
 def write(df: pd.DataFrame, out: Path, a_root: Path, b_root: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     header = (f"B = {b_root} minus A = {a_root}: IoU (%) per cell and class, 95% paired bootstrap over the "
-              f"test videos both runs evaluated.\n\n")
+              f"test videos both runs evaluated; 3D points: Table 4's mean precision and recall (%) over the "
+              f"videos both runs fused.\n\n")
     written = []
     for name, text in (("compare.csv", df.to_csv(index=False, float_format="%.4f")), ("compare.tex", latex(df)),
                        ("compare.md", header + markdown(df))):

@@ -99,20 +99,31 @@ def _mean_precision_recall(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.nanmean(p, axis=-1), np.nanmean(r, axis=-1)
 
 
-def precision_recall_bootstrap(counts: np.ndarray, samples: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
-    """Mean precision and recall over classes (Table 4's MEAN row) with a bootstrap interval over videos.
+def precision_recall_bootstrap(counts: np.ndarray, samples: int = 2000, level: float = 0.95, seed: int = 0,
+                               minus: np.ndarray | None = None) -> dict:
+    """Mean precision and recall over classes (Table 4's MEAN row) with a bootstrap interval over videos;
+    with ``minus``, of the difference counts - minus on the same videos (paired: the same draws for both).
 
-    counts: (V, C, 3) per video and class the (correct, predicted, true) point counts. Each resample draws
-    V videos with replacement and pools their counts before dividing, as the point estimate does.
+    counts, minus: (V, C, 3) per video and class the (correct, predicted, true) point counts. Each resample
+    draws V videos with replacement and pools their counts before dividing, as the point estimate does.
     Returns {"precision": {"value", "low", "high"}, "recall": {...}, "level", "samples", "videos"}.
     """
     counts = np.asarray(counts, dtype=np.float64)
+    if minus is not None and np.shape(minus) != counts.shape:
+        raise ValueError(f"a paired bootstrap needs the same videos and classes: {counts.shape} vs {np.shape(minus)}")
     v = counts.shape[0]
+    draws = np.random.default_rng(seed).integers(v, size=(samples, v))
+    weights = np.stack([np.bincount(d, minlength=v) for d in draws]).astype(np.float64)  # (samples, V)
+
+    def stat(c: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        return _mean_precision_recall(c.sum(0) if w is None else np.einsum("kv,vcx->kcx", w, c))
+
     with np.errstate(invalid="ignore"):  # a class nowhere predicted has no precision: left out of the mean
-        point = _mean_precision_recall(counts.sum(0))
-        draws = np.random.default_rng(seed).integers(v, size=(samples, v))
-        weights = np.stack([np.bincount(d, minlength=v) for d in draws]).astype(np.float64)  # (samples, V)
-        boot = _mean_precision_recall(np.einsum("kv,vcx->kcx", weights, counts))
+        point, boot = stat(counts, None), stat(counts, weights)
+        if minus is not None:
+            minus = np.asarray(minus, dtype=np.float64)
+            point = tuple(x - y for x, y in zip(point, stat(minus, None)))
+            boot = tuple(x - y for x, y in zip(boot, stat(minus, weights)))
     tail = 100 * (1 - level) / 2
     out = {"level": level, "samples": samples, "videos": int(v)}
     for name, value, b in zip(("precision", "recall"), point, boot):

@@ -1,5 +1,6 @@
 """3D point precision / recall (Table 4): per video, and pooled over videos by counts; the system runtime rows."""
 import numpy as np
+import pytest
 
 from benchmark.tables import points_table, runtime_table
 from darnn.kinfu.semantic import precision_recall
@@ -65,3 +66,22 @@ def test_points_table_has_the_means_interval_over_videos():
     results = {"classes": ["background", "table", "can"], "mapping": {"gt": {"a": a, "b": b}}}
     rows = {r[0]: r[1] for r in points_table(results).rows}
     assert rows["MEAN"] == "50.0 / 50.0" and rows["MEAN, 95% CI over videos"] == "[0.0, 100.0] / [0.0, 100.0]"
+
+
+def test_paired_bootstrap_of_two_runs_table_4_on_the_videos_both_fused():
+    from benchmark.compare import _points_rows
+    from darnn.metrics import precision_recall_bootstrap
+
+    counts = np.array([[[1, 2, 2]], [[3, 3, 4]], [[0, 1, 2]]])
+    same = precision_recall_bootstrap(counts, 500, minus=counts)  # a run against itself: 0, every resample
+    assert same["recall"] == same["precision"] == {"value": 0.0, "low": 0.0, "high": 0.0}
+    names = {1: "table", 2: "can"}
+    right, wrong = _video([2, 2, 1, 1], [2, 2, 1, 1], names), _video([2, 2, 1, 1], [1, 1, 1, 1], names)
+    a = {"classes": ["background", "table", "can"], "mapping": {"gt": {"v1": wrong, "v2": right}}}
+    b = {"classes": a["classes"], "mapping": {"gt": {"v1": right, "v2": right, "v3": right}}}  # v3: B's alone
+    rows = {r[1]: r for r in _points_rows(a, b, 1000)}
+    assert rows["MEAN recall"][0] == "3D points, gt poses (2 videos)"
+    # A: table 4 of 4, can 2 of 4 -> mean recall 75; B: 100 -> +25, and every resample has B >= A
+    assert rows["MEAN recall"][2:5] == [75.0, 100.0, 25.0] and rows["MEAN recall"][5] == 0.0
+    with pytest.raises(ValueError, match="same videos"):
+        precision_recall_bootstrap(counts, 10, minus=counts[:2])
