@@ -91,10 +91,10 @@ PRESETS = {
                   gru_scale=20.0, gru_start="identity", gru_update_bias=0.0,
                   # cross-entropy weighted (median freq / freq)^0.5: +3.3 FCN RGB, +2.6 FCN Depth on one seed
                   # (docs/results.md "A class-balanced loss"); a variant of the paper's plain loss. RGB-D at
-                  # ^1.0: +1.5 FCN, +1.8 DA-RNN and Table 4's recall 82.0 -> 86.6, where ^1.0 costs RGB 1.2 and
-                  # Depth 3.3 points (docs/results.md "One power per input")
+                  # ^1.0: +1.5 FCN, +1.8 DA-RNN and Table 4's recall 82.4 -> 87.6, where ^1.0 costs FCN RGB 1.2
+                  # and FCN Depth 3.3 points (docs/results.md "One power per input")
                   class_weight_power=0.5, class_weight_powers={"rgbd": 1.0},
-                  # Table 4 fuses the 30 test videos Table 3 scores (8 before: recall's interval was 16 points wide)
+                  # Table 4 fuses the 30 test videos Table 3 scores (on 8, its recall's 95% interval was 11 points wide)
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # the paper's settings (PROTOCOL.md), for a GPU
@@ -111,7 +111,7 @@ def class_weights_text(p: dict) -> str:
     paper's plain cross-entropy on every input."""
     base, per = p.get("class_weight_power") or 0.0, p.get("class_weight_powers") or {}
     others = [f"{inp} ** {v:g}" for inp, v in per.items() if v != base]
-    return ", ".join(([f"** {base:g}"] if base or not others else []) + others) if base or others else ""
+    return ", ".join(([f"** {base:g}"] if base else []) + others)
 
 
 def get_preset(name: str | None, device_type: str) -> Preset:

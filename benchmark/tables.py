@@ -170,7 +170,7 @@ def points_table(results: dict) -> Table | None:
             row.append(f"{Table.fmt(100 * tp / pred if pred else None)} / {100 * tp / true:.1f}" if true else "-")
         rows.append(row)
     ci = points_intervals(results)
-    rows.append(["MEAN"] + [f"{Table.fmt(100 * ci[p]['precision']['value'])} / {100 * ci[p]['recall']['value']:.1f}"
+    rows.append(["MEAN"] + [" / ".join(Table.fmt(100 * ci[p][k]["value"]) for k in ("precision", "recall"))
                             for p in mapping])
     rows.append(["MEAN, 95% CI over videos"] + [" / ".join(
         f"[{Table.fmt(100 * ci[p][k]['low'])}, {Table.fmt(100 * ci[p][k]['high'])}]" for k in ("precision", "recall"))
