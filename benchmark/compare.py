@@ -18,7 +18,8 @@ from scenegen.errors import UserError
 from darnn.metrics import paired_bootstrap, precision_recall_bootstrap
 
 from .experiments import video_matrices
-from .tables import INPUT_NAMES, MODEL_NAMES, point_counts
+from .points import object_classes, point_counts
+from .tables import INPUT_NAMES, MODEL_NAMES
 
 COLUMNS = ["cell", "class", "A", "B", "B - A", "low", "high"]
 
@@ -78,7 +79,7 @@ def compare(a_root: Path, b_root: Path, samples: int = 2000) -> pd.DataFrame:
 def _points_rows(a: dict, b: dict, samples: int) -> list[list]:
     """Table 4's mean 3D precision and recall of B minus A, per pose source both fused, on the videos both
     fused (the same draws for both runs)."""
-    classes = [c for c in a["classes"] if c != "background"]
+    classes = object_classes(a)
     rows = []
     for poses, scenes_a in (a.get("mapping") or {}).items():
         scenes_b = (b.get("mapping") or {}).get(poses, {})

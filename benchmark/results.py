@@ -2,10 +2,13 @@
 
 Columns: run (the results folder's name), preset, seed (an integer, or "mean" for the mean over seeds,
 or "all" for a comparison made over every seed), model, input, class ("mean" for the mean over
-classes), metric, value, low, high (the 95% paired-bootstrap interval where the figure is a difference,
+classes), metric, value, low, high (the 95% bootstrap interval where the figure is a difference or a Table 4 mean,
 else empty). Metrics: ``iou`` (test IoU, a fraction), ``iou_no_association``, ``iou_icp_poses``,
 ``iou_paper_start`` (the ablations), ``train_fps``, ``eval_fps``, and for a comparison (model = its name,
-e.g. ``darnn-vs-fcn``) ``iou_difference``. ``results.json`` stays the record; this is derived from it.
+e.g. ``darnn-vs-fcn``) ``iou_difference``; Table 4 (model darnn, input rgbd, the first seed):
+``point_precision_<poses>`` and ``point_recall_<poses>`` per class pooled over the fused videos, and
+their means over classes with the 95% bootstrap interval over the videos in low / high.
+``results.json`` stays the record; this is derived from it.
 """
 from __future__ import annotations
 
@@ -19,6 +22,8 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from darnn.metrics import ConfusionMatrix
+
+from .points import object_classes, point_counts, points_intervals
 
 COLUMNS = ["run", "preset", "seed", "model", "input", "class", "metric", "value", "low", "high"]
 CSV_FILE = "results.csv"
@@ -64,6 +69,17 @@ def tidy(results: dict, run: str) -> pd.DataFrame:
     for name, c in results.get("comparisons", {}).items():
         model, _, inp = name.rpartition("-")
         add("all", model, inp, "mean", "iou_difference", c["difference"], c["low"], c["high"])
+    objects, ci = object_classes(results), points_intervals(results)
+    for poses, scenes in (results.get("mapping") or {}).items():
+        correct, pred, true = np.moveaxis(point_counts(scenes, objects).sum(0), -1, 0)
+        for cls, tp, n_pred, n_true in zip(objects, correct, pred, true):
+            if n_true:
+                add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_precision_{poses}",
+                    tp / n_pred if n_pred else None)
+                add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_recall_{poses}", tp / n_true)
+        for k in ("precision", "recall"):
+            m = ci[poses][k]
+            add(results.get("seed", 0), "darnn", "rgbd", "mean", f"point_{k}_{poses}", m["value"], m["low"], m["high"])
     frame = pd.DataFrame(rows, columns=COLUMNS)
     return frame.astype({"value": "float64", "low": "float64", "high": "float64"})
 

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from darnn.metrics import precision_recall_bootstrap
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
+from .points import object_classes, point_counts, points_intervals
 from .presets import class_weights_text
 from .results import write_csv
 
@@ -137,30 +137,12 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
                  "test videos in brackets." if comparisons else "")
 
 
-def point_counts(scenes: dict, classes: list[str]) -> np.ndarray:
-    """(V, C, 3) (correct, predicted, true) 3D point counts per fused video (``results["mapping"][poses]``) and class."""
-    out = np.zeros((len(scenes), len(classes), 3))
-    for v, st in enumerate(scenes.values()):
-        for c, cls in enumerate(classes):
-            pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
-            if pc and pc["points"]:
-                out[v, c] = (*_point_counts(pc), pc["points"])
-    return out
-
-
-def points_intervals(results: dict) -> dict:
-    """Per pose source: Table 4's mean precision and recall with a 95% bootstrap interval over the fused videos."""
-    classes = [c for c in results["classes"] if c != "background"]
-    return {p: precision_recall_bootstrap(point_counts(scenes, classes))
-            for p, scenes in (results.get("mapping") or {}).items()}
-
-
 def points_table(results: dict) -> Table | None:
     mapping = results.get("mapping") or {}
     if not mapping:
         return None
     header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping]
-    classes = [c for c in results["classes"] if c != "background"]
+    classes = object_classes(results)
     pooled = {p: point_counts(scenes, classes).sum(0) for p, scenes in mapping.items()}
     rows = []
     for c, cls in enumerate(classes):
@@ -176,16 +158,6 @@ def points_table(results: dict) -> Table | None:
         f"[{Table.fmt(100 * ci[p][k]['low'])}, {Table.fmt(100 * ci[p][k]['high'])}]" for k in ("precision", "recall"))
         for p in mapping])
     return Table("points", header, rows)
-
-
-def _point_counts(pc: dict) -> tuple[float, float]:
-    """(correct, predicted) points of one class on one video. Stats written before the counts were
-    recorded give them back from precision and recall, except the predictions of a class with no correct
-    point (precision 0), which that form cannot recover."""
-    if "predicted" in pc:
-        return float(pc["correct"]), float(pc["predicted"])
-    tp = pc["recall"] * pc["points"]
-    return tp, (tp / pc["precision"] if pc["precision"] == pc["precision"] and pc["precision"] > 0 else 0.0)
 
 
 def ablation_table(results: dict) -> Table | None:

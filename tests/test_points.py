@@ -85,3 +85,19 @@ def test_paired_bootstrap_of_two_runs_table_4_on_the_videos_both_fused():
     assert rows["MEAN recall"][2:5] == [75.0, 100.0, 25.0] and rows["MEAN recall"][5] == 0.0
     with pytest.raises(ValueError, match="same videos"):
         precision_recall_bootstrap(counts, 10, minus=counts[:2])
+
+
+def test_the_tidy_table_has_table_4_per_class_and_the_means_interval():
+    from benchmark.results import tidy
+
+    names = {1: "table", 2: "can"}
+    a = _video([2, 2, 1, 1], [2, 2, 1, 1], names)
+    b = _video([1, 1, 2, 2], [2, 2, 1, 1], names)
+    results = {"preset": {"name": "hand"}, "seed": 3, "classes": ["background", "table", "can"], "cells": {},
+               "mapping": {"gt": {"a": a, "b": b}}}
+    df = tidy(results, "r").set_index(["class", "metric"])
+    assert df.loc[("can", "point_recall_gt"), "value"] == 0.5 and df.loc[("table", "point_precision_gt"), "value"] == 0.5
+    mean = df.loc[("mean", "point_recall_gt")]
+    assert (mean["value"], mean["low"], mean["high"], mean["seed"]) == (0.5, 0.0, 1.0, 3)
+    assert np.isnan(df.loc[("can", "point_recall_gt"), "low"])  # per class: no interval
+    assert ("background", "point_recall_gt") not in df.index

@@ -1,0 +1,41 @@
+"""Table 4's figures from ``results.json``'s ``mapping``: 3D point counts per fused video and class, and the
+mean precision and recall with their bootstrap interval over the videos (``darnn.metrics``)."""
+from __future__ import annotations
+
+import numpy as np
+
+from darnn.metrics import precision_recall_bootstrap
+
+
+def object_classes(results: dict) -> list[str]:
+    """The classes Table 4 scores: every class but background (sampled points lie on the meshes)."""
+    return [c for c in results["classes"] if c != "background"]
+
+
+def _counts(pc: dict) -> tuple[float, float]:
+    """(correct, predicted) points of one class on one video. Stats written before the counts were
+    recorded give them back from precision and recall, except the predictions of a class with no correct
+    point (precision 0), which that form cannot recover."""
+    if "predicted" in pc:
+        return float(pc["correct"]), float(pc["predicted"])
+    tp = pc["recall"] * pc["points"]
+    return tp, (tp / pc["precision"] if pc["precision"] == pc["precision"] and pc["precision"] > 0 else 0.0)
+
+
+def point_counts(scenes: dict, classes: list[str]) -> np.ndarray:
+    """(V, C, 3) (correct, predicted, true) 3D point counts per fused video (``results["mapping"][poses]``,
+    videos in its order) and class."""
+    out = np.zeros((len(scenes), len(classes), 3))
+    for v, st in enumerate(scenes.values()):
+        for c, cls in enumerate(classes):
+            pc = st.get("points_3d", {}).get("per_class", {}).get(cls)
+            if pc and pc["points"]:
+                out[v, c] = (*_counts(pc), pc["points"])
+    return out
+
+
+def points_intervals(results: dict) -> dict:
+    """Per pose source: Table 4's mean precision and recall with a 95% bootstrap interval over the fused videos."""
+    classes = object_classes(results)
+    return {p: precision_recall_bootstrap(point_counts(scenes, classes))
+            for p, scenes in (results.get("mapping") or {}).items()}
