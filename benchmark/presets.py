@@ -73,7 +73,7 @@ PRESETS = {
                     recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
                     gru_scale=20.0, gru_start="identity",
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
-    # `--input depth` within 45 minutes on 2 CPU cores (timed: 31.0 at a9e8b26, 47.5 before the shared
+    # `--input depth` within 45 minutes on 2 CPU cores (timed: 31.1 at 619a9c8, 47.5 before the shared
     # evaluation pass on a slower day, docs/results.md; data rendered, FCN and DA-RNN trained and
     # evaluated, the ablations; `--input all`: 1 h 56 min at cf8eebe, within 3 hours); how each number
     # was chosen: docs/results.md "The cpu preset". DA-RNN and
