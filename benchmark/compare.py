@@ -15,7 +15,7 @@ import pandas as pd
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
-from darnn.metrics import paired_bootstrap, precision_recall_bootstrap
+from darnn.metrics import mean_precision_recall, paired_bootstrap, precision_recall_bootstrap
 
 from .experiments import video_matrices
 from .points import object_classes, point_counts
@@ -89,10 +89,10 @@ def _points_rows(a: dict, b: dict, samples: int) -> list[list]:
         ca = point_counts({s: scenes_a[s] for s in both}, classes)
         cb = point_counts({s: scenes_b[s] for s in both}, classes)
         d = precision_recall_bootstrap(cb, samples, minus=ca)
-        va, vb = precision_recall_bootstrap(ca, 1), precision_recall_bootstrap(cb, 1)
-        for k in ("precision", "recall"):
-            rows.append([f"3D points, {poses} poses ({len(both)} videos)", f"MEAN {k}", 100 * va[k]["value"],
-                         100 * vb[k]["value"], 100 * d[k]["value"], 100 * d[k]["low"], 100 * d[k]["high"]])
+        va, vb = mean_precision_recall(ca.sum(0)), mean_precision_recall(cb.sum(0))  # (precision, recall)
+        for j, k in enumerate(("precision", "recall")):
+            rows.append([f"3D points, {poses} poses ({len(both)} videos)", f"MEAN {k}", 100 * float(va[j]),
+                         100 * float(vb[j]), 100 * d[k]["value"], 100 * d[k]["low"], 100 * d[k]["high"]])
     return rows
 
 

@@ -39,3 +39,13 @@ def points_intervals(results: dict) -> dict:
     classes = object_classes(results)
     return {p: precision_recall_bootstrap(point_counts(scenes, classes))
             for p, scenes in (results.get("mapping") or {}).items()}
+
+
+def class_precision_recall(scenes: dict, classes: list[str]) -> dict[str, tuple[float | None, float]]:
+    """{class: (precision or None when never predicted, recall)} pooled over the fused videos, for the
+    classes they contain."""
+    out = {}
+    for cls, (tp, pred, true) in zip(classes, point_counts(scenes, classes).sum(0)):
+        if true:
+            out[cls] = (tp / pred if pred else None, tp / true)
+    return out

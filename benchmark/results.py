@@ -23,7 +23,7 @@ from scenegen.errors import UserError
 
 from darnn.metrics import ConfusionMatrix
 
-from .points import object_classes, point_counts, points_intervals
+from .points import class_precision_recall, object_classes, points_intervals
 
 COLUMNS = ["run", "preset", "seed", "model", "input", "class", "metric", "value", "low", "high"]
 CSV_FILE = "results.csv"
@@ -71,12 +71,9 @@ def tidy(results: dict, run: str) -> pd.DataFrame:
         add("all", model, inp, "mean", "iou_difference", c["difference"], c["low"], c["high"])
     objects, ci = object_classes(results), points_intervals(results)
     for poses, scenes in (results.get("mapping") or {}).items():
-        correct, pred, true = np.moveaxis(point_counts(scenes, objects).sum(0), -1, 0)
-        for cls, tp, n_pred, n_true in zip(objects, correct, pred, true):
-            if n_true:
-                add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_precision_{poses}",
-                    tp / n_pred if n_pred else None)
-                add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_recall_{poses}", tp / n_true)
+        for cls, (precision, recall) in class_precision_recall(scenes, objects).items():
+            add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_precision_{poses}", precision)
+            add(results.get("seed", 0), "darnn", "rgbd", cls, f"point_recall_{poses}", recall)
         for k in ("precision", "recall"):
             m = ci[poses][k]
             add(results.get("seed", 0), "darnn", "rgbd", "mean", f"point_{k}_{poses}", m["value"], m["low"], m["high"])

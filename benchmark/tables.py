@@ -16,7 +16,7 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
-from .points import object_classes, point_counts, points_intervals
+from .points import class_precision_recall, object_classes, points_intervals
 from .presets import class_weights_text
 from .results import write_csv
 
@@ -143,21 +143,25 @@ def points_table(results: dict) -> Table | None:
         return None
     header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping]
     classes = object_classes(results)
-    pooled = {p: point_counts(scenes, classes).sum(0) for p, scenes in mapping.items()}
+    pooled = {p: class_precision_recall(scenes, classes) for p, scenes in mapping.items()}
     rows = []
-    for c, cls in enumerate(classes):
+    for cls in classes:
         row = [cls.capitalize()]
         for p in mapping:
-            tp, pred, true = pooled[p][c]
-            row.append(f"{Table.fmt(100 * tp / pred if pred else None)} / {100 * tp / true:.1f}" if true else "-")
+            pr = pooled[p].get(cls)
+            row.append(f"{Table.fmt(_pct(pr[0]))} / {100 * pr[1]:.1f}" if pr else "-")
         rows.append(row)
     ci = points_intervals(results)
     rows.append(["MEAN"] + [" / ".join(Table.fmt(100 * ci[p][k]["value"]) for k in ("precision", "recall"))
                             for p in mapping])
-    rows.append(["MEAN, 95% CI over videos"] + [" / ".join(
-        f"[{Table.fmt(100 * ci[p][k]['low'])}, {Table.fmt(100 * ci[p][k]['high'])}]" for k in ("precision", "recall"))
-        for p in mapping])
+    rows.append(["MEAN, 95% CI over videos"] + [" / ".join(_range_text(ci[p][k]) for k in ("precision", "recall"))
+                                                for p in mapping])
     return Table("points", header, rows)
+
+
+def _range_text(x: dict) -> str:
+    """A bootstrap interval {"low", "high"} (fractions) as "[83.7, 88.2]"."""
+    return f"[{Table.fmt(100 * x['low'])}, {Table.fmt(100 * x['high'])}]"
 
 
 def ablation_table(results: dict) -> Table | None:
@@ -448,7 +452,7 @@ def claims(results: dict) -> list[str]:
     ci = points_intervals(results)
     if ci:
         def pct(x: dict) -> str:
-            return f"{Table.fmt(100 * x['value'])} [{Table.fmt(100 * x['low'])}, {Table.fmt(100 * x['high'])}]"
+            return f"{Table.fmt(100 * x['value'])} {_range_text(x)}"
         out.append(f"3D point precision / recall (Table 4: {paper.TABLE4_MEAN['precision']} / "
                    f"{paper.TABLE4_MEAN['recall']}; 95% bootstrap interval over the fused videos): " + ", ".join(
                        f"{p} poses {pct(c['precision'])} / {pct(c['recall'])}" for p, c in ci.items()) + ".")

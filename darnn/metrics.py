@@ -77,19 +77,29 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
     rng = np.random.default_rng(seed)
     diffs = np.empty(samples)
     for start in range(0, samples, 256):  # chunks bound the (chunk, S, n, n) sums' memory
-        idx = rng.integers(v, size=(min(256, samples - start), v))
-        counts = np.stack([np.bincount(r, minlength=v) for r in idx])  # (k, V) how often each video is drawn
+        counts = _draw_counts(rng, min(256, samples - start), v)
         sa = np.einsum("kv,svij->ksij", counts, a)
         sb = np.einsum("kv,svij->ksij", counts, b)
-        diffs[start:start + len(idx)] = stat(sa).mean(1) - stat(sb).mean(1)
-    tail = 100 * (1 - level) / 2
-    finite = diffs[np.isfinite(diffs)]
-    low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
-    return {"difference": point, "low": float(low), "high": float(high), "level": level, "samples": samples,
+        diffs[start:start + len(counts)] = stat(sa).mean(1) - stat(sb).mean(1)
+    low, high = _percentile_interval(diffs, level)
+    return {"difference": point, "low": low, "high": high, "level": level, "samples": samples,
             "videos": int(v), "seeds": int(max(s, b.shape[0]))}
 
 
-def _mean_precision_recall(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _draw_counts(rng: np.random.Generator, k: int, v: int) -> np.ndarray:
+    """(k, V) how often each of V videos is drawn in each of k resamples of V videos with replacement."""
+    return np.stack([np.bincount(r, minlength=v) for r in rng.integers(v, size=(k, v))])
+
+
+def _percentile_interval(values: np.ndarray, level: float) -> tuple[float, float]:
+    """The central ``level`` percentile range of the finite resampled values (NaN, NaN when none is)."""
+    tail = 100 * (1 - level) / 2
+    finite = values[np.isfinite(values)]
+    low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
+    return float(low), float(high)
+
+
+def mean_precision_recall(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(..., C, 3) pooled (correct, predicted, true) counts -> (...) mean recall over the classes present
     and mean precision over those of them predicted (NaN where there are none)."""
     correct, pred, true = counts[..., 0], counts[..., 1], counts[..., 2]
@@ -112,11 +122,10 @@ def precision_recall_bootstrap(counts: np.ndarray, samples: int = 2000, level: f
     if minus is not None and np.shape(minus) != counts.shape:
         raise ValueError(f"a paired bootstrap needs the same videos and classes: {counts.shape} vs {np.shape(minus)}")
     v = counts.shape[0]
-    draws = np.random.default_rng(seed).integers(v, size=(samples, v))
-    weights = np.stack([np.bincount(d, minlength=v) for d in draws]).astype(np.float64)  # (samples, V)
+    weights = _draw_counts(np.random.default_rng(seed), samples, v).astype(np.float64)  # (samples, V)
 
     def stat(c: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        return _mean_precision_recall(c.sum(0) if w is None else np.einsum("kv,vcx->kcx", w, c))
+        return mean_precision_recall(c.sum(0) if w is None else np.einsum("kv,vcx->kcx", w, c))
 
     with np.errstate(invalid="ignore"):  # a class nowhere predicted has no precision: left out of the mean
         point, boot = stat(counts, None), stat(counts, weights)
@@ -124,10 +133,8 @@ def precision_recall_bootstrap(counts: np.ndarray, samples: int = 2000, level: f
             minus = np.asarray(minus, dtype=np.float64)
             point = tuple(x - y for x, y in zip(point, stat(minus, None)))
             boot = tuple(x - y for x, y in zip(boot, stat(minus, weights)))
-    tail = 100 * (1 - level) / 2
     out = {"level": level, "samples": samples, "videos": int(v)}
     for name, value, b in zip(("precision", "recall"), point, boot):
-        finite = b[np.isfinite(b)]
-        low, high = np.percentile(finite, [tail, 100 - tail]) if finite.size else (np.nan, np.nan)
-        out[name] = {"value": float(value), "low": float(low), "high": float(high)}
+        low, high = _percentile_interval(b, level)
+        out[name] = {"value": float(value), "low": low, "high": high}
     return out
