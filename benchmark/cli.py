@@ -9,6 +9,30 @@ from scenegen import gl
 from scenegen.cliutil import check_choice, check_positive, fail, run_app
 
 PROG = "darnn-bench"
+DATA_HELP = ("A dataset folder in any layout: native (scenegen), rgbd-scenes-v2, darnn-rgbd-scene, "
+             "darnn-shapenet-scene or tum (detected; --format forces one).")
+
+
+def _format_option():
+    return typer.Option(None, "--format", help="The dataset's layout: native, rgbd-scenes-v2, darnn-rgbd-scene, "
+                        "darnn-shapenet-scene or tum (default: detected from the folder).")
+
+
+def _intrinsics_option():
+    return typer.Option(None, help="FX,FY,CX,CY for layouts without intrinsics (default: rgbd-scenes-v2 570.3,570.3,"
+                        "320,240; tum by fr1/fr2/fr3 in the folder name).")
+
+
+def _depth_scale_option():
+    return typer.Option(None, help="Raw depth units per metre, for layouts without it (default: rgbd-scenes-v2 "
+                        "checked against its clouds; tum 5000).")
+
+
+def _spec(data: Path, format_: str | None, intrinsics: str | None, depth_scale: float | None):
+    """The dataset and its reading options as one DataSpec (a bad option is a one-line error)."""
+    from scenegen.layouts import DataSpec
+
+    return DataSpec.from_options(data, format_, intrinsics, depth_scale)
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Benchmarks and the DA-RNN paper's experiments.")
 
@@ -129,7 +153,10 @@ def precision_cmd(
 
 @app.command("train")
 def train_cmd(
-    data: Path = typer.Option(..., help="A scenegen dataset."),
+    data: Path = typer.Option(..., help=DATA_HELP),
+    format_: str | None = _format_option(),
+    intrinsics: str | None = _intrinsics_option(),
+    depth_scale: float | None = _depth_scale_option(),
     out: Path = typer.Option(..., help="Folder for checkpoint.pt, train_config.json, losses.json."),
     model: str = typer.Option("darnn", help="fcn, fcn8s, darnn or gru."),
     input_: str = typer.Option("rgb", "--input", help="rgb, depth, normal or rgbd."),
@@ -168,7 +195,7 @@ def train_cmd(
                       val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch,
                       gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias,
                       class_weight_power=class_weight_power)
-    result = train(cfg, data, out, resume=resume, progress=progress)
+    result = train(cfg, _spec(data, format_, intrinsics, depth_scale), out, resume=resume, progress=progress)
     losses = result["losses"]
     if distributed.world_from_env().main:
         ranks = f", {result['ranks']} ranks x batch {result['batch']}" if result["effective_batch"] > 1 else ""
@@ -179,7 +206,10 @@ def train_cmd(
 @app.command("evaluate")
 def evaluate_cmd(
     checkpoint: Path = typer.Option(..., help="checkpoint.pt from darnn-bench train."),
-    data: Path = typer.Option(..., help="A scenegen dataset."),
+    data: Path = typer.Option(..., help=DATA_HELP),
+    format_: str | None = _format_option(),
+    intrinsics: str | None = _intrinsics_option(),
+    depth_scale: float | None = _depth_scale_option(),
     out: Path = typer.Option(..., help="Folder for metrics.json (and predictions/)."),
     split: str = typer.Option("test"),
     save_predictions: bool = typer.Option(False, help="Write predictions/<scene>/<frame>.png (class ids)."),
@@ -190,33 +220,49 @@ def evaluate_cmd(
     """Per-class IoU and mean IoU over a split, videos run frame by frame with states carried."""
     from darnn.evaluate import evaluate
 
-    r = evaluate(checkpoint, data, out, split, save_predictions, device, progress, precision=precision)
+    r = evaluate(checkpoint, _spec(data, format_, intrinsics, depth_scale), out, split, save_predictions, device,
+                 progress, precision=precision)
     classes = ", ".join(f"{k} {v:.3f}" for k, v in r["per_class_iou"].items() if v is not None)
     typer.echo(f"{r['model']}-{r['input']} on {r['frames']} {split} frames: mean IoU {r['mean_iou']:.3f} ({classes})")
 
 
 @app.command("fuse")
 def fuse_cmd(
-    data: Path = typer.Option(..., help="A scenegen dataset."),
-    scene: str = typer.Option(..., help="Scene name, e.g. scene_0050."),
+    data: Path = typer.Option(..., help=DATA_HELP),
+    scene: str | None = typer.Option(None, help="Scene name, e.g. scene_0050 (may be left out when the folder "
+                                     "holds one video, as a TUM sequence does)."),
+    format_: str | None = _format_option(),
+    intrinsics: str | None = _intrinsics_option(),
+    depth_scale: float | None = _depth_scale_option(),
     poses: str = typer.Option("icp", help="icp (tracked) or gt (the dataset's)."),
-    labels: str = typer.Option("gt", help="gt (the label pass), none, or a checkpoint.pt to label with."),
+    labels: str = typer.Option("gt", help="gt (the label pass), none (geometry only), or a checkpoint.pt whose "
+                               "network labels the map (its classes, on a dataset without labels)."),
     association: str = typer.Option("frames", help="DA-RNN states carried between frames or through the map."),
     out: Path = typer.Option(..., help="Folder for trajectory.txt, map.ply, stats.json."),
     voxel_size: float = typer.Option(0.005, help="Metres."),
     dims: str = typer.Option("256,256,256", help="Voxels along x, y, z (multiples of 8)."),
     box_centre: str = typer.Option("scene", help="x,y,z in metres, or 'scene' (the scene's extent) or 'first-frame'."),
     label_band: float = typer.Option(0.0, help="|sdf| below which labels fuse (0: the truncation, the protocol)."),
+    truncation: float = typer.Option(0.04, help="TSDF truncation, metres (the protocol: 0.04; about 3 voxels or more)."),
+    points: str = typer.Option("map", help="3D point labels (Table 4): map (the map's label at each visible point) "
+                               "or vote (the paper's: the most frequent map label over the frames that see it)."),
+    point_tolerance: float = typer.Option(0.005, help="Metres between a point's depth and a frame's for it to be "
+                                          "visible (0: 1 cm + 1% of the depth, for sensor noise)."),
     device: str = typer.Option("auto"),
     progress: bool = typer.Option(True),
 ) -> None:
-    """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label scores."""
+    """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label
+    scores. Any layout (TUM sequences with --labels none or a checkpoint); rooms need a box that holds them
+    (--voxel-size, --dims)."""
     from darnn.kinfu import KinFuConfig, VolumeConfig
-    from darnn.system import fuse_scene
+    from darnn.system import PointsConfig, fuse_scene
 
     check_choice(PROG, "--poses", poses, ("icp", "gt"))
     check_choice(PROG, "--association", association, ("frames", "map"))
-    check_positive(PROG, {"--voxel-size": voxel_size})
+    check_choice(PROG, "--points", points, ("map", "vote"))
+    check_positive(PROG, {"--voxel-size": voxel_size, "--truncation": truncation})
+    if point_tolerance < 0:
+        fail(PROG, f"--point-tolerance must be >= 0, got {point_tolerance:g}")
     try:
         nx, ny, nz = (int(v) for v in dims.split(","))
         centre = None if box_centre in ("scene", "first-frame") else tuple(float(v) for v in box_centre.split(","))
@@ -226,11 +272,12 @@ def fuse_cmd(
         fail(PROG, "--dims takes three integers and --box-centre three numbers, scene or first-frame")
     if min(nx, ny, nz) <= 0 or any(n % 8 for n in (nx, ny, nz)):
         fail(PROG, f"--dims {dims}: each must be a positive multiple of 8")
-    vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), label_band=label_band or None)
+    vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None)
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
-    s = fuse_scene(data, scene, out, cfg, labels, association, device, progress,
-                   box_from_scene=box_centre == "scene")
-    line = (f"{scene}: {s['frames']} frames at {s['fps']:.2f} frames/s, ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm, "
+    s = fuse_scene(_spec(data, format_, intrinsics, depth_scale), scene, out, cfg, labels, association, device,
+                   progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene")
+    ate_text = f"ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm" if s["ate"] else "no ground truth (no ATE)"
+    line = (f"{s['scene']}: {s['frames']} frames at {s['fps']:.2f} frames/s, {ate_text}, "
             f"{len(s['lost_frames'])} lost, map {s['map_bytes'] / 2 ** 20:.0f} MiB")
     if "points_3d" in s:
         pr = s["points_3d"]["per_class"]
@@ -260,8 +307,14 @@ def kinfu_vs_open3d(
 def run_cmd(
     input_: str = typer.Option("depth", "--input", help="rgb, depth, normal, rgbd or all (Table 3's columns)."),
     experiment: str = typer.Option("inputs", help="inputs (Table 3), architectures (Table 1), mapping (Table 4) or all."),
-    preset: str | None = typer.Option(None, help="smoke, cpu or paper (default: paper on CUDA, cpu otherwise)."),
-    data: Path | None = typer.Option(None, help="Dataset folder (default data/<preset>/; rendered when missing)."),
+    preset: str | None = typer.Option(None, help="smoke, cpu, paper, rgbd-scenes or paper-rgbd-scenes (default: "
+                                      "paper on CUDA, cpu otherwise)."),
+    data: Path | None = typer.Option(None, help="Dataset folder in any layout (default data/<preset>/; rendered "
+                                     "when missing, except by the RGB-D Scenes presets). RGB-D Scenes data gives "
+                                     "the paper's Tables 1, 2 and 4; renders Tables 3, 1 and 4."),
+    format_: str | None = _format_option(),
+    intrinsics: str | None = _intrinsics_option(),
+    depth_scale: float | None = _depth_scale_option(),
     out: Path | None = typer.Option(None, help="Results folder (default results/<preset>/)."),
     seed: int = typer.Option(0, help="The first seed (and the dataset's)."),
     seeds: int = typer.Option(1, help="Train every cell with this many seeds (seed, seed + 1, ...)."),
@@ -302,8 +355,10 @@ def run_cmd(
         typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
                    f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
                    f"seeds {seeds}" + (f", class weights {w}" if (w := class_weights_text(p.to_dict())) else ""))
-    cfg = RunConfig(p, tuple(inputs), experiment, data or Path("data") / p.name, out or Path("results") / p.name,
-                    seed, device, seeds, precision, backbone_weights, batch=batch)
+    spec = _spec(data or Path("data") / p.name, format_, intrinsics, depth_scale)
+    cfg = RunConfig(p, tuple(inputs), experiment, Path(spec.path), out or Path("results") / p.name,
+                    seed, device, seeds, precision, backbone_weights, batch=batch, data_format=spec.format,
+                    intrinsics=spec.intrinsics, depth_scale=spec.depth_scale)
     run(cfg, progress)
     if not main:
         return
@@ -330,11 +385,18 @@ def compare_cmd(
 
 
 @app.command("tables")
-def tables_cmd(results: Path = typer.Argument(..., help="A results folder written by darnn-bench run.")) -> None:
+def tables_cmd(
+    results: Path = typer.Argument(..., help="A results folder written by darnn-bench run."),
+    data: Path | None = typer.Option(None, help="The dataset, where it has moved since the run (for the "
+                                     "qualitative figure; default: the one results.json names)."),
+    format_: str | None = _format_option(),
+    intrinsics: str | None = _intrinsics_option(),
+    depth_scale: float | None = _depth_scale_option(),
+) -> None:
     """Rebuild every table, plot and report.md from results.json, without training."""
     from .tables import build
 
-    written = build(results)
+    written = build(results, _spec(data, format_, intrinsics, depth_scale) if data else None)
     typer.echo(f"written {len(written)} files in {results}")
 
 
@@ -361,6 +423,23 @@ def scenegen_speed(
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     _run_and_report(lambda: run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress),
                     report, out / "scenegen_speed.json")
+
+
+@app.command("dataset-speed")
+def dataset_speed(
+    frames: int = typer.Option(10000, help="Frames of the one video, in every layout."),
+    rendered: int = typer.Option(20, help="Frames rendered (repeated to --frames)."),
+    size: str = typer.Option("64x48", help="Image size WxH."),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for dataset_speed.json."),
+    progress: bool = typer.Option(True),
+) -> None:
+    """Seconds to open and to read a long video in each dataset layout (written by scenegen convert)."""
+    from .dataset_speed import DatasetSpeedConfig, report, run
+
+    w, h = _size("--size", size)
+    check_positive(PROG, {"--frames": frames, "--rendered": rendered})
+    _run_and_report(lambda: run(DatasetSpeedConfig(frames, min(rendered, frames), w, h), out, progress), report,
+                    out / "dataset_speed.json")
 
 
 @app.command("scenegen-memory")

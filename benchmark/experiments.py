@@ -1,10 +1,15 @@
-"""``darnn-bench run``: the paper's experiments on scenegen data, cell by cell, resumable.
+"""``darnn-bench run``: the paper's experiments on a dataset in any layout, cell by cell, resumable.
 
 A cell is one (model, input): trained (resuming from its checkpoint), evaluated on the test split with
 predictions saved, and recorded in ``cells/<model>-<input>.json``; finished cells are kept, so an
 interrupted run continues where it stopped. ``results.json`` gathers every cell, the mapping and
 ablation figures, the preset, seed, package versions and git revision; ``benchmark.tables`` turns it
 into the tables, plots and report.
+
+The protocol follows the data: RGB-D Scenes (the paper's real data, read as ``rgbd-scenes-v2`` or
+``darnn-rgbd-scene``) gives Tables 1, 2 and 4, the last the paper's way (``darnn.system.PointsConfig``
+"vote") with a two-fold cross-validation over all its videos; ShapeNet Scene (native renders, the
+authors' ``darnn-shapenet-scene``) gives Tables 3, 1 and 4 on its test videos.
 """
 from __future__ import annotations
 
@@ -16,6 +21,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -23,6 +29,7 @@ from scenegen import format as fmt
 from scenegen.dataset import Dataset, DatasetError
 from scenegen.errors import UserError
 from scenegen.generate import RUN_FILE
+from scenegen.layouts import DataSpec, open_dataset
 
 from darnn.device import pick_device
 from darnn.evaluate import evaluate, evaluate_variants
@@ -37,6 +44,13 @@ from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all")
 ROOT = Path(__file__).resolve().parents[1]
+#: layouts of the paper's real data (RGB-D Scenes); every other layout is read under the ShapeNet Scene protocol
+REAL_LAYOUTS = ("rgbd-scenes-v2", "darnn-rgbd-scene")
+
+
+def protocol_of(ds: Dataset) -> str:
+    """"rgbd-scenes" (the paper's Tables 1, 2, 4) or "shapenet-scene" (Table 3), from the layout read."""
+    return "rgbd-scenes" if ds.layout in REAL_LAYOUTS else "shapenet-scene"
 
 
 @dataclasses.dataclass
@@ -53,6 +67,20 @@ class RunConfig:
     backbone: str | None = None  # overrides the preset's backbone ("hed", a path, or "none" for scratch)
     batch: int = 1  # clips per rank per iteration (the paper: 1); under torchrun the ranks multiply it
     revision: str | None = None  # the git revision the cells are made at: filled in by run(), kept in each cell
+    data_format: str | None = None  # the dataset's layout (None: detected); see scenegen.layouts
+    intrinsics: tuple[float, float, float, float] | None = None  # for layouts without them
+    depth_scale: float | None = None  # raw depth units per metre, for layouts without it
+    fold: int = 1  # 2: the second fold of a two-fold cross-validation (train and test exchanged; Table 4)
+
+    @property
+    def spec(self) -> DataSpec:
+        """How the cells read the dataset: its layout and options, at the preset's size and frame step."""
+        p = self.preset
+        return DataSpec(str(self.data), self.data_format, self.intrinsics, self.depth_scale, (p.width, p.height),
+                        p.frame_step, swap_splits=self.fold == 2)
+
+    def cell_name(self, model: str, inp: str) -> str:
+        return f"{model}-{inp}" + ("-fold2" if self.fold == 2 else "")
 
     @property
     def seed_list(self) -> list[int]:
@@ -84,15 +112,22 @@ def cells_for(cfg: RunConfig) -> list[tuple[str, str]]:
 
 
 def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
-    """The dataset at ``cfg.data``; rendered at the preset's size first when the folder does not exist."""
+    """The dataset at ``cfg.data`` (any layout), read at the preset's size; rendered (native) at that size
+    first when the folder does not exist."""
     p = cfg.preset
+    if not cfg.data.exists() and not p.render_missing:
+        raise UserError(f"{cfg.data} does not exist: preset {p.name} reads RGB-D Scenes (rgbd-scenes-v2 or "
+                        f"darnn-rgbd-scene) from --data; it renders nothing (scenegen convert --to rgbd-scenes-v2 makes "
+                        f"that layout from renders)")
     if not cfg.data.exists() or (cfg.data / RUN_FILE).is_file():  # missing, or an interrupted render: (re)render
         state = "does not exist" if not cfg.data.exists() else "is partly rendered"
         print(f"{cfg.data} {state}: rendering {p.scenes} scenes x {p.frames} frames at {p.width}x{p.height} "
               f"(preset {p.name}) with scenegen")
         render(cfg.data, p.scenes, p.frames, (p.width, p.height), cfg.seed, progress)
     try:
-        ds = Dataset(cfg.data)
+        ds = open_dataset(cfg.spec)
+        if not ds.has_labels:
+            raise DatasetError(f"{cfg.data} ({ds.layout}) has no labels to train and score on")
         if not ds.scene_names("train") or not ds.scene_names("test"):
             raise DatasetError(f"{cfg.data} needs scenes in both the train and the test split")
     except (KeyError, TypeError, ValueError) as e:
@@ -101,7 +136,7 @@ def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
 
 
 def fcn_checkpoint(cfg: RunConfig, inp: str, seed: int) -> Path:
-    return cfg.out / "train" / f"fcn-{inp}" / f"seed{seed}" / "checkpoint.pt"
+    return cfg.out / "train" / cfg.cell_name("fcn", inp) / f"seed{seed}" / "checkpoint.pt"
 
 
 def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: bool = False) -> TrainConfig:
@@ -132,7 +167,7 @@ def test_scenes(cfg: RunConfig, ds: Dataset) -> list[str]:
 def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progress: bool,
              icp_poses: dict | None = None) -> dict:
     """Train and evaluate one (model, input, seed), or load it when finished: ``cells/<model>-<input>-seed<S>.json``."""
-    name = f"{model}-{inp}"
+    name = cfg.cell_name(model, inp)
     record = cfg.out / "cells" / f"{name}-seed{seed}.json"
     tc, scenes = train_config(cfg, model, inp, seed), test_scenes(cfg, ds)
     ps_tc = train_config(cfg, model, inp, seed, True) if has_paper_start(cfg, model, inp) else None
@@ -149,11 +184,11 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     # Training runs on every rank under torchrun; evaluating and writing the record on rank 0 alone.
     work = cfg.out / "train" / name / f"seed{seed}"
     ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
-    tr = train(tc, cfg.data, work, resume=True, progress=progress)
-    ps = train(ps_tc, cfg.data, ps_work, resume=True, progress=progress) if ps_tc else None
+    tr = train(tc, ds, work, resume=True, progress=progress)
+    ps = train(ps_tc, ds, ps_work, resume=True, progress=progress) if ps_tc else None
     if distributed.world_from_env().main:
         record.parent.mkdir(parents=True, exist_ok=True)
-        fmt.write_json_atomic(record, _evaluate_seed(cfg, model, inp, seed, progress, icp_poses, work, tr,
+        fmt.write_json_atomic(record, _evaluate_seed(cfg, ds, model, inp, seed, progress, icp_poses, work, tr,
                                                      ps_work if ps_tc else None, ps, wanted, scenes))
     distributed.barrier()
     return fmt.read_json(record)
@@ -174,10 +209,11 @@ def _normalised(requested: dict | None) -> dict | None:
     return out
 
 
-def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bool, icp_poses: dict | None,
-                   work: Path, tr: dict, ps_work: Path | None, ps: dict | None, wanted: dict, scenes: list) -> dict:
+def _evaluate_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progress: bool,
+                   icp_poses: dict | None, work: Path, tr: dict, ps_work: Path | None, ps: dict | None, wanted: dict,
+                   scenes: list) -> dict:
     """One trained cell's record: its test evaluation with predictions saved, and the ablations."""
-    name = f"{model}-{inp}"
+    name = cfg.cell_name(model, inp)
     ckpt = work / "checkpoint.pt"
     # the network's test evaluation (predictions saved) and its ablations, in one pass over the videos
     variants = {"eval": Variant()}
@@ -185,7 +221,7 @@ def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bo
         variants["no_association"] = Variant(carry=False)
     if model == "darnn" and icp_poses is not None:  # ablation: association from KinectFusion's poses
         variants["icp_poses"] = Variant(poses=icp_poses)
-    evs = evaluate_variants(ckpt, cfg.data, variants, "test", cfg.device, progress, scenes,
+    evs = evaluate_variants(ckpt, ds, variants, "test", cfg.device, progress, scenes,
                             {"eval": cfg.out / "predictions" / name / f"seed{seed}"})
     keep = ("seconds", "frames_per_second", "losses", "validation", "precision", "backbone_sha256", "ranks",
             "batch", "effective_batch")
@@ -194,7 +230,7 @@ def _evaluate_seed(cfg: RunConfig, model: str, inp: str, seed: int, progress: bo
            "git_revision": cfg.revision, **evs}
     if ps_work is not None:  # ablation: the paper's start, from the backbone instead of the FCN
         run["paper_start_train"] = {k: ps[k] for k in keep}
-        run["paper_start"] = evaluate(ps_work / "checkpoint.pt", cfg.data, None, "test", False, cfg.device, progress,
+        run["paper_start"] = evaluate(ps_work / "checkpoint.pt", ds, None, "test", False, cfg.device, progress,
                                       scenes=scenes)
     return run
 
@@ -240,10 +276,25 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, 
     return cell
 
 
+def kinfu_config(cfg: RunConfig, ds: Dataset, name: str, poses: str = "icp"):
+    """The preset's KinectFusion for one video: its volume centred on the scene's extent where the dataset
+    knows it; with ``volume_fit`` the voxels as small as the preset's but large enough for the box to hold
+    that extent (rooms get coarser voxels than table-tops), the truncation at least 3 voxels."""
+    from darnn.kinfu import KinFuConfig, VolumeConfig
+
+    p = cfg.preset
+    extent = ds.scene_extent(name)
+    voxel = p.voxel_size
+    if p.volume_fit and extent is not None:
+        voxel = max(voxel, float(np.max((extent[1] - extent[0]) * 1.1 / np.asarray(p.volume_dims))))
+    centre = None if extent is None else tuple(float(v) for v in (extent[0] + extent[1]) / 2)
+    volume = VolumeConfig(voxel, p.volume_dims, truncation=max(p.truncation, 3 * voxel) if p.volume_fit else p.truncation)
+    return KinFuConfig(volume=volume, poses=poses, box_centre=centre)
+
+
 def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     """KinectFusion (icp) poses of the test videos, computed once and kept in ``kinfu/<scene>.txt``."""
-    from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
-    from darnn.kinfu.semantic import scene_centre
+    from darnn.kinfu import KinectFusion
     from darnn.kinfu.trajectory import ate, read_tum, write_tum
 
     out, stats = {}, {}
@@ -251,12 +302,10 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
         path = cfg.out / "kinfu" / f"{name}.txt"
         scene = ds.scene(name)
         if not path.is_file():
-            kc = KinFuConfig(volume=VolumeConfig(cfg.preset.voxel_size, cfg.preset.volume_dims),
-                             box_centre=scene_centre(ds.scene_meshes(name)))
-            kf = KinectFusion(kc, ds.K, ds.height, ds.width, device=pick_device(cfg.device))
+            kf = KinectFusion(kinfu_config(cfg, ds, name), ds.K, ds.height, ds.width, device=pick_device(cfg.device))
             for i in range(len(scene)):
-                f = scene.frame(i)
-                kf.process(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
+                pose = scene.poses[i]
+                kf.process(torch.from_numpy(scene.depth(i)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_tum(path, torch.stack(kf.poses).double().cpu().numpy())
         out[name] = read_tum(path)[1]
@@ -264,26 +313,54 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     return {"poses": out, "ate_rmse": stats}
 
 
-def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
-    """DA-RNN RGB-D labels fused into KinectFusion maps of test videos, with gt and icp poses (Table 4)."""
-    from darnn.kinfu import KinFuConfig, VolumeConfig
+def mapping_folds(cfg: RunConfig, ds: Dataset) -> int:
+    """Folds of Table 4: the preset's, else 2 on RGB-D Scenes (the paper maps all 14 videos, each labelled by
+    the DA-RNN not trained on it) and 1 on ShapeNet Scene (its test videos)."""
+    if cfg.preset.mapping_folds is not None:
+        return cfg.preset.mapping_folds
+    return 2 if protocol_of(ds) == "rgbd-scenes" else 1
+
+
+def points_config(cfg: RunConfig, ds: Dataset):
+    """How Table 4 labels the reference points: the preset's method, else the paper's vote on RGB-D Scenes
+    (with a depth tolerance that grows with depth, for the sensor's noise) and the map lookup on renders."""
+    from darnn.system import PointsConfig
+
+    method = cfg.preset.points_method or ("vote" if protocol_of(ds) == "rgbd-scenes" else "map")
+    return PointsConfig(method=method, tolerance=None if protocol_of(ds) == "rgbd-scenes" else 0.005)
+
+
+def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict]:
+    """DA-RNN RGB-D labels fused into KinectFusion maps, with gt and icp poses (Table 4): the test videos,
+    and with two folds also the train videos, labelled by a DA-RNN RGB-D trained on the test videos (its
+    cells ``*-fold2``). Returns ({poses: {scene: stats}}, {fold-2 cells})."""
     from darnn.models.backbone import file_sha256
     from darnn.system import fuse_scene
 
-    ckpt = cfg.out / "train" / "darnn-rgbd" / f"seed{cfg.seed}" / "checkpoint.pt"
-    sha = file_sha256(ckpt)
+    folds = [(cfg, ds)]
+    extra = {}
+    if mapping_folds(cfg, ds) == 2:
+        cfg2 = dataclasses.replace(cfg, fold=2)
+        ds2 = open_dataset(cfg2.spec)
+        extra = {cfg2.cell_name(m, i): run_cell(cfg2, ds2, m, i, progress) for m, i in (("darnn", "rgbd"),)}
+        folds.append((cfg2, ds2))
+    pc = points_config(cfg, ds)
     result = {}
-    for poses in ("gt", "icp"):
-        for name in test_scenes(cfg, ds)[:cfg.preset.mapping_scenes]:
-            out = cfg.out / "mapping" / poses / name
-            done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
-            # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
-            if not done or done.get("labels_sha256") != sha:
-                kc = KinFuConfig(volume=VolumeConfig(cfg.preset.voxel_size, cfg.preset.volume_dims), poses=poses)
-                fuse_scene(cfg.data, name, out, kc, str(ckpt), "frames", cfg.device, progress)
-                done = fmt.read_json(out / "stats.json")
-            result.setdefault(poses, {})[name] = done
-    return result
+    for fold_cfg, fold_ds in folds:
+        ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"
+        sha = file_sha256(ckpt)
+        for poses in ("gt", "icp"):
+            for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
+                out = cfg.out / "mapping" / poses / name
+                done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
+                # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
+                # and it was scored the way this run scores
+                if not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method:
+                    fuse_scene(fold_ds, name, out, kinfu_config(cfg, fold_ds, name, poses), str(ckpt), "frames",
+                               cfg.device, progress, points=pc)
+                    done = fmt.read_json(out / "stats.json")
+                result.setdefault(poses, {})[name] = done
+    return result, extra
 
 
 #: (name, cell a, what of a, cell b, what of b): each difference a - b gets a paired bootstrap interval.
@@ -382,25 +459,33 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     icp = icp_trajectories(cfg, ds, progress) if main and any(m == "darnn" for m, _ in todo) else None
     for model, inp in todo:
         cells[f"{model}-{inp}"] = run_cell(cfg, ds, model, inp, progress, icp["poses"] if icp else None)
+    mapping, fold2 = results.get("mapping", {}), results.get("fold2_cells", {})
+    if cfg.experiment in ("mapping", "all") and mapping_folds(cfg, ds) == 2:
+        # Table 4's second fold: DA-RNN RGB-D (and the FCN it starts from) trained on the test videos, on
+        # every rank under torchrun; run_mapping then finds them trained
+        cfg2 = dataclasses.replace(cfg, fold=2)
+        run_cell(cfg2, open_dataset(cfg2.spec), "darnn", "rgbd", progress)
     if not main:
         return {}
-    mapping = results.get("mapping", {})
     if cfg.experiment in ("mapping", "all"):
-        mapping = run_mapping(cfg, ds, progress)
+        mapping, fold2 = run_mapping(cfg, ds, progress)
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
-        "backbone": backbone, "data": str(cfg.data), "device": str(pick_device(cfg.device)),
+        "backbone": backbone, "data": cfg.spec.to_dict(), "layout": ds.layout, "protocol": protocol_of(ds),
+        "dataset": ds.describe(),
+        "device": str(pick_device(cfg.device)),
         "batch": cfg.batch, "ranks": world.size, "effective_batch": cfg.batch * world.size,
         "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": revision,
         "classes": [c["name"] for c in ds.classes], "cells": cells, "comparisons": comparisons(cells),
-        "mapping": mapping,
+        "mapping": mapping, "fold2_cells": fold2, "mapping_folds": mapping_folds(cfg, ds),
+        "points_method": points_config(cfg, ds).method,
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
         "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),
         "seconds_this_call": time.perf_counter() - t0,
     }
     fmt.write_json_atomic(results_path, results)
     fmt.write_json_atomic(cfg.out / "run_config.json", {"preset": cfg.preset.to_dict(), "inputs": list(cfg.inputs),
-                                                        "experiment": cfg.experiment, "data": str(cfg.data),
+                                                        "experiment": cfg.experiment, "data": cfg.spec.to_dict(),
                                                         "seed": cfg.seed, "seeds": cfg.seeds,
                                                         "precision": cfg.precision, "backbone": cfg.backbone_weights,
                                                         "device": cfg.device, "batch": cfg.batch,

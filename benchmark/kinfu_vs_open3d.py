@@ -22,12 +22,11 @@ import torch
 from tqdm import tqdm
 
 from scenegen import format as fmt
-from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 from scenegen.errors import UserError
 
 from darnn.allocator import retain_freed_memory
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
-from darnn.kinfu.semantic import scene_centre
 from darnn.kinfu.trajectory import ate
 
 from .render import render
@@ -115,7 +114,7 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
         if data is None:  # the protocol's test half: scenes whose objects never appear in training
             data = Path(tmp) / "data"
             render(data, 2 * cfg.scenes, cfg.frames, progress=progress)
-        ds = Dataset(data)
+        ds = open_dataset(data)
         names = ds.scene_names("test")[:cfg.scenes]
         rows = []
         warmup = None
@@ -126,7 +125,8 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
             depths = [fmt.decode_depth(r) for r in raw]
             colors = [np.ascontiguousarray(fmt.read_png(fmt.frame_file(sc.path, "color", i))) for i in range(n)]
             poses = sc.poses[:n]
-            centre = scene_centre(ds.scene_meshes(name))
+            lo, hi = ds.scene_extent(name)
+            centre = tuple(float(v) for v in (lo + hi) / 2)
             if warmup is None:  # compiles the fused kernels (darnn.compiled) outside the timed runs
                 t = time.perf_counter()
                 _ours(depths[:5], poses[:5], ds.K, cfg, centre)

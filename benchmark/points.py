@@ -8,8 +8,11 @@ from darnn.metrics import precision_recall_bootstrap
 
 
 def object_classes(results: dict) -> list[str]:
-    """The classes Table 4 scores: every class but background (sampled points lie on the meshes)."""
-    return [c for c in results["classes"] if c != "background"]
+    """The classes Table 4 scores: those with reference points in some fused video (renders' mesh points have
+    no background; RGB-D Scenes' labelled clouds do, and the paper scores it)."""
+    scored = {c for scenes in (results.get("mapping") or {}).values() for st in scenes.values()
+              for c, pc in st.get("points_3d", {}).get("per_class", {}).items() if pc.get("points")}
+    return [c for c in results["classes"] if c in scored or (c != "background" and not scored)]
 
 
 def _counts(pc: dict) -> tuple[float, float]:

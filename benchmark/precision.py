@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 
 from darnn.data import TrainSampler
 from darnn.device import pick_device
@@ -67,7 +68,7 @@ def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = Tru
         if data is None:
             data = Path(tmp) / "data"
             render(data, cfg.scenes, cfg.frames, (cfg.width, cfg.height), progress=progress)
-        ds = Dataset(data)
+        ds = open_dataset(data)
         scenes = ds.scene_names("test")
         evals, seconds = {}, {}
         for precision in ("fp32", "bf16"):

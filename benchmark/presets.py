@@ -5,16 +5,16 @@ from dataclasses import asdict, dataclass, field, replace
 
 from scenegen.errors import UserError
 
-PRESET_NAMES = ("smoke", "cpu", "paper")
+PRESET_NAMES = ("smoke", "cpu", "paper", "rgbd-scenes", "paper-rgbd-scenes")
 
 
 @dataclass
 class Preset:
     name: str
-    width: int  # image size rendered and trained at
+    width: int  # image size rendered and trained at (a dataset of another size is resampled to it)
     height: int
-    scenes: int  # rendered; the protocol's 50/50 train/test split by scene
-    frames: int  # per scene
+    scenes: int  # rendered when the data folder is missing; the protocol's 50/50 train/test split by scene
+    frames: int  # per rendered scene
     vgg_width: float  # VGG channel multiplier (1.0 = VGG16)
     dim: int  # embedding / recurrent state size
     iterations: dict = field(default_factory=dict)  # per model: fcn, fcn8s, darnn, gru
@@ -43,6 +43,14 @@ class Preset:
     mapping_scenes: int = 1  # test videos fused for the 3D point table
     voxel_size: float = 0.005
     volume_dims: tuple[int, int, int] = (256, 256, 256)
+    truncation: float = 0.04  # metres (PROTOCOL.md)
+    # the map's box holds the scene's extent (its labelled cloud, or its meshes): voxels no smaller than
+    # voxel_size but large enough for volume_dims to hold it, truncation at least 3 voxels (rooms)
+    volume_fit: bool = False
+    frame_step: int = 1  # every this many-th frame of each video (30 frames/s Kinect video is redundant)
+    render_missing: bool = True  # render the dataset (scenes x frames) when --data does not exist; else an error
+    mapping_folds: int | None = None  # Table 4's folds; None: by protocol (2 on RGB-D Scenes, as the paper)
+    points_method: str | None = None  # Table 4's point labels (darnn.system.PointsConfig); None: by protocol
     runtime_frames: int = 10  # frames timed for the runtime table's inference rows
 
     def to_dict(self) -> dict:
@@ -97,6 +105,24 @@ PRESETS = {
                   # Table 4 fuses the 30 test videos Table 3 scores (on 8, its recall's 95% interval was 11 points wide)
                   val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
+    # RGB-D Scenes v2 (the paper's real data, Tables 1, 2, 4) on a CPU: 640x480 Kinect video read at 160x120,
+    # every 5th frame (6 frames/s), the cpu preset's networks and schedule; a map box that holds a room
+    # (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm voxels, a table-top ~6 mm). The
+    # schedule is the cpu preset's, chosen on ShapeNet Scene renders, not on this data.
+    "rgbd-scenes": Preset("rgbd-scenes", 160, 120, scenes=14, frames=0, vgg_width=1.0, dim=64,
+                          iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
+                          lrs={"darnn": 1e-4, "gru": 1e-4, "fcn8s": 1e-4}, backbone="hed", recurrent_start="fcn",
+                          gru_scale=20.0, gru_start="identity", class_weight_power=0.5,
+                          class_weight_powers={"rgbd": 1.0}, val_every=250, val_scenes=2, checkpoint_every=125,
+                          mapping_scenes=7, voxel_size=0.005, volume_dims=(256, 256, 256), volume_fit=True,
+                          frame_step=5, render_missing=False),
+    # the same at the paper's size and schedule, for a GPU: every frame, the authors' 6 x 6 x 7 m box on
+    # voxels of 1.37 cm (7 m / 512)
+    "paper-rgbd-scenes": Preset("paper-rgbd-scenes", 640, 480, scenes=14, frames=0, vgg_width=1.0, dim=64,
+                                iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4,
+                                backbone="hed", val_every=2000, val_scenes=2, checkpoint_every=1000, mapping_scenes=7,
+                                voxel_size=7.0 / 512, volume_dims=(440, 440, 512), runtime_frames=100,
+                                render_missing=False),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,
                     iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4, backbone="hed",

@@ -6,6 +6,7 @@ from pathlib import Path
 from scenegen import gl
 from scenegen.config import GeneratorConfig, RenderConfig
 from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 from scenegen.generate import default_workers, render_dataset
 
 
@@ -17,4 +18,4 @@ def render(out: Path, scenes: int, frames: int, size: tuple[int, int] | None = N
     render_cfg = RenderConfig(width=size[0], height=size[1]) if size else RenderConfig()
     gen = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=render_cfg)
     render_dataset(gen, Path(out), gl.resolve("auto"), default_workers(), progress=progress)
-    return Dataset(out)
+    return open_dataset(out)

@@ -141,7 +141,8 @@ def points_table(results: dict) -> Table | None:
     mapping = results.get("mapping") or {}
     if not mapping:
         return None
-    header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping]
+    real = results.get("protocol") == "rgbd-scenes"
+    header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping] + (["the paper (Table 4)"] if real else [])
     classes = object_classes(results)
     pooled = {p: class_precision_recall(scenes, classes) for p, scenes in mapping.items()}
     rows = []
@@ -150,12 +151,15 @@ def points_table(results: dict) -> Table | None:
         for p in mapping:
             pr = pooled[p].get(cls)
             row.append(f"{Table.fmt(_pct(pr[0]))} / {100 * pr[1]:.1f}" if pr else "-")
+        if real:
+            row.append(" / ".join(f"{v:.1f}" for v in paper.TABLE4[cls]) if cls in paper.TABLE4 else "-")
         rows.append(row)
     ci = points_intervals(results)
+    them = [f"{paper.TABLE4_MEAN['precision']:.1f} / {paper.TABLE4_MEAN['recall']:.1f}"] if real else []
     rows.append(["MEAN"] + [" / ".join(Table.fmt(100 * ci[p][k]["value"]) for k in ("precision", "recall"))
-                            for p in mapping])
+                            for p in mapping] + them)
     rows.append(["MEAN, 95% CI over videos"] + [" / ".join(_range_text(ci[p][k]) for k in ("precision", "recall"))
-                                                for p in mapping])
+                                                for p in mapping] + ([""] if real else []))
     return Table("points", header, rows)
 
 
@@ -241,11 +245,12 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _colours(results: dict) -> np.ndarray:
-    from scenegen.classes import classes
-
-    by_name = {c.name: c.color for c in classes()}
-    return np.asarray([by_name.get(n, (128, 128, 128)) for n in results["classes"]], dtype=np.uint8)
+def _colours(results: dict, classes: list[dict]) -> np.ndarray:
+    """(256, 3) uint8: each class's colour at its id (the dataset's), grey for the rest (IGNORE: unlabelled)."""
+    out = np.full((256, 3), 128, dtype=np.uint8)
+    for c in classes:
+        out[c["id"]] = c["color"]
+    return out
 
 
 def plot_losses(results: dict, path: Path) -> None:
@@ -295,16 +300,30 @@ def plot_iou_bars(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3) -> bool:
+def recorded_data(results: dict, data=None):
+    """The DataSpec a run read (results.json's ``data``: a spec, or a folder before specs were recorded);
+    ``data`` (a DataSpec) replaces its folder and reading options, keeping the run's size and frame step."""
+    from dataclasses import replace
+
+    from scenegen.layouts import DataSpec
+
+    rec = results["data"]
+    spec = DataSpec.from_dict(rec) if isinstance(rec, dict) else DataSpec(str(rec))
+    if data is not None:
+        spec = replace(spec, path=data.path, format=data.format, intrinsics=data.intrinsics, depth_scale=data.depth_scale)
+    return spec
+
+
+def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3, data=None) -> bool:
     """RGB, depth, ground truth, FCN and DA-RNN labels for a few test frames (one input with both)."""
     import matplotlib.pyplot as plt
 
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
 
     pairs = [c["input"] for c in results["cells"].values() if c["model"] == "fcn"
              and f"darnn-{c['input']}" in results["cells"]]
     try:
-        ds = Dataset(results["data"])
+        ds = open_dataset(recorded_data(results, data))
     except UserError:
         return False
     if not pairs:
@@ -313,7 +332,7 @@ def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3) -> 
     scene_name = results["cells"][f"fcn-{inp}"]["test_scenes"][0]
     scene = ds.scene(scene_name)
     idx = np.linspace(0, len(scene) - 1, frames).astype(int)
-    colours = _colours(results)
+    colours = _colours(results, ds.classes)
     cols = ["RGB", "depth", "ground truth", f"FCN {INPUT_NAMES[inp]}", f"DA-RNN {INPUT_NAMES[inp]}"]
     fig, axes = plt.subplots(frames, 5, figsize=(12, 2.2 * frames), squeeze=False)
     for r, i in enumerate(idx):
@@ -336,10 +355,31 @@ def _paper_iou_table(results: dict) -> Table | None:
     keys = sorted(set(keys), key=lambda k: (k[0] != "fcn", list(INPUT_NAMES).index(k[1])))
     if not keys:
         return None
+    name, table = paper.inputs_table(results.get("protocol", "shapenet-scene"))
     header = ["mean IoU (%)"] + [f"{MODEL_NAMES[m]} {INPUT_NAMES[i]}" for m, i in keys]
     ours = ["ours"] + [_pct(results["cells"][f"{m}-{i}"]["eval"]["mean_iou"]) for m, i in keys]
-    theirs = ["paper (Table 3)"] + [paper.TABLE3[k]["mean"] for k in keys]
+    theirs = [f"paper ({name})"] + [table[k]["mean"] for k in keys]
     return Table("iou-vs-paper", header, [ours, theirs])
+
+
+def _paper_class_table(results: dict, keys: list[str], numbers: dict, name: str) -> Table | None:
+    """The paper's per-class IoU for ``keys`` (cells) beside ours, for the classes both have."""
+    keys = [k for k in keys if k in results["cells"]]
+    shared = [c for c in results["classes"] if c in next(iter(numbers.values()))]
+    if not keys or not shared:
+        return None
+    header = ["Class"] + [f"{MODEL_NAMES[results['cells'][k]['model']]} {INPUT_NAMES[results['cells'][k]['input']]} "
+                          f"(ours / paper)" for k in keys]
+    rows = []
+    for cls in shared + ["mean"]:
+        row = [cls.capitalize() if cls != "mean" else "MEAN"]
+        for k in keys:
+            c = results["cells"][k]
+            ours = c["eval"]["mean_iou"] if cls == "mean" else c["eval"]["per_class_iou"].get(cls)
+            theirs = numbers.get(c["model"] if name == "Table 1" else (c["model"], c["input"]), {}).get(cls)
+            row.append(f"{Table.fmt(_pct(ours))} / {Table.fmt(theirs)}")
+        rows.append(row)
+    return Table(f"{name.lower().replace(' ', '')}-vs-paper", header, rows)
 
 
 def _paragraphs(results: dict) -> dict[str, str]:
@@ -347,11 +387,12 @@ def _paragraphs(results: dict) -> dict[str, str]:
     comp = results.get("comparisons", {})
     text = {}
     lines, found = [], []
+    _, table = paper.inputs_table(results.get("protocol", "shapenet-scene"))
     for i in INPUT_NAMES:
         c = comp.get(f"darnn-vs-fcn-{i}")
         if c:
             found.append(c)
-            pd = paper.TABLE3[("darnn", i)]["mean"] - paper.TABLE3[("fcn", i)]["mean"]
+            pd = table[("darnn", i)]["mean"] - table[("fcn", i)]["mean"]
             lines.append(f"{INPUT_NAMES[i]}: DA-RNN minus FCN is {interval_text(c)} points here, {verdict(c)}; "
                          f"the paper has {pd:+.1f}")
     if lines:
@@ -416,8 +457,15 @@ def _paragraphs(results: dict) -> dict[str, str]:
                            f"here on {results.get('device')}; the paper reports {paper.SYSTEM_FPS:.0f} frames/s on a GPU "
                            f"at 640x480.")
     if results.get("mapping"):
-        text["points"] = ("3D points sampled on the scenes' meshes, kept when a frame sees them, labelled from the "
-                          f"map; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "
+        n = sum(len(v) for v in results["mapping"].values()) // max(len(results["mapping"]), 1)
+        folds = results.get("mapping_folds", 1)
+        how = ("Each labelled point of the dataset's cloud is projected into every frame with the dataset's poses, "
+               "visible where the frame's depth agrees with its own, and labelled by the most frequent of the map's "
+               "labels rendered into those frames (the paper's procedure)" if results.get("points_method") == "vote"
+               else "3D points sampled on the scenes' meshes, kept when a frame sees them, labelled from the map")
+        where = (f" on all {n} videos by two-fold cross-validation (each video mapped with the DA-RNN trained on the "
+                 f"other fold), as the paper did" if folds == 2 else f" on {n} test videos")
+        text["points"] = (f"{how}{where}; the paper's Table 4 (real data) has a mean of {paper.TABLE4_MEAN['precision']} / "
                           f"{paper.TABLE4_MEAN['recall']} for DA-RNN RGB-D. A class the network never predicts "
                           "on a video has recall 0 and no precision (-); the mean precision is over the classes "
                           "predicted. The means' intervals: 95% bootstrap over the fused videos (resample videos, "
@@ -429,12 +477,13 @@ def claims(results: dict) -> list[str]:
     """Which of the paper's findings this run reproduces, each with its interval where it is a difference."""
     comp, out = results.get("comparisons", {}), []
     variant = (results.get("preset") or {}).get("recurrent_start") == "fcn"
+    table, _ = paper.inputs_table(results.get("protocol", "shapenet-scene"))
     for i in INPUT_NAMES:
         c = comp.get(f"darnn-vs-fcn-{i}")
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
             how = "; DA-RNN fine-tuned from the FCN" if variant else ""
-            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} (Table 3{how}): {ok}, {interval_text(c)}.")
+            out.append(f"DA-RNN beats FCN on {INPUT_NAMES[i]} ({table}{how}): {ok}, {interval_text(c)}.")
         c = comp.get(f"paper-start-darnn-vs-fcn-{i}")
         if c:
             ok = "reproduced" if c["low"] > 0 else "not reproduced"
@@ -459,8 +508,9 @@ def claims(results: dict) -> list[str]:
     return out or ["no comparison in this run"]
 
 
-def build(root: Path | str) -> list[Path]:
-    """Write every table (CSV, LaTeX), plot and report.md into ``root`` from its results.json."""
+def build(root: Path | str, data=None) -> list[Path]:
+    """Write every table (CSV, LaTeX), plot and report.md into ``root`` from its results.json (``data``: a
+    DataSpec for the dataset where it has moved since the run, for the qualitative figure)."""
     root = Path(root)
     path = root / "results.json"
     if not path.is_file():
@@ -483,22 +533,28 @@ def build(root: Path | str) -> list[Path]:
         plot_losses(results, root / "loss.png")
         plot_iou_bars(results, root / "iou_bars.png")
         plots += ["loss.png", "iou_bars.png"]
-        if plot_qualitative(results, root / "qualitative.png", root):
+        if plot_qualitative(results, root / "qualitative.png", root, data=data):
             plots.append("qualitative.png")
     written += [root / p for p in plots]
     paras = _paragraphs(results)
     p = results["preset"]
+    data_text = (f"data {results['dataset']}, read at {p['width']}x{p['height']}"
+                 + (f", every {p['frame_step']}th frame" if p.get("frame_step", 1) > 1 else "")
+                 if results.get("dataset") else
+                 f"{p['width']}x{p['height']}, {p['scenes']} scenes x {p['frames']} frames (50/50 train/test)")
     md = [f"# DA-RNN experiments, preset `{p['name']}`", "",
-          f"{p['width']}x{p['height']}, {p['scenes']} scenes x {p['frames']} frames (50/50 train/test), VGG width "
-          f"{p['vgg_width']}, state size {p['dim']}, seed {results['seed']}, device {results['device']}, git "
-          f"{results.get('git_revision')}. Every number is in `results.json`; predictions in `predictions/`.", ""]
+          f"{data_text}, VGG width {p['vgg_width']}, state size {p['dim']}, seed {results['seed']}, device "
+          f"{results['device']}, git {results.get('git_revision')}. Every number is in `results.json`; predictions "
+          f"in `predictions/`.", ""]
     made = {}
     for k, c in results["cells"].items():
         made.setdefault(str(c.get("git_revision") or "not recorded")[:12], []).append(k)
     if len(made) > 1 or results.get("git_revision") and str(results["git_revision"])[:12] not in made:
         md += ["Cells made at (git revision: cells): " + "; ".join(f"{r}: {', '.join(ks)}" for r, ks in made.items())
                + ".", ""]
-    titles = {"iou": "Pixel IoU by network input (the paper's Table 3)", "architectures":
+    real = results.get("protocol") == "rgbd-scenes"
+    inputs_name, inputs_numbers = paper.inputs_table(results.get("protocol", "shapenet-scene"))
+    titles = {"iou": f"Pixel IoU by network input (the paper's {inputs_name})", "architectures":
               "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
               "ablations": "Ablations", "runtime": "Runtime"}
     for t in tables:
@@ -507,6 +563,14 @@ def build(root: Path | str) -> list[Path]:
             pt = _paper_iou_table(results)
             if pt:
                 md += ["Mean IoU beside the paper's:", "", pt.markdown()]
+            pc = _paper_class_table(results, [c for c in results["cells"] if results["cells"][c]["model"] in ("fcn", "darnn")],
+                                    inputs_numbers, inputs_name) if real else None
+            if pc:
+                md += [f"Per class beside the paper's {inputs_name} (classes both have):", "", pc.markdown()]
+        if t.name == "architectures" and real:
+            pc = _paper_class_table(results, ["fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb"], paper.TABLE1, "Table 1")
+            if pc:
+                md += ["Per class beside the paper's Table 1 (classes both have):", "", pc.markdown()]
         if t.note:
             md += [t.note, ""]
         if t.name in paras:

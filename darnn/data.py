@@ -1,4 +1,4 @@
-"""Training and evaluation samples from a scenegen dataset (scenegen.dataset is the only reader)."""
+"""Training and evaluation samples from a dataset in any layout (``scenegen.dataset``'s interface is the only reader)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from scenegen.dataset import Dataset, Scene
+from scenegen.dataset import IGNORE, Dataset, Scene
 
 from .inputs import make_input
 
@@ -15,9 +15,9 @@ from .inputs import make_input
 @dataclass
 class Sample:
     x: torch.Tensor  # (C, H, W) network input
-    label: torch.Tensor  # (H, W) long class ids
+    label: torch.Tensor  # (H, W) long class ids, IGNORE (255) where a pixel has no label (or the dataset has none)
     depth: torch.Tensor  # (H, W) float32 metres
-    instance: torch.Tensor  # (H, W) long
+    instance: torch.Tensor  # (H, W) long (zeros where the dataset has no instances)
     pose: torch.Tensor  # (4, 4) float64 camera to world
 
 
@@ -36,9 +36,11 @@ def load_sample(ds: Dataset, scene: Scene, index: int, modality: str,
                 rng: np.random.Generator | None = None) -> Sample:
     f = scene.frame(index)
     color = color_jitter(f.color, rng) if rng is not None else f.color
-    return Sample(make_input(modality, color, f.depth, ds.K), torch.from_numpy(f.label.astype(np.int64)),
-                  torch.from_numpy(f.depth), torch.from_numpy(f.instance.astype(np.int64)),
-                  torch.from_numpy(f.pose))
+    label = f.label if f.label is not None else np.full(f.depth.shape, IGNORE, np.uint8)
+    instance = f.instance if f.instance is not None else np.zeros(f.depth.shape, np.uint8)
+    return Sample(make_input(modality, color, f.depth, ds.K), torch.from_numpy(label.astype(np.int64)),
+                  torch.from_numpy(f.depth), torch.from_numpy(instance.astype(np.int64)),
+                  torch.from_numpy(np.ascontiguousarray(f.pose)))
 
 
 class TrainSampler:
@@ -95,7 +97,8 @@ def stack_samples(samples: list[Sample]) -> Sample:
 def class_weights(ds: Dataset, power: float, split: str = "train") -> list[float]:
     """Per-class loss weights (median frequency / frequency) ** power over ``split``'s label passes, where a
     class's frequency is its pixels over the pixels of the frames it appears in (Eigen & Fergus 2015's
-    median-frequency balancing at power 1; power 0: all ones). A class absent from the split gets 1."""
+    median-frequency balancing at power 1; power 0: all ones). A class absent from the split gets 1.
+    Unlabelled pixels (IGNORE) count for no class and in no frame's size."""
     n = len(ds.classes)
     if power == 0:
         return [1.0] * n
@@ -103,10 +106,10 @@ def class_weights(ds: Dataset, power: float, split: str = "train") -> list[float
     for name in ds.scene_names(split):
         scene = ds.scene(name)
         for i in range(len(scene)):
-            label = scene.image(i, "label")
+            label = scene.label(i)
             c = np.bincount(label.ravel(), minlength=n)[:n]
             pixels += c
-            seen += (c > 0) * label.size
+            seen += (c > 0) * c.sum()
     present = pixels > 0
     freq = np.where(present, pixels / np.maximum(seen, 1), 0.0)
     w = np.ones(n)

@@ -11,20 +11,22 @@ import numpy as np
 from tqdm import tqdm
 
 from scenegen import format as fmt
-from scenegen.dataset import Dataset
+from scenegen.errors import UserError
+from scenegen.layouts import open_dataset
 
 from .association import association_quality
 from .device import pick_precision
 from .inference import Variant, label_videos_variants, pad_to_grid
 from .metrics import ConfusionMatrix
-from .train import RECURRENT, load_checkpoint
+from .train import RECURRENT, check_classes, load_checkpoint
 
 
-def evaluate(checkpoint: Path | str, data: Path | str, out: Path | str | None = None, split: str = "test",
+def evaluate(checkpoint: Path | str, data, out: Path | str | None = None, split: str = "test",
              save_predictions: bool = False, device: str = "auto", progress: bool = True,
              carry_states: bool = True, poses: dict | None = None, scenes: list[str] | None = None,
              prediction_dir: Path | str | None = None, precision: str | None = None) -> dict:
-    """Per-class IoU and mean IoU (background included) over ``split``, and each video's confusion
+    """Per-class IoU and mean IoU (background included) over ``split`` of ``data`` (a folder in any layout, a
+    ``scenegen.layouts.DataSpec`` or a Dataset), and each video's confusion
     matrix; with ``out``, writes metrics.json and (``save_predictions``) ``predictions/<scene>/<frame>.png``
     (or under ``prediction_dir``) as uint8 class ids.
 
@@ -43,7 +45,7 @@ def evaluate(checkpoint: Path | str, data: Path | str, out: Path | str | None = 
     return result
 
 
-def evaluate_variants(checkpoint: Path | str, data: Path | str, variants: dict[str, Variant], split: str = "test",
+def evaluate_variants(checkpoint: Path | str, data, variants: dict[str, Variant], split: str = "test",
                       device: str = "auto", progress: bool = True, scenes: list[str] | None = None,
                       prediction_dirs: dict[str, Path | str] | None = None, precision: str | None = None) -> dict:
     """``evaluate``'s result for each of several variants of one network {name: Variant} (with states
@@ -55,9 +57,18 @@ def evaluate_variants(checkpoint: Path | str, data: Path | str, variants: dict[s
     model, cfg = load_checkpoint(checkpoint, device)
     dev = next(model.parameters()).device
     prec = pick_precision(precision or ("auto" if cfg.precision == "bf16" else cfg.precision), dev)
-    ds = Dataset(data)
+    ds = open_dataset(data)
+    if not ds.has_labels:
+        raise UserError(f"{ds.root} ({ds.layout}) has no labels to score against")
+    check_classes(model, ds.classes, str(ds.root))
     recurrent = cfg.model in RECURRENT
-    scenes = scenes if scenes is not None else ds.scene_names(split)
+    try:
+        scenes = scenes if scenes is not None else ds.scene_names(split)
+    except KeyError:
+        raise UserError(f"{ds.root} has no split {split!r} (it has {', '.join(ds.splits)})") from None
+    if not scenes:
+        raise UserError(f"{ds.root}: the {split} split has no scenes")
+    instances = "instance" in ds.passes  # association quality needs them
     names = list(variants)
     pred_roots = {k: Path(v) for k, v in (prediction_dirs or {}).items()}
     per_scene = {k: {name: ConfusionMatrix(len(ds.classes)) for name in scenes} for k in names}
@@ -69,7 +80,7 @@ def evaluate_variants(checkpoint: Path | str, data: Path | str, variants: dict[s
     for row in label_videos_variants(model, recurrent, cfg.input, ds, scenes, dev, prec, [variants[k] for k in names]):
         for k, f in zip(names, row):
             own[k] += f.seconds
-            if f.association is not None:
+            if f.association is not None and instances:
                 quality[k].append(association_quality(f.association, *(pad_to_grid(model, t).to(dev) for t in
                                                                        (f.sample.depth, f.sample.instance,
                                                                         f.prev.instance))))
@@ -104,12 +115,12 @@ def evaluate_variants(checkpoint: Path | str, data: Path | str, variants: dict[s
     return results
 
 
-def iou_from_predictions(pred_root: Path | str, data: Path | str, split: str = "test") -> dict[str, float | None]:
+def iou_from_predictions(pred_root: Path | str, data, split: str = "test") -> dict[str, float | None]:
     """Recompute per-class IoU from saved prediction PNGs (what anyone can do with a results folder)."""
-    ds = Dataset(data)
+    ds = open_dataset(data)
     cm = ConfusionMatrix(len(ds.classes))
     for name in ds.scene_names(split):
         scene = ds.scene(name)
         for i in range(len(scene)):
-            cm.update(scene.frame(i).label, fmt.read_png(Path(pred_root) / name / f"{i:06d}.png"))
+            cm.update(scene.label(i), fmt.read_png(Path(pred_root) / name / f"{i:06d}.png"))
     return {c["name"]: (None if np.isnan(v) else float(v)) for c, v in zip(ds.classes, cm.iou())}

@@ -1,5 +1,5 @@
 """The whole system (the paper's Fig. 1): a network's per-frame labels fused into a KinectFusion map, one
-scenegen video at a time, evaluated and exported (``darnn-bench fuse``). It joins ``darnn.train``'s
+video of any dataset layout at a time, evaluated and exported (``darnn-bench fuse``). It joins ``darnn.train``'s
 networks with ``darnn.kinfu``'s geometry, so it sits above both.
 
 Writes ``trajectory.txt`` (TUM), ``map.ply`` (the semantic mesh), ``stats.json`` (fps per stage, ATE and
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import resource
+from dataclasses import dataclass
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from tqdm import tqdm
 from scenegen import format as fmt
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
+from scenegen.layouts import open_dataset
 
 from .association import carry
 from .data import load_sample
@@ -28,12 +30,35 @@ from .device import pick_device
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
 from .inference import recurrent_step
-from .train import RECURRENT, load_checkpoint
+from .train import RECURRENT, check_classes, load_checkpoint
 from .kinfu.fusion import KinectFusion, KinFuConfig
-from .kinfu.semantic import point_labels, precision_recall, sample_surface_points, scene_centre, semantic_mesh, visible
+from .kinfu.semantic import point_labels, precision_recall, semantic_mesh, visible, vote_point_labels
 from .kinfu.trajectory import ate, rpe, write_tum
 
 ASSOCIATIONS = ("frames", "map")
+
+
+POINT_METHODS = ("map", "vote")
+
+
+@dataclass
+class PointsConfig:
+    """How the 3D point table (the paper's Table 4) labels the dataset's reference points
+    (``Dataset.reference_points``: a rendered scene's mesh surfaces, RGB-D Scenes v2's labelled cloud).
+
+    method "map": each point visible in some frame (``tolerance``) takes the map's label at the point;
+    "vote": the paper's procedure, each point projected into every frame with the dataset's poses, visible
+    where it falls in the image and the frame's depth is within ``tolerance`` of its own (None: 1 cm + 1%
+    of the depth, for sensor noise), labelled by the most frequent of the map's labels rendered into those
+    frames with the map's own poses."""
+
+    method: str = "map"
+    spacing: float = 0.005  # metres between points sampled on meshes
+    tolerance: float | None = 0.005  # metres; None: scenegen.layouts.cloud.depth_tolerance
+
+    def validate(self) -> None:
+        if self.method not in POINT_METHODS:
+            raise UserError(f"unknown 3D point method {self.method!r}; expected map or vote")
 
 
 class _Labeller:
@@ -43,8 +68,14 @@ class _Labeller:
     def __init__(self, source: str, ds: Dataset, association: str, device: torch.device):
         self.source, self.ds, self.association = source, ds, association
         self.model = self.cfg = None
+        self.classes = ds.classes if source == "gt" else []
         if source not in ("gt", "none"):
             self.model, self.cfg = load_checkpoint(source, str(device))
+            if ds.has_labels:
+                check_classes(self.model, ds.classes, str(ds.root))
+                self.classes = ds.classes
+            else:  # a dataset without labels (TUM): the classes are the network's
+                self.classes = self.model.class_list or _generic_classes(self.model.num_classes)
             self.device = next(self.model.parameters()).device
             self.K = torch.as_tensor(ds.K, dtype=torch.float32, device=self.device)
         self.h = self.w = self.prev = None
@@ -54,9 +85,11 @@ class _Labeller:
         if self.source == "none":
             return None
         if self.source == "gt":
-            label = torch.from_numpy(scene.image(index, "label").astype(np.int64))
-            one_hot = torch.zeros((len(self.ds.classes), *label.shape))
-            return one_hot.scatter_(0, label[None], 1.0)  # (C, H, W); 3 ms at 640x480 against one_hot + permute 11 ms
+            label = torch.from_numpy(scene.label(index).astype(np.int64))
+            n = len(self.classes)
+            one_hot = torch.zeros((n + 1, *label.shape))  # one more row for unlabelled pixels, dropped
+            one_hot.scatter_(0, label.clamp_max(n)[None], 1.0)  # 3 ms at 640x480 against one_hot + permute 11 ms
+            return one_hot[:n]  # (C, H, W); an unlabelled pixel fuses nothing (all zeros)
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
             logits = self.model(s.x[None].to(self.device))
@@ -70,26 +103,46 @@ class _Labeller:
         return torch.softmax(logits[0], 0).cpu()
 
 
+def _generic_classes(n: int) -> list[dict]:
+    """Names and colours for a network that did not record its classes."""
+    rng = np.random.default_rng(0)
+    return [{"id": i, "name": "background" if i == 0 else f"class_{i}",
+             "color": [0, 0, 0] if i == 0 else [int(v) for v in rng.integers(40, 256, 3)]} for i in range(n)]
+
+
 WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
 
 
-def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuConfig | None = None,
+def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
-               point_spacing: float = 0.005, box_from_scene: bool = True) -> dict:
-    """Fuse one video; ``box_from_scene``: centre the volume on the scene's extent unless cfg names a
-    centre (otherwise KinectFusion centres it on the first frame's points)."""
+               points: PointsConfig | None = None, box_from_scene: bool = True) -> dict:
+    """Fuse one video of ``data`` (a folder in any layout, a ``scenegen.layouts.DataSpec`` or a Dataset);
+    ``scene_name`` None: the dataset's one video. ``labels``: gt (the label pass), none (geometry only) or a
+    checkpoint (its classes label the map; a dataset with labels must have the same ones).
+    ``box_from_scene``: centre the volume on the scene's extent where the dataset knows it, unless cfg names
+    a centre (otherwise KinectFusion centres it on the first frame's points)."""
     cfg = cfg or KinFuConfig()
+    points = points or PointsConfig()
     if association not in ASSOCIATIONS:
         raise UserError(f"unknown association {association!r}; expected frames or map")
     try:
         cfg.validate()
     except ValueError as e:
         raise UserError(str(e)) from None
-    ds = Dataset(data)
-    if scene_name not in ds.scene_names():
-        raise UserError(f"{data} has no scene {scene_name!r} (it has {', '.join(ds.scene_names()[:4])}, ...)")
+    points.validate()
+    ds = open_dataset(data)
+    if scene_name is None:
+        names = ds.scene_names()
+        if len(names) != 1:
+            raise UserError(f"{ds.root} holds {len(names)} videos; name one with --scene ({', '.join(names[:4])}"
+                            f"{', ...' if len(names) > 4 else ''})")
+        scene_name = names[0]
+    ds.require_scene(scene_name)
     if labels not in ("gt", "none") and not Path(labels).is_file():
         raise UserError(f"--labels must be gt, none or a checkpoint file; {labels} is none of these")
+    if labels == "gt" and not ds.has_labels:
+        raise UserError(f"{ds.root} ({ds.layout}) has no labels: fuse with --labels none (geometry only) or "
+                        f"--labels CHECKPOINT (a trained network labels the map)")
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -99,12 +152,16 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     if dev.type == "cpu":
         retain_freed_memory()  # per-frame temporaries would page-fault anew (darnn.allocator)
     scene = ds.scene(scene_name)
-    meshes = ds.scene_meshes(scene_name)
+    known = np.isfinite(scene.poses).all(axis=(1, 2))
+    if cfg.poses == "gt" and not known.all():
+        raise UserError(f"{scene_name}: {int((~known).sum())} frames have no reference pose; fuse with --poses icp")
     if cfg.box_centre is None and box_from_scene:  # the scene's extent (what "sized for the table-top scene" rests on)
-        cfg = dataclasses.replace(cfg, box_centre=scene_centre(meshes))
-    classes = ds.classes
-    kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
+        extent = ds.scene_extent(scene_name)
+        if extent is not None:
+            cfg = dataclasses.replace(cfg, box_centre=tuple(float(v) for v in (extent[0] + extent[1]) / 2))
     labeller = _Labeller(labels, ds, association, dev)
+    classes = labeller.classes
+    kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
     stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "integrate": 0.0, "raycast": 0.0}
     # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
@@ -116,7 +173,7 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
             stage = dict.fromkeys(stage, 0.0)
         depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
         depths.append(depth)
-        res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]))
+        res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
         t0 = time.perf_counter()
         probs = labeller(scene, i, res.pose, kf)
         stage["network"] += time.perf_counter() - t0
@@ -127,55 +184,73 @@ def fuse_scene(data: Path | str, scene_name: str, out: Path | str, cfg: KinFuCon
     total, steady = end - t_start, end - t_steady
     n = len(scene) - warmup  # frames timed for frames/s
     est = torch.stack(kf.poses).double().cpu().numpy()
-    write_tum(out / "trajectory.txt", est)
+    write_tum(out / "trajectory.txt", est, scene.stamps)
     box_lo = kf.volume.origin.cpu().numpy()
     stats = {
         "box": {"min": box_lo.tolist(), "max": kf.volume.extent.cpu().numpy().tolist()},
-        "scene": scene_name, "frames": len(scene), "poses": cfg.poses, "labels": labels, "association": association,
-        "device": str(dev), "lost_frames": kf.lost,
+        "scene": scene_name, "layout": ds.layout, "frames": len(scene), "poses": cfg.poses, "labels": labels,
+        "association": association, "device": str(dev), "lost_frames": kf.lost,
         "seconds": total, "warmup_frames": warmup, "fps": n / steady if steady else 0.0,
         "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},
-        "ate": ate(est, scene.poses), "rpe": rpe(est, scene.poses),
+        "reference_poses": int(known.sum()),
+        "ate": ate(est, scene.poses) if known.sum() >= 3 else None,
+        "rpe": rpe(est, scene.poses) if known.sum() >= 2 else None,
         "map_bytes": kf.volume.nbytes, "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     }
     if labels not in ("gt", "none"):  # which network labelled the map (a path alone can be retrained over)
         stats["labels_sha256"] = file_sha256(Path(labels))
     if labels != "none":
-        stats["map_labels_2d"] = _map_iou(kf, scene, est, ds, depths)
-        stats["points_3d"] = _points(ds, meshes, kf, depths, scene.poses, point_spacing)
-    colours = np.asarray([c["color"] for c in classes], dtype=np.uint8)
+        stats["classes"] = [c["name"] for c in classes]
+        if ds.has_labels:
+            stats["map_labels_2d"] = _map_iou(kf, scene, est, classes, depths)
+        ref = ds.reference_points(scene_name, points.spacing)
+        if ref is not None:
+            stats["points_3d"] = _points(ref, kf, depths, scene.poses, est, ds.K, classes, points)
+    colours = np.asarray([c["color"] for c in classes], dtype=np.uint8) if classes else None
     mesh = semantic_mesh(kf.volume, colours if labels != "none" else None)
     tmp = out / ".map.ply.tmp"
     mesh.export(tmp, file_type="ply")
     tmp.replace(out / "map.ply")
-    fmt.write_json_atomic(out / "fuse_config.json", dataclasses.asdict(cfg))
+    fmt.write_json_atomic(out / "fuse_config.json", {**dataclasses.asdict(cfg), "points": dataclasses.asdict(points)})
     fmt.write_json_atomic(out / "stats.json", stats)
     return stats
 
 
-def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, ds: Dataset, depths: list[np.ndarray]) -> dict:
+def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, classes: list[dict], depths: list[np.ndarray]) -> dict:
     """2D labels read from the final map for every frame (with the poses the map was built with) against
-    the label pass, over the pixels with depth; pixels the map has no label for count as background
-    (reported as ``unlabelled_fraction``)."""
-    cm = ConfusionMatrix(len(ds.classes))
+    the label pass, over the pixels with depth (and a label); pixels the map has no label for count as
+    background (reported as ``unlabelled_fraction``)."""
+    cm = ConfusionMatrix(len(classes))
     for i, (pose, depth) in enumerate(zip(poses, depths)):  # the depths fusion read: (H, W) metres
         lab = kf.volume.labels_for_frame(torch.from_numpy(depth), kf.K, torch.from_numpy(pose).float())
-        cm.update(scene.image(i, "label"), lab.clamp_min(0).cpu().numpy(), mask=depth > 0)
-    # only pixels with depth are scored, where the truth is never background: its IoU is left out
-    iou = {c["name"]: (None if np.isnan(v) or c["id"] == 0 else float(v)) for c, v in zip(ds.classes, cm.iou())}
+        cm.update(scene.label(i), lab.clamp_min(0).cpu().numpy(), mask=depth > 0)
+    # only pixels with depth are scored; rendered data has no background there, so its IoU is left out
+    # where background never occurs in the truth
+    truth = cm.matrix.sum(1)
+    iou = {c["name"]: (None if np.isnan(v) or (c["id"] == 0 and truth[0] == 0) else float(v))
+           for c, v in zip(classes, cm.iou())}
     present = [v for v in iou.values() if v is not None]
     return {"per_class_iou": iou, "mean_iou": float(np.mean(present)) if present else float("nan"),
             "pixel_accuracy": cm.pixel_accuracy(),
             "unlabelled_fraction": float(cm.matrix[:, 0].sum() / max(cm.matrix.sum(), 1))}
 
 
-def _points(ds: Dataset, meshes, kf: KinectFusion, depths, poses, spacing: float) -> dict:
-    """3D point precision and recall per class (the paper's Table 4) of the final map."""
-    pts, truth = sample_surface_points([(o.class_id, m) for o, m in meshes], spacing)
-    seen = visible(pts, depths, poses, ds.K)
-    pred = point_labels(kf.volume, pts[seen])
+def _points(ref, kf: KinectFusion, depths, poses, est, K, classes: list[dict], cfg: PointsConfig) -> dict:
+    """3D point precision and recall per class (the paper's Table 4) of the final map, at the dataset's
+    reference points (``PointsConfig``)."""
+    pts, truth = ref
+    known = np.isfinite(poses).all(axis=(1, 2))
+    ds_depths, ds_poses = [d for d, k in zip(depths, known) if k], poses[known]
+    if cfg.method == "map":
+        seen = visible(pts, ds_depths, ds_poses, K, cfg.tolerance)
+        pred = point_labels(kf.volume, pts[seen])
+    else:
+        frames = [kf.volume.labels_for_frame(torch.from_numpy(d), kf.K, torch.from_numpy(p).float()).cpu().numpy()
+                  for d, p, k in zip(depths, est, known) if k]
+        seen, pred = vote_point_labels(pts, ds_depths, ds_poses, K, frames, len(classes), cfg.tolerance)
+        pred = pred[seen]
     present = sorted(set(truth[seen].tolist()))
     pr = precision_recall(truth[seen], pred, present)
-    names = {c["id"]: c["name"] for c in ds.classes}
-    return {"sampled": int(len(pts)), "visible": int(seen.sum()), "unlabelled": int((pred < 0).sum()),
-            "per_class": {names[c]: v for c, v in pr.items()}}
+    names = {c["id"]: c["name"] for c in classes}
+    return {"method": cfg.method, "sampled": int(len(pts)), "visible": int(seen.sum()),
+            "unlabelled": int((pred < 0).sum()), "per_class": {names[c]: v for c, v in pr.items()}}

@@ -13,15 +13,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from scenegen.classes import classes
 
 LOG_DIR = "tensorboard"
 _warned = False
 
 
-def _colours(num_classes: int) -> np.ndarray:
-    by_id = {c.id: c.color for c in classes()}
-    return np.asarray([by_id.get(i, (128, 128, 128)) for i in range(num_classes)], dtype=np.uint8)
+def _colours(classes: list[dict]) -> np.ndarray:
+    """(256, 3) uint8: the dataset's colour of each class id, grey for the rest (255: unlabelled)."""
+    lut = np.full((256, 3), 128, dtype=np.uint8)
+    for c in classes:
+        lut[c["id"]] = c["color"]
+    return lut
 
 
 class TrainLog:
@@ -52,11 +54,12 @@ class TrainLog:
             for name, v in values.items():
                 self.writer.add_scalar(name, v, step)
 
-    def labels(self, step: int, predicted: list[np.ndarray], truth: list[np.ndarray], num_classes: int) -> None:
-        """Predicted and true class ids (H, W) of a few frames, as one image per frame: truth above, prediction below."""
+    def labels(self, step: int, predicted: list[np.ndarray], truth: list[np.ndarray], classes: list[dict]) -> None:
+        """Predicted and true class ids (H, W) of a few frames, as one image per frame: truth above, prediction
+        below, in the dataset's class colours ([{id, color}])."""
         if not self.writer:
             return
-        lut = _colours(num_classes)
+        lut = _colours(classes)
         for k, (p, t) in enumerate(zip(predicted, truth)):
             image = np.concatenate([lut[t], lut[p]], axis=0)  # (2H, W, 3) uint8
             self.writer.add_image(f"labels/frame{k}", torch.from_numpy(image), step, dataformats="HWC")

@@ -1,4 +1,4 @@
-"""Training FCNs and DA-RNNs on a scenegen dataset (SGD with momentum, the paper's step schedule).
+"""Training FCNs and DA-RNNs on a dataset in any layout (SGD with momentum, the paper's step schedule).
 
 FCN and FCN-8s: one frame per iteration. DA-RNN and GRU-RNN: a clip of 3 consecutive frames of one
 video per iteration, states carried by data association with the dataset's poses, the loss averaged
@@ -19,8 +19,9 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from scenegen.dataset import Dataset
+from scenegen.dataset import IGNORE
 from scenegen.errors import UserError
+from scenegen.layouts import open_dataset
 
 from .allocator import retain_freed_memory
 from . import distributed
@@ -164,12 +165,12 @@ def clip_loss(model, clip, K: torch.Tensor, device: torch.device, recurrent: boo
         s = clip[0]
         with autocast(device, precision):
             logits = model(batched(s.x, 4).to(device))
-        return F.cross_entropy(logits.float(), batched(s.label, 3).to(device), weight=weight)
+        return F.cross_entropy(logits.float(), batched(s.label, 3).to(device), weight=weight, ignore_index=IGNORE)
     h = w = prev = None
     total = 0.0
     for s in clip:
         logits, h, w, _ = recurrent_step(model, s, prev, h, w, K, device, precision)
-        total = total + F.cross_entropy(logits, batched(s.label, 3).to(device), weight=weight)
+        total = total + F.cross_entropy(logits, batched(s.label, 3).to(device), weight=weight, ignore_index=IGNORE)
         prev = s
     return total / len(clip)
 
@@ -195,9 +196,10 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = False, progress: bool = True,
+def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progress: bool = True,
           stop_at: int | None = None) -> dict:
     """Train, checkpointing into ``out``; returns {"checkpoint", "losses", "seconds", "frames_per_second", ...}.
+    ``data``: a dataset folder in any layout, a ``scenegen.layouts.DataSpec`` or an opened Dataset.
 
     ``stop_at``: end this call after that iteration (checkpointed), to continue later with ``resume``.
     Under torchrun every rank calls this: DistributedDataParallel averages the ranks' gradients, each rank
@@ -205,7 +207,9 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
     """
     cfg.validate()
     out = Path(out)
-    ds = Dataset(data)
+    ds = open_dataset(data)
+    if not ds.has_labels:
+        raise UserError(f"{ds.root} ({ds.layout}) has no labels to train on")
     device = pick_device(cfg.device)
     world = distributed.init(device)
     if cfg.init_from and not Path(cfg.init_from).is_file():
@@ -272,7 +276,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
                           "scheduler": sched.state_dict(), "iteration": iteration, "losses": losses,
                           "validation": validation, "rank_digests": digests, "config": asdict(cfg),
                           "sampler_rng": states, "torch_rng": torch.get_rng_state(),
-                          "num_classes": len(ds.classes)}, ckpt_path)
+                          "num_classes": len(ds.classes), "classes": ds.classes}, ckpt_path)
 
     def pictures(iteration: int, frames: list | None = None) -> None:
         """Three frames of the first test video to TensorBoard (``frames``: that video, already labelled)."""
@@ -282,7 +286,7 @@ def train(cfg: TrainConfig, data: Path | str, out: Path | str, resume: bool = Fa
                       for f in label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision)]
             model.train()
         picked = [frames[i] for i in sorted({0, len(frames) // 2, len(frames) - 1})]
-        log.labels(iteration, [p for p, _ in picked], [t for _, t in picked], len(ds.classes))
+        log.labels(iteration, [p for p, _ in picked], [t for _, t in picked], ds.classes)
 
     def validate(iteration: int) -> None:
         model.eval()
@@ -356,7 +360,8 @@ def config_as_today(stored: dict) -> dict:
 
 
 def load_checkpoint(path: Path | str, device: str = "auto"):
-    """(model in eval mode, TrainConfig) from a checkpoint written by ``train``."""
+    """(model in eval mode, TrainConfig) from a checkpoint written by ``train``; ``model.class_list`` is the
+    classes it was trained on ([{id, name, color}]; None for checkpoints from before they were recorded)."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"no checkpoint at {path}")
@@ -367,4 +372,16 @@ def load_checkpoint(path: Path | str, device: str = "auto"):
     model = build_model(cfg, ck["num_classes"]).to(dev)
     model.load_state_dict(ck["model"])
     model.eval()
+    model.class_list, model.num_classes = ck.get("classes"), ck["num_classes"]
     return model, cfg
+
+
+def check_classes(model, classes: list[dict], where: str) -> None:
+    """A UserError when a trained network's classes are not the dataset's (by count, and by name where the
+    checkpoint records them)."""
+    names = [c["name"] for c in model.class_list] if model.class_list else None
+    if names is not None and names != [c["name"] for c in classes]:
+        raise UserError(f"the network was trained on the classes {', '.join(names)}; {where} has "
+                        f"{', '.join(c['name'] for c in classes)}")
+    if model.num_classes != len(classes):
+        raise UserError(f"the network labels {model.num_classes} classes; {where} has {len(classes)}")

@@ -1,4 +1,4 @@
-"""The ``scenegen`` command line: render and validate ShapeNet Scene datasets."""
+"""The ``scenegen`` command line: render ShapeNet Scene datasets; validate and convert datasets in any layout."""
 from __future__ import annotations
 
 import logging
@@ -19,7 +19,14 @@ SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
 ASSETS_DIR_HELP = "A folder with one sub-folder of mesh files per class."
 ASSETS_UP_HELP = "Up axis of the --assets-dir files: z or y."
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Synthetic RGB-D table-top scenes in the ShapeNet Scene protocol of DA-RNN.")
+                  help="Synthetic RGB-D table-top scenes in the ShapeNet Scene protocol of DA-RNN; RGB-D "
+                       "datasets in their public layouts checked and converted.")
+FORMAT_HELP = ("The dataset's layout: native, rgbd-scenes-v2, darnn-rgbd-scene, darnn-shapenet-scene or tum "
+               "(default: detected from the folder).")
+INTRINSICS_HELP = ("FX,FY,CX,CY for layouts without intrinsics (default: rgbd-scenes-v2 570.3,570.3,320,240; tum "
+                   "by fr1/fr2/fr3 in the folder name).")
+DEPTH_SCALE_HELP = ("Raw depth units per metre, for layouts without it (default: rgbd-scenes-v2 checked against "
+                    "its clouds; tum 5000).")
 
 
 def _asset_config(shapenet_root: Path | None, assets_dir: Path | None, assets_up: str) -> AssetConfig:
@@ -153,12 +160,21 @@ def assets_preview(
 
 @app.command("validate")
 def validate_cmd(
-    root: Path = typer.Argument(..., help="Dataset folder."),
+    root: Path = typer.Argument(..., help="Dataset folder, in any layout."),
+    format_: str | None = typer.Option(None, "--format", help=FORMAT_HELP),
+    intrinsics: str | None = typer.Option(None, help=INTRINSICS_HELP),
+    depth_scale: float | None = typer.Option(None, help=DEPTH_SCALE_HELP),
     pixels: bool = typer.Option(True, help="Also read every image and check label/depth agreement."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
-    """Check a dataset against the format: files, sizes, dtypes, ids, and label/depth agreement."""
-    report = validate(root, pixels=pixels, progress=progress)
+    """Check a dataset against its layout: files, frame counts, sizes, dtypes, class ids; rendered data also
+    label/depth agreement; RGB-D Scenes v2 its depth unit, pose convention and intrinsics against its clouds."""
+    from .layouts import DataSpec
+
+    spec = DataSpec.from_options(root, format_, intrinsics, depth_scale)
+    report = validate(spec.path, pixels=pixels, progress=progress, **spec.reader_options)
+    for note in report.notes:
+        typer.echo(f"note: {note}")
     for problem in report.problems[:50]:
         typer.echo(f"problem: {problem}", err=True)
     if len(report.problems) > 50:
@@ -167,6 +183,31 @@ def validate_cmd(
         typer.echo(f"{root}: INVALID, {len(report.problems)} problems in {report.scenes} scenes", err=True)
         raise typer.Exit(1)
     typer.echo(f"{root}: OK, {report.scenes} scenes, {report.frames} frames")
+
+
+@app.command("convert")
+def convert_cmd(
+    src: Path = typer.Argument(..., help="Dataset folder, in any layout."),
+    out: Path = typer.Argument(..., help="New folder to write (must not exist, or be empty)."),
+    to: str = typer.Option(..., help="Layout to write: native, rgbd-scenes-v2, darnn-rgbd-scene, darnn-shapenet-scene "
+                           "or tum (one sequence folder per scene)."),
+    format_: str | None = typer.Option(None, "--format", help=FORMAT_HELP),
+    intrinsics: str | None = typer.Option(None, help=INTRINSICS_HELP),
+    depth_scale: float | None = typer.Option(None, help=DEPTH_SCALE_HELP),
+    progress: bool = typer.Option(True, help="Show a progress bar."),
+) -> None:
+    """Convert a dataset from one layout to another that can hold it: frames, poses, K, splits and labels
+    (TUM drops labels, and says so); resumes when interrupted, OUT appears only when complete."""
+    from .convert import convert
+    from .layouts import LAYOUT_NAMES, DataSpec
+
+    check_choice(PROG, "--to", to, LAYOUT_NAMES)
+    spec = DataSpec.from_options(src, format_, intrinsics, depth_scale)
+    summary = convert(spec, out, to, progress)
+    for note in summary.notes:
+        typer.echo(f"note: {note}")
+    again = f", {summary.resumed} of them converted before" if summary.resumed else ""
+    typer.echo(f"{out}: {summary.scenes} scenes, {summary.frames} frames in {to}{again} ({summary.seconds:.1f} s)")
 
 
 def _setup_logging() -> None:

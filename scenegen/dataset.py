@@ -1,4 +1,16 @@
-"""Reading and validating datasets written by ``scenegen render`` (layout in ``scenegen.format``)."""
+"""The one dataset interface every layout adapter implements (``scenegen.layouts``), and its checks.
+
+Networks, KinectFusion and the tables read datasets only through ``Dataset`` and ``Scene``, so they
+never ask which layout they read: the native one (``scenegen.format``, what ``scenegen render``
+writes), RGB-D Scenes v2, the DA-RNN authors' releases, or a TUM RGB-D sequence. Open one with
+``scenegen.layouts.open_dataset(path)``.
+
+Conventions, the same for every layout: poses camera-to-world (4, 4) float64 in OpenCV axes (x right,
+y down, z forward), NaN where the layout has no pose for a frame (TUM frames outside the ground truth);
+depth (H, W) float32 metres, 0 = no measurement; labels (H, W) uint8 class ids with background 0 and
+``IGNORE`` (255) where a pixel has no label (real data: no depth, or no labelled point agrees with it),
+left out of training and scoring.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,25 +19,29 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from . import format as fmt
 from .errors import UserError
+
+#: Label value of a pixel without a label: left out of the loss and of every score.
+IGNORE = 255
+PASS_NAMES = ("color", "depth", "label", "instance")
 
 
 class DatasetError(UserError, ValueError):
-    """The folder is not a readable dataset."""
+    """The folder is not a readable dataset (or a file in it contradicts its layout)."""
 
 
 @dataclass
 class Frame:
     color: np.ndarray  # (H, W, 3) uint8 RGB
     depth: np.ndarray  # (H, W) float32 metres, 0 = none
-    label: np.ndarray  # (H, W) uint8 class id
-    instance: np.ndarray  # (H, W) uint8 instance id
-    pose: np.ndarray  # (4, 4) camera to world, OpenCV axes
+    label: np.ndarray | None  # (H, W) uint8 class id, IGNORE = no label; None: the layout has no labels
+    instance: np.ndarray | None  # (H, W) uint8 instance id; None: the layout has no instances
+    pose: np.ndarray  # (4, 4) camera to world, OpenCV axes (NaN: unknown)
 
 
 @dataclass
 class SceneObject:
+    """An object of a rendered scene (native layout)."""
     instance_id: int
     class_id: int
     class_name: str
@@ -35,72 +51,71 @@ class SceneObject:
     pose: np.ndarray  # (4, 4) object to world, applied to scale * vertices
 
 
-@dataclass
 class Scene:
+    """One video. Subclasses set ``name``, ``split``, ``poses`` (N, 4, 4) and ``stamps`` (N,) seconds (or
+    None), and read the passes in ``color``, ``depth``, ``label`` and ``instance``."""
+
     name: str
-    path: Path
     split: str
-    objects: list[SceneObject]
-    poses: np.ndarray  # (N, 4, 4) camera to world per frame
-    lights: dict = field(default_factory=dict)
+    poses: np.ndarray
+    stamps: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
 
-    @property
-    def usd_path(self) -> Path:
-        """The scene as a USD stage (open with ``pxr.Usd.Stage.Open``)."""
-        return self.path / fmt.USD_FILE
+    def _check_index(self, index: int) -> None:
+        if not 0 <= index < len(self):
+            raise IndexError(f"{self.name} has {len(self)} frames, no frame {index}")
 
-    def image(self, index: int, pass_name: str) -> np.ndarray:
-        """One pass of frame ``index`` as stored: color (H, W, 3) uint8 RGB, depth (H, W) uint16, label or
-        instance (H, W) uint8. Reading one pass is a quarter of ``frame``'s decoding."""
-        if not 0 <= index < len(self.poses):
-            raise IndexError(f"{self.name} has {len(self.poses)} frames, no frame {index}")
-        return fmt.read_png(fmt.frame_file(self.path, pass_name, index))
+    def color(self, index: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB."""
+        raise NotImplementedError
 
     def depth(self, index: int) -> np.ndarray:
         """(H, W) float32 metres, 0 = none."""
-        return fmt.decode_depth(self.image(index, "depth"))
+        raise NotImplementedError
+
+    def label(self, index: int) -> np.ndarray:
+        """(H, W) uint8 class ids (``IGNORE``: no label); DatasetError when the layout has none."""
+        raise DatasetError(f"{self.name}: this dataset has no labels")
+
+    def instance(self, index: int) -> np.ndarray | None:
+        """(H, W) uint8 instance ids, or None when the layout has none."""
+        return None
 
     def frame(self, index: int) -> Frame:
         """All passes of frame ``index``."""
-        read = lambda p: self.image(index, p)  # noqa: E731
-        return Frame(read("color"), self.depth(index), read("label"), read("instance"), self.poses[index])
+        self._check_index(index)
+        label = self.label(index) if self.has_labels else None
+        return Frame(self.color(index), self.depth(index), label, self.instance(index), self.poses[index])
+
+    @property
+    def has_labels(self) -> bool:
+        return True
 
 
 class Dataset:
-    """A scenegen dataset: ``Dataset(root).scene("scene_0050").frame(0).depth``."""
+    """A dataset in any layout: ``open_dataset(root).scene("scene_0050").frame(0).depth``.
 
-    def __init__(self, root: Path | str):
-        self.root = Path(root)
-        header_path = self.root / fmt.DATASET_FILE
-        if not header_path.is_file():
-            raise DatasetError(f"{self.root} is not a dataset: no {fmt.DATASET_FILE}")
-        try:
-            header = fmt.read_json(header_path)
-        except ValueError as e:
-            raise DatasetError(f"{header_path} is not valid JSON: {e}") from None
-        if header.get("format") != fmt.FORMAT_NAME:
-            raise DatasetError(f"{header_path}: format is {header.get('format')!r}, expected {fmt.FORMAT_NAME!r}")
-        if header.get("format_version") != fmt.FORMAT_VERSION:
-            raise DatasetError(f"{header_path}: format_version {header.get('format_version')} is not "
-                               f"{fmt.FORMAT_VERSION}, the one this reader knows")
-        try:
-            self.header = header
-            self.K = np.asarray(header["intrinsics"], dtype=np.float64)
-            self.width = int(header["image_size"]["width"])
-            self.height = int(header["image_size"]["height"])
-            self.depth_scale = header["depth_scale"]
-            self.classes = header["classes"]
-            self.splits = {k: list(v) for k, v in header["splits"].items()}
-            self.config = header["config"]
-        except (KeyError, TypeError) as e:
-            raise DatasetError(f"{header_path}: missing or malformed field {e}") from None
-        if self.K.shape != (3, 3):
-            raise DatasetError(f"{header_path}: intrinsics must be 3x3, got shape {self.K.shape}")
-        if self.depth_scale != fmt.DEPTH_SCALE:
-            raise DatasetError(f"{header_path}: depth_scale {self.depth_scale}, expected {fmt.DEPTH_SCALE}")
+    Attributes every adapter sets: ``root``, ``layout`` (its name in ``scenegen.layouts.LAYOUTS``),
+    ``K`` (3, 3) float64, ``width``, ``height``, ``classes`` [{id, name, color}] (id = list index;
+    empty when the layout has no labels), ``splits`` {name: [scene names]}, ``passes`` (which of
+    color, depth, label, instance it carries), ``source`` (a dict saying what the data is and which
+    options read it)."""
+
+    root: Path
+    layout: str
+    K: np.ndarray
+    width: int
+    height: int
+    classes: list[dict]
+    splits: dict[str, list[str]]
+    passes: tuple[str, ...] = PASS_NAMES
+    source: dict = {}
+
+    @property
+    def has_labels(self) -> bool:
+        return "label" in self.passes
 
     def scene_names(self, split: str | None = None) -> list[str]:
         if split is None:
@@ -110,40 +125,36 @@ class Dataset:
         return list(self.splits[split])
 
     def scene(self, name: str) -> Scene:
-        path = fmt.scene_dir(self.root, name)
-        record_path = path / fmt.SCENE_FILE
-        if not record_path.is_file():
-            raise DatasetError(f"{name}: no {record_path}")
-        try:
-            rec = fmt.read_json(record_path)
-            objects = [SceneObject(o["instance_id"], o["class_id"], o["class_name"], o["source"], o["model_id"],
-                                   float(o["scale"]), np.asarray(o["pose"], dtype=np.float64)) for o in rec["objects"]]
-            poses = np.asarray([f["pose"] for f in rec["frames"]], dtype=np.float64).reshape(-1, 4, 4)
-            return Scene(name, path, rec["split"], objects, poses, rec.get("lights", {}))
-        except (KeyError, TypeError, ValueError) as e:
-            raise DatasetError(f"{record_path}: missing or malformed field {e}") from None
+        raise NotImplementedError
 
     def scenes(self, split: str | None = None):
         for name in self.scene_names(split):
             yield self.scene(name)
 
-    def scene_meshes(self, name: str) -> list[tuple[SceneObject, "trimesh.Trimesh"]]:  # noqa: F821
-        """Every object of a scene with its world-space mesh (metres), rebuilt from the asset selection
-        recorded in dataset.json (procedural shapes need nothing else; file sources need their files)."""
-        from .assets.library import SelectedLibrary, Selection
-        from .classes import classes
+    def require_scene(self, name: str) -> None:
+        """A one-line error naming the scenes there are when ``name`` is not one of them."""
+        names = self.scene_names()
+        if name not in names:
+            more = ", ..." if len(names) > 4 else ""
+            raise DatasetError(f"{self.root} has no scene {name!r} (it has {', '.join(names[:4])}{more})")
 
-        try:
-            library = SelectedLibrary(Selection.from_dict(self.header["assets"]), {c.name: c for c in classes()})
-        except (KeyError, TypeError) as e:
-            raise DatasetError(f"{self.root / fmt.DATASET_FILE}: no usable asset selection ({e})") from None
-        out = []
-        for o in self.scene(name).objects:
-            mesh = library.load(o.class_name, o.model_id).mesh()
-            mesh.apply_scale(o.scale)
-            mesh.apply_transform(o.pose)
-            out.append((o, mesh))
-        return out
+    def scene_extent(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lo (3,), hi (3,)) world box of what the scene holds (to place a map), or None when the layout
+        does not know it (the map is then placed around the first frame's points)."""
+        return None
+
+    def reference_points(self, name: str, spacing: float = 0.005) -> tuple[np.ndarray, np.ndarray] | None:
+        """Labelled 3D points of the scene (P, 3) world metres and class ids (P,) for the 3D point table
+        (the paper's Table 4), or None when the layout has none: the native layout samples its meshes'
+        surfaces about every ``spacing``, RGB-D Scenes v2 gives its labelled cloud."""
+        return None
+
+    def describe(self) -> str:
+        """One line: layout, scenes per split, frame size, intrinsics."""
+        n = ", ".join(f"{len(v)} {k}" for k, v in self.splits.items())
+        K = self.K
+        return (f"{self.root}: {self.layout}, {n} scenes, {self.width}x{self.height}, fx {K[0, 0]:g} fy {K[1, 1]:g} "
+                f"cx {K[0, 2]:g} cy {K[1, 2]:g}, passes {', '.join(self.passes)}")
 
 
 @dataclass
@@ -151,26 +162,49 @@ class ValidationReport:
     scenes: int = 0
     frames: int = 0
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # facts found in checking (e.g. which intrinsics fit)
 
     @property
     def ok(self) -> bool:
         return not self.problems
 
 
-def validate(root: Path | str, pixels: bool = True, progress: bool = False) -> ValidationReport:
-    """Check every scene and (with ``pixels``) every image of a dataset.
+def check_frames(ds: Dataset, scene: Scene, index: int, class_ids: set[int]) -> list[str]:
+    """The checks every layout's frames pass: they read, have the dataset's size and dtypes, and carry only
+    known class ids."""
+    problems = []
+    try:
+        f = scene.frame(index)
+    except (UserError, OSError) as e:
+        return [str(e)]
+    shape = (ds.height, ds.width)
+    for name, image, channels, dtype in (("color", f.color, 3, np.uint8), ("depth", f.depth, 1, np.float32),
+                                         ("label", f.label, 1, np.uint8), ("instance", f.instance, 1, np.uint8)):
+        if image is None:
+            continue
+        want = shape if channels == 1 else (*shape, channels)
+        if image.shape != want or image.dtype != dtype:
+            problems.append(f"{name} is {image.dtype}{image.shape}, expected {np.dtype(dtype)}{want}")
+    if not problems and f.label is not None:
+        unknown = set(np.unique(f.label).tolist()) - class_ids - {IGNORE}
+        if unknown:
+            problems.append(f"label has unknown class ids {sorted(unknown)}")
+    return problems
 
-    Raises DatasetError when the header cannot be read; everything else is
-    collected as problems: missing files, wrong sizes or dtypes, unknown class
-    or instance ids, an instance whose class differs from its scene.json entry,
-    and pixels where label > 0 and depth > 0 disagree.
-    """
-    ds = Dataset(root)
+
+def validate(root, pixels: bool = True, progress: bool = False, **options) -> ValidationReport:
+    """Check every scene and (with ``pixels``) every frame of a dataset in any layout: the layout's own
+    checks (``validate_scene`` of its adapter: files, frame counts, the data against the layout's
+    conventions) and, per frame, readable images of the right size, dtype and class ids. ``options``:
+    ``scenegen.layouts.DataSpec``'s (format, intrinsics, depth_scale).
+
+    Raises DatasetError when the dataset cannot be opened; everything else is collected as problems."""
+    from .layouts import open_dataset
+
+    ds = open_dataset(root, **options)
     report = ValidationReport()
     class_ids = {c["id"] for c in ds.classes}
-    names = ds.scene_names()
-    expected_frames = ds.config.get("frames")
-    bar = tqdm(names, desc="validate", unit="scene", disable=not progress)
+    bar = tqdm(ds.scene_names(), desc="validate", unit="scene", disable=not progress)
     for name in bar:
         try:
             scene = ds.scene(name)
@@ -178,56 +212,13 @@ def validate(root: Path | str, pixels: bool = True, progress: bool = False) -> V
             report.problems.append(str(e))
             continue
         report.scenes += 1
-        if not (scene.path / fmt.USD_FILE).is_file():
-            report.problems.append(f"{name}: no {fmt.USD_FILE}")
-        if expected_frames is not None and len(scene) != expected_frames:
-            report.problems.append(f"{name}: {len(scene)} frames, the config says {expected_frames}")
-        inst_class = {o.instance_id: o.class_id for o in scene.objects}
-        for o in scene.objects:
-            if o.class_id not in class_ids:
-                report.problems.append(f"{name}: object {o.instance_id} has unknown class id {o.class_id}")
+        own = getattr(ds, "validate_scene", None)
+        if own is not None:
+            report.problems.extend(own(scene, pixels, report.notes))
         for i in range(len(scene)):
             report.frames += 1
-            missing = [p for p in fmt.PASSES if not fmt.frame_file(scene.path, p, i).is_file()]
-            if missing:
-                report.problems.append(f"{name} frame {i}: missing {', '.join(missing)}")
-                continue
             if pixels:
-                report.problems.extend(f"{name} frame {i}: {p}" for p in _check_frame(ds, scene, i, class_ids, inst_class))
+                report.problems.extend(f"{name} frame {i}: {p}" for p in
+                                       (ds.check_frame(scene, i, class_ids) if hasattr(ds, "check_frame")
+                                        else check_frames(ds, scene, i, class_ids)))
     return report
-
-
-def _check_frame(ds: Dataset, scene: Scene, index: int, class_ids: set[int], inst_class: dict[int, int]) -> list[str]:
-    problems, raw = [], {}
-    for p in fmt.PASSES:
-        try:
-            raw[p] = scene.image(index, p)
-        except fmt.UnreadableImage as e:
-            problems.append(str(e))
-    if problems:
-        return problems
-    for name, (dtype, channels) in fmt.PASSES.items():
-        shape = (ds.height, ds.width) if channels == 1 else (ds.height, ds.width, channels)
-        if raw[name].shape != shape or raw[name].dtype != dtype:
-            problems.append(f"{name} is {raw[name].dtype}{raw[name].shape}, expected {np.dtype(dtype)}{shape}")
-    if problems:
-        return problems
-    label, inst, depth = raw["label"], raw["instance"], raw["depth"]
-    unknown = set(np.unique(label).tolist()) - class_ids
-    if unknown:
-        problems.append(f"label has unknown class ids {sorted(unknown)}")
-    mismatch = int(np.count_nonzero((label > 0) != (depth > 0)))
-    if mismatch:
-        problems.append(f"{mismatch} pixels where label and depth disagree on whether there is a surface")
-    if np.any((inst > 0) != (label > 0)):
-        problems.append("instance and label disagree on which pixels are background")
-    for iid in np.unique(inst).tolist():
-        if iid == 0:
-            continue
-        if iid not in inst_class:
-            problems.append(f"instance id {iid} is not in scene.json")
-            continue
-        classes = np.unique(label[inst == iid]).tolist()
-        if classes != [inst_class[iid]]:
-            problems.append(f"instance {iid} has class ids {classes}, scene.json says {inst_class[iid]}")
-    return problems

@@ -7,8 +7,11 @@
     OUT/scenes/scene_0000/scene.usda         the scene as a USD stage (see ``scenegen.usd``)
     OUT/scenes/scene_0000/color/000000.png   8-bit RGB
     OUT/scenes/scene_0000/depth/000000.png   uint16 depth, metres x DEPTH_SCALE, 0 = no surface
-    OUT/scenes/scene_0000/label/000000.png   uint8 class id (0 = background)
+    OUT/scenes/scene_0000/label/000000.png   uint8 class id (0 = background, 255 = no label)
     OUT/scenes/scene_0000/instance/000000.png  uint8 instance id (0 = none)
+
+Rendered datasets hold all four passes; a dataset converted from another layout (``scenegen convert``)
+holds those its source had (``passes`` in dataset.json) and says where it came from (``source``).
 
 Poses are 4x4 row-major nested lists: objects object-to-world (applied to
 vertices already multiplied by ``scale``), frames camera-to-world in OpenCV
@@ -31,7 +34,11 @@ from .classes import classes
 from .errors import UserError
 
 FORMAT_NAME = "scenegen/shapenet-scene"
-FORMAT_VERSION = 1
+# 2: passes may be a subset (converted data without instances or labels), label 255 = no label, frames may
+# carry a time stamp, and "source" records the layout a converted dataset came from. 1 is read as well.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+UNLABELLED = 255  # label value of a pixel without a label (scenegen.dataset.IGNORE)
 DEPTH_SCALE = 10000  # depth PNG units per metre (0.1 mm)
 MAX_DEPTH = 65535 / DEPTH_SCALE  # deeper surfaces are stored as 0
 
@@ -167,6 +174,32 @@ def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], 
         "config": config,
         "assets": assets,
     }
+
+
+def converted_header(classes: list[dict], K: np.ndarray, width: int, height: int, splits: dict, passes: tuple,
+                     source: dict) -> dict:
+    """dataset.json of a dataset converted from another layout (``scenegen convert --to native``): no recipe
+    or assets, ``source`` says where it came from."""
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "classes": [{"id": int(c["id"]), "name": c["name"], "color": [int(v) for v in c["color"]]} for c in classes],
+        "image_size": {"width": int(width), "height": int(height)},
+        "intrinsics": _matrix(K),
+        "depth_scale": DEPTH_SCALE,
+        "passes": list(passes),
+        "splits": {k: list(v) for k, v in splits.items()},
+        "source": source,
+    }
+
+
+def frame_record(index: int, pose: np.ndarray, stamp: float | None = None) -> dict:
+    """One entry of scene.json's ``frames``: index, pose (camera to world; NaN rows where unknown are
+    written as null) and, for video with time stamps, ``stamp`` in seconds."""
+    rec = {"index": index, "pose": [[None if v != v else v for v in row] for row in _matrix(pose)]}
+    if stamp is not None:
+        rec["stamp"] = float(stamp)
+    return rec
 
 
 def scene_record(spec) -> dict:

@@ -103,7 +103,7 @@ def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_pa
 def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
     from scenegen.errors import UserError
 
     data, out = smoke
@@ -111,11 +111,11 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
     record = json.loads((out / "cells" / "fcn-depth-seed0.json").read_text())
     (tmp_path / "cells" / "fcn-depth-seed0.json").write_text(json.dumps(record))
     cfg = RunConfig(preset=PRESETS["smoke"], inputs=("depth",), data=data, out=tmp_path)
-    assert run_seed(cfg, Dataset(data), "fcn", "depth", 0, False) == record  # same settings: kept as it is
+    assert run_seed(cfg, open_dataset(data), "fcn", "depth", 0, False) == record  # same settings: kept as it is
     record["requested"]["train"]["lr"] *= 2
     (tmp_path / "cells" / "fcn-depth-seed0.json").write_text(json.dumps(record))
     with pytest.raises(UserError, match="made with other settings"):
-        run_seed(cfg, Dataset(data), "fcn", "depth", 0, False)
+        run_seed(cfg, open_dataset(data), "fcn", "depth", 0, False)
 
 
 def test_a_map_is_kept_only_while_the_folders_darnn_labelled_it(smoke, tmp_path):
@@ -147,7 +147,7 @@ def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
 
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
     from scenegen.errors import UserError
 
     data, out = smoke
@@ -156,11 +156,11 @@ def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
     record = json.loads((moved / "cells" / "darnn-depth-seed0.json").read_text())
     assert record["requested"]["train"]["init_from"].startswith(str(out))  # made in the old folder
     cfg = RunConfig(preset=PRESETS["smoke"], inputs=("depth",), data=data, out=moved)
-    assert run_seed(cfg, Dataset(data), "darnn", "depth", 0, False) == record  # reused, not retrained
+    assert run_seed(cfg, open_dataset(data), "darnn", "depth", 0, False) == record  # reused, not retrained
     record["requested"]["train"]["init_from"] = str(moved / "train" / "fcn-rgb" / "seed0" / "checkpoint.pt")
     (moved / "cells" / "darnn-depth-seed0.json").write_text(json.dumps(record))
     with pytest.raises(UserError, match="made with other settings"):  # started from another FCN: not the same cell
-        run_seed(cfg, Dataset(data), "darnn", "depth", 0, False)
+        run_seed(cfg, open_dataset(data), "darnn", "depth", 0, False)
 
 
 def test_class_weight_power_overrides_the_preset_in_every_cell(smoke):

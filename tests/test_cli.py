@@ -11,7 +11,8 @@ import pytest
 
 from conftest import ROOT, run_cli, tree_digest
 from scenegen import format as fmt
-from scenegen.dataset import Dataset, validate
+from scenegen.dataset import validate
+from scenegen.layouts import open_dataset
 
 TINY = ["--width", "64", "--height", "48", "--no-progress"]
 
@@ -21,7 +22,7 @@ def test_render_then_read_back_and_validate(tmp_path):
     proc = run_cli("render", "--scenes", "2", "--frames", "100", "--out", str(out), "--workers", "2", *TINY)
     assert proc.returncode == 0, proc.stderr
     assert "wrote 200 frames (2 scenes)" in proc.stdout and "frames/s" in proc.stdout and "GB" in proc.stdout
-    ds = Dataset(out)
+    ds = open_dataset(out)
     assert ds.splits == {"train": ["scene_0000"], "test": ["scene_0001"]}
     np.testing.assert_allclose(ds.K, [[70, 0, 32], [0, 70, 24], [0, 0, 1]])
     assert [c["name"] for c in ds.classes][:3] == ["background", "table", "monitor"]
@@ -154,7 +155,7 @@ def test_auto_falls_back_to_osmesa_and_renders_the_same_dataset(tmp_path):
     assert "[osmesa," in proc.stdout
     assert validate(tmp_path / "osmesa").ok
     assert run_cli(*args, "--out", str(tmp_path / "egl"), "--gl", "egl").returncode == 0
-    a, b = Dataset(tmp_path / "osmesa").scene("scene_0000"), Dataset(tmp_path / "egl").scene("scene_0000")
+    a, b = open_dataset(tmp_path / "osmesa").scene("scene_0000"), open_dataset(tmp_path / "egl").scene("scene_0000")
     for i in range(3):  # both are Mesa's llvmpipe: labels match, depth to the last stored unit (0.1 mm)
         fa, fb = a.frame(i), b.frame(i)
         assert np.array_equal(fa.label, fb.label) and np.array_equal(fa.instance, fb.instance)

@@ -8,7 +8,7 @@ import pytest
 
 from conftest import ROOT, run_cli
 from scenegen import format as fmt
-from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 
 
 def bench(*args):
@@ -29,7 +29,7 @@ def _truncate(path):
 
 def test_opencv_reads_every_pass_back_byte_exact(datasets):
     good, _ = datasets
-    scene = Dataset(good).scene("scene_0000")
+    scene = open_dataset(good).scene("scene_0000")
     import cv2
 
     for p, (dtype, channels) in fmt.PASSES.items():

@@ -11,7 +11,7 @@ from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex
 from darnn.system import fuse_scene
 from darnn.kinfu.trajectory import ate, horn_alignment, read_tum, rpe, write_tum
 from darnn.association import association_quality
-from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 from scenegen.errors import UserError
 from scenegen.geometry import intrinsics_matrix, look_at
 
@@ -105,7 +105,7 @@ def video(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    return Dataset(_render(tmp_path_factory, "pair", "--scenes", "1", "--frames", "2", "--width", "320", "--height", "240"))
+    return open_dataset(_render(tmp_path_factory, "pair", "--scenes", "1", "--frames", "2", "--width", "320", "--height", "240"))
 
 
 def _fused(ds, scene, frames, poses="gt", stride=1):
@@ -167,7 +167,7 @@ def test_fusing_ground_truth_labels_gives_3d_points_above_95_percent(tmp_path, v
 
 
 def test_map_association_agrees_with_the_instances(video):
-    ds = Dataset(video)
+    ds = open_dataset(video)
     scene = ds.scene("scene_0001")
     kf = _fused(ds, scene, range(5), poses="icp")
     f = scene.frame(5)

@@ -11,7 +11,7 @@ from scenegen.assets.library import SelectedLibrary, Selection, select_assets
 from scenegen.assets.meshfile import AssetLoadError, load_parts
 from scenegen.classes import classes
 from scenegen.config import AssetConfig
-from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 
 MUG_SYNSET, CAN_SYNSET = "03797390", "02946921"
 
@@ -80,7 +80,7 @@ def test_render_with_shapenet_root_places_upright_mugs_that_show_in_labels(tmp_p
     assert proc.returncode == 0, proc.stderr
     assert "mug shapenet (2+1)" in proc.stdout and "1 unusable mesh files skipped" in proc.stdout
     assert "texture material_0.png is missing" in proc.stderr and "skipping" in proc.stderr
-    ds = Dataset(out)
+    ds = open_dataset(out)
     assert ds.header["assets"]["classes"]["mug"]["source"] == "shapenet"
     sel = Selection.from_dict(ds.header["assets"])
     lib = SelectedLibrary(sel, {c.name: c for c in classes()})

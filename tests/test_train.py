@@ -61,11 +61,11 @@ def test_evaluation_matches_saved_predictions_and_reports_association(tmp_path, 
 def test_variants_in_one_pass_equal_separate_evaluations(tmp_path, tiny_data):
     from darnn.evaluate import evaluate_variants
     from darnn.inference import Variant
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
 
     train(tiny("darnn", iterations=10), tiny_data, tmp_path / "run", progress=False)
     ck = tmp_path / "run" / "checkpoint.pt"
-    ds = Dataset(tiny_data)
+    ds = open_dataset(tiny_data)
     # poses off by 1 cm more each frame: another association, so the variants' states must stay apart
     shifted = {}
     for name in ds.scene_names("test"):
@@ -100,7 +100,7 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
     proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
                            str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
-    assert proc.returncode == 2 and "is not a dataset" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert proc.returncode == 2 and "none does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_validation_curve_is_the_test_videos_mean_iou_and_is_saved(tmp_path, tiny_data):
@@ -144,12 +144,12 @@ def test_recurrent_model_started_from_a_trained_fcn(tmp_path, tiny_data):
     labels exactly as that FCN does, since the embedding is non-negative (ReLU) and the first h is ReLU(x)."""
     from darnn.data import load_sample
     from darnn.train import build_model, init_from_fcn, load_checkpoint
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
 
     train(tiny("fcn", iterations=8), tiny_data, tmp_path / "fcn", progress=False)
     fcn, _ = load_checkpoint(tmp_path / "fcn" / "checkpoint.pt", "cpu")
     cfg = tiny("darnn", init_from=str(tmp_path / "fcn" / "checkpoint.pt"))
-    ds = Dataset(tiny_data)
+    ds = open_dataset(tiny_data)
     darnn = build_model(cfg, len(ds.classes))
     init_from_fcn(darnn, cfg, len(ds.classes), torch.device("cpu"))
     darnn.eval()
@@ -226,8 +226,7 @@ def test_class_weights_known_answer():
         def __len__(self):
             return 2
 
-        def image(self, i, name):
-            assert name == "label"
+        def label(self, i):
             return self.frames[i]
 
     class Data:
@@ -247,7 +246,7 @@ def test_class_weights_known_answer():
 
 def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
     from darnn.data import class_weights
-    from scenegen.dataset import Dataset
+    from scenegen.layouts import open_dataset
 
     plain = train(tiny("fcn", iterations=3), tiny_data, tmp_path / "plain", progress=False)
     zero = train(tiny("fcn", iterations=3, class_weight_power=0.0), tiny_data, tmp_path / "zero", progress=False)
@@ -255,7 +254,7 @@ def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
     assert zero["losses"] == plain["losses"]  # power 0 is the paper's loss, bit for bit
     assert weighted["losses"][0] != plain["losses"][0]  # same weights and frame, another loss
     saved = json.loads((tmp_path / "w" / "train_config.json").read_text())
-    assert saved["class_weights"] == pytest.approx(class_weights(Dataset(tiny_data), 1.0))
+    assert saved["class_weights"] == pytest.approx(class_weights(open_dataset(tiny_data), 1.0))
     assert max(saved["class_weights"]) > 1.5 * min(saved["class_weights"])
     with pytest.raises(UserError, match="class_weight_power must be >= 0"):
         train(tiny("fcn", class_weight_power=-1.0), tiny_data, tmp_path / "x", progress=False)

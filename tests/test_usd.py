@@ -4,7 +4,7 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdSemantics
 
 from conftest import run_cli
-from scenegen.dataset import Dataset
+from scenegen.layouts import open_dataset
 from scenegen.geometry import intrinsics_matrix, invert_pose, project, transform_points
 from scenegen.usd import camera_apertures
 
@@ -21,7 +21,7 @@ def test_scene_usda_labels_and_camera(tmp_path):
     proc = run_cli("render", "--scenes", "1", "--frames", "12", "--width", "64", "--height", "48", "--no-progress",
                    "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    ds = Dataset(out)
+    ds = open_dataset(out)
     scene = ds.scene("scene_0000")
     stage = Usd.Stage.Open(str(scene.usd_path))
     assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z and UsdGeom.GetStageMetersPerUnit(stage) == 1.0

@@ -5,59 +5,57 @@ import numpy as np
 import torch
 import trimesh
 
+from scenegen.layouts.cloud import depth_tolerance
+
 from .volume import TSDFVolume
 
 
-def sample_surface_points(meshes: list[tuple[int, trimesh.Trimesh]], spacing: float = 0.005, cover: float = 0.002,
-                          seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Points (P, 3) spread over the meshes' surfaces, about one per ``spacing``^2 of area, and the
-    class id (P,) of the mesh each came from. meshes: [(class_id, world mesh)]. Points within ``cover``
-    of another mesh are dropped: they are covered (the table top under an object, where thin edges
-    such as a keyboard's front would otherwise pass any depth test)."""
-    rng = np.random.default_rng(seed)
-    pts, cls = [], []
-    for i, (class_id, mesh) in enumerate(meshes):
-        n = max(int(mesh.area / spacing ** 2), 1)
-        p, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(2 ** 31)))
-        p = np.asarray(p)
-        keep = np.ones(len(p), dtype=bool)
-        for j, (_, other) in enumerate(meshes):
-            if j == i:
-                continue
-            lo, hi = other.bounds
-            near = keep & np.all((p > lo - cover) & (p < hi + cover), axis=1)
-            if near.any():
-                _, dist, _ = trimesh.proximity.closest_point(other, p[near])
-                keep[np.flatnonzero(near)[dist < cover]] = False
-        pts.append(p[keep])
-        cls.append(np.full(int(keep.sum()), class_id))
-    return np.concatenate(pts), np.concatenate(cls)
-
-
-def scene_centre(meshes: list) -> tuple[float, float, float]:
-    """Centre of the union of the meshes' bounding boxes ([(anything, mesh)]): the default TSDF box centre."""
-    lo = np.min([m.bounds[0] for _, m in meshes], axis=0)
-    hi = np.max([m.bounds[1] for _, m in meshes], axis=0)
-    return tuple(float(v) for v in (lo + hi) / 2)
+def _project(points: np.ndarray, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, tolerance: float | None):
+    """Where world points (P, 3) fall in a frame (pose (4, 4) camera to world, depth (H, W) metres): flat
+    pixel index (P,) and whether each is visible there (in front, inside the image, and the frame's depth
+    within ``tolerance`` of the point's; None: ``scenegen.layouts.cloud.depth_tolerance``)."""
+    cam = (points - pose[:3, 3]) @ pose[:3, :3]
+    z = cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(cam[:, 0] / z * K[0, 0] + K[0, 2])
+        v = np.round(cam[:, 1] / z * K[1, 1] + K[1, 2])
+    h, w = depth.shape
+    ok = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    pix = np.zeros(len(points), dtype=np.int64)
+    pix[ok] = v[ok].astype(np.int64) * w + u[ok].astype(np.int64)
+    d = np.where(ok, depth.reshape(-1)[pix], 0.0)
+    tol = depth_tolerance(d) if tolerance is None else tolerance
+    return pix, ok & (d > 0) & (np.abs(d - z) < tol)
 
 
 def visible(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
-            tolerance: float = 0.005) -> np.ndarray:
+            tolerance: float | None = 0.005) -> np.ndarray:
     """(P,) bool: the point projects into some frame where the frame's depth is within ``tolerance``
     of the point's (the paper's visibility test). depths: [(H, W)] metres; poses (N, 4, 4) camera to world."""
     seen = np.zeros(len(points), dtype=bool)
     for depth, pose in zip(depths, poses):
-        cam = (points - pose[:3, 3]) @ pose[:3, :3]
-        z = cam[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.round(cam[:, 0] / z * K[0, 0] + K[0, 2])
-            v = np.round(cam[:, 1] / z * K[1, 1] + K[1, 2])
-        h, w = depth.shape
-        ok = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        d = np.zeros(len(points))
-        d[ok] = depth[v[ok].astype(int), u[ok].astype(int)]
-        seen |= ok & (d > 0) & (np.abs(d - z) < tolerance)
+        seen |= _project(points, depth, pose, K, tolerance)[1]
     return seen
+
+
+def vote_point_labels(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
+                      frame_labels: list[np.ndarray], num_classes: int,
+                      tolerance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's 3D point labels (Table 4): each point (P, 3) projected into every frame with the
+    dataset's poses (N, 4, 4), visible where ``_project`` says so, votes there for the map's label of its
+    pixel in ``frame_labels`` [(H, W) ints, -1 none: the map rendered into the frame with the map's own
+    poses]; its label is the most frequent vote. Returns visible (P,) bool and labels (P,) int64, -1 for a
+    point never visible or with no vote."""
+    votes = np.zeros((len(points), num_classes), dtype=np.int32)
+    seen = np.zeros(len(points), dtype=bool)
+    for depth, pose, labels in zip(depths, poses, frame_labels):
+        pix, ok = _project(points, depth, pose, K, tolerance)
+        seen |= ok
+        lab = labels.reshape(-1)[pix]
+        vote = ok & (lab >= 0) & (lab < num_classes)
+        np.add.at(votes, (np.flatnonzero(vote), lab[vote]), 1)
+    out = np.where(votes.sum(1) > 0, votes.argmax(1), -1)
+    return seen, out
 
 
 def precision_recall(truth: np.ndarray, predicted: np.ndarray, class_ids: list[int]) -> dict[int, dict]:

@@ -46,21 +46,31 @@ def horn_alignment(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndar
     return R, mg - R @ me
 
 
+def _known(poses: np.ndarray) -> np.ndarray:
+    """(N,) bool: the pose (N, 4, 4) is known (no NaN: TUM frames outside the ground truth have none)."""
+    return np.isfinite(poses).all(axis=(1, 2))
+
+
 def ate(est: np.ndarray, gt: np.ndarray) -> dict[str, float]:
-    """Absolute trajectory error of poses (N, 4, 4) after Horn alignment: rmse, mean, median, max (metres)."""
-    pe, pg = est[:, :3, 3], gt[:, :3, 3]
+    """Absolute trajectory error of poses (N, 4, 4) after Horn alignment: rmse, mean, median, max (metres),
+    over the frames whose ground truth is known (``frames``)."""
+    k = _known(gt) & _known(est)
+    pe, pg = est[k, :3, 3], gt[k, :3, 3]
     R, t = horn_alignment(pe, pg)
     err = np.linalg.norm(pe @ R.T + t - pg, axis=1)
     return {"rmse": float(np.sqrt(np.mean(err ** 2))), "mean": float(err.mean()), "median": float(np.median(err)),
-            "max": float(err.max())}
+            "max": float(err.max()), "frames": int(k.sum())}
 
 
 def rpe(est: np.ndarray, gt: np.ndarray, delta: int = 1) -> dict[str, float]:
-    """Relative pose error over ``delta`` frames: translational RMSE (metres) and rotational RMSE (degrees)."""
-    if len(est) <= delta:
+    """Relative pose error over ``delta`` frames: translational RMSE (metres) and rotational RMSE (degrees),
+    over the pairs whose ground truth is known at both ends."""
+    k = _known(gt) & _known(est)
+    pairs = [i for i in range(len(est) - delta) if k[i] and k[i + delta]]
+    if not pairs:
         return {"trans_rmse": float("nan"), "rot_rmse_deg": float("nan")}
     inv = np.linalg.inv
-    errs = [inv(inv(gt[i]) @ gt[i + delta]) @ (inv(est[i]) @ est[i + delta]) for i in range(len(est) - delta)]
+    errs = [inv(inv(gt[i]) @ gt[i + delta]) @ (inv(est[i]) @ est[i + delta]) for i in pairs]
     errs = np.asarray(errs)
     trans = np.linalg.norm(errs[:, :3, 3], axis=1)
     cos = np.clip((np.trace(errs[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)

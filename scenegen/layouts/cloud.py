@@ -1,0 +1,144 @@
+"""Labelled point clouds against depth frames (numpy): z-buffered projection, per-frame labels from a
+cloud, how well a cloud fits a frame (to check depth scales and pose conventions), and a labelled cloud
+fused from frames (what ``scenegen convert --to rgbd-scenes-v2`` writes as pc/NN.ply)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..dataset import IGNORE
+
+MAX_SPLAT = 3  # pixels: a cloud point covers at most a (2r+1)^2 footprint
+
+
+def depth_tolerance(z: np.ndarray) -> np.ndarray:
+    """How far (metres) a frame's depth may be from a cloud point's and still be the same surface: 1 cm
+    plus 1% of the depth (a Kinect v1's axial noise is about 1.5 cm at 3 m)."""
+    return 0.01 + 0.01 * z
+
+
+def to_camera(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World points (P, 3) into the camera of ``pose`` (4, 4) camera to world: (P, 3)."""
+    return (points - pose[:3, 3]) @ pose[:3, :3]
+
+
+def cloud_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> float:
+    """Median distance (metres) from a point to its nearest neighbour, over a sample of the cloud (P, 3)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    pick = points[rng.choice(len(points), min(sample, len(points)), replace=False)]
+    d, _ = cKDTree(points).query(pick, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def zbuffer(cam: np.ndarray, values: np.ndarray, K: np.ndarray, height: int, width: int,
+            spacing: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest cloud point per pixel. cam (P, 3) camera-frame points, values (P,) ints; K (3, 3).
+
+    Each point covers a square of radius round(0.5 * fx * spacing / z) pixels (at most MAX_SPLAT), so a
+    cloud of that spacing leaves no holes in a surface. Returns depth (H, W) float32 (inf where no point)
+    and the nearest point's value (H, W) int64 (-1 where none)."""
+    z = cam[:, 2]
+    front = z > 1e-6
+    cam, values, z = cam[front], values[front], z[front]
+    u = np.rint(cam[:, 0] / z * K[0, 0] + K[0, 2]).astype(np.int64)
+    v = np.rint(cam[:, 1] / z * K[1, 1] + K[1, 2]).astype(np.int64)
+    r = np.clip(np.rint(0.5 * K[0, 0] * spacing / z), 0, MAX_SPLAT).astype(np.int64)
+    us, vs, zs, ls = [], [], [], []
+    for radius in np.unique(r):
+        sel = r == radius
+        for du in range(-radius, radius + 1):
+            for dv in range(-radius, radius + 1):
+                us.append(u[sel] + du)
+                vs.append(v[sel] + dv)
+                zs.append(z[sel])
+                ls.append(values[sel])
+    u, v, z, lab = (np.concatenate(a) if a else np.zeros(0) for a in (us, vs, zs, ls))
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    pix = (v[inside] * width + u[inside]).astype(np.int64)
+    z, lab = z[inside], lab[inside]
+    order = np.lexsort((z, pix))  # by pixel, nearest first
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pix[order][1:] != pix[order][:-1]
+    keep = order[first]
+    depth = np.full(height * width, np.inf, dtype=np.float32)
+    out = np.full(height * width, -1, dtype=np.int64)
+    depth[pix[keep]] = z[keep]
+    out[pix[keep]] = lab[keep]
+    return depth.reshape(height, width), out.reshape(height, width)
+
+
+def frame_labels(points: np.ndarray, labels: np.ndarray, pose: np.ndarray, K: np.ndarray, depth: np.ndarray,
+                 spacing: float) -> np.ndarray:
+    """A frame's labels from a labelled cloud: the z-buffered projection with the frame's pose, kept where
+    the frame's depth agrees with it (``depth_tolerance``); IGNORE where the frame has no depth or no
+    cloud point agrees. points (P, 3) world, labels (P,) class ids, pose (4, 4), depth (H, W) metres.
+    Returns (H, W) uint8."""
+    h, w = depth.shape
+    zb, lab = zbuffer(to_camera(points, pose), labels, K, h, w, spacing)
+    agree = (depth > 0) & (lab >= 0) & (np.abs(zb - depth) < depth_tolerance(depth))
+    return np.where(agree, lab, IGNORE).astype(np.uint8)
+
+
+def fit_fraction(points: np.ndarray, pose: np.ndarray, K: np.ndarray, depth: np.ndarray, spacing: float) -> float:
+    """The share of a frame's measured pixels (depth (H, W) metres > 0) where the cloud (P, 3), posed with
+    ``pose`` and z-buffered, lies within ``depth_tolerance`` of the measured depth: near 1 when scale,
+    intrinsics and pose convention are right (less the cloud's holes), near 0 when one is wrong."""
+    h, w = depth.shape
+    zb, _ = zbuffer(to_camera(points, pose), np.zeros(len(points), dtype=np.int64), K, h, w, spacing)
+    measured = depth > 0
+    if not measured.any():
+        return 0.0
+    return float(np.count_nonzero(measured & (np.abs(zb - depth) < depth_tolerance(depth))) / measured.sum())
+
+
+class CloudFuser:
+    """A labelled, coloured cloud fused from frames: their back-projected pixels (with labels other than
+    IGNORE) gathered into voxels of ``voxel`` metres, each voxel's point the mean of its pixels, its colour
+    their mean and its label their most frequent one."""
+
+    def __init__(self, voxel: float, num_classes: int):
+        self.voxel, self.n = voxel, num_classes
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (keys, sums (V, 6), label counts (V, C))
+
+    def add(self, depth: np.ndarray, color: np.ndarray, label: np.ndarray, pose: np.ndarray, K: np.ndarray) -> None:
+        """depth (H, W) metres, color (H, W, 3) uint8, label (H, W) uint8, pose (4, 4) camera to world."""
+        h, w = depth.shape
+        v, u = np.mgrid[0:h, 0:w]
+        ok = (depth > 0) & (label != IGNORE) & (label < self.n)
+        z = depth[ok].astype(np.float64)
+        cam = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * z, (v[ok] - K[1, 2]) / K[1, 1] * z, z], 1)
+        world = cam @ pose[:3, :3].T + pose[:3, 3]
+        keys, inv = np.unique(np.floor(world / self.voxel).astype(np.int64), axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        sums = np.zeros((len(keys), 6))
+        np.add.at(sums, inv, np.concatenate([world, color[ok].astype(np.float64)], 1))
+        counts = np.zeros((len(keys), self.n), dtype=np.int64)
+        np.add.at(counts, (inv, label[ok].astype(np.int64)), 1)
+        self.parts.append((keys, sums, counts))
+        if sum(len(p[0]) for p in self.parts) > self.MERGE_ROWS:  # bounded memory over long videos
+            self._merge()
+
+    MERGE_ROWS = 4_000_000
+
+    def _merge(self) -> None:
+        keys = np.concatenate([p[0] for p in self.parts])
+        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        sums = np.zeros((len(uniq), 6))
+        np.add.at(sums, inv, np.concatenate([p[1] for p in self.parts]))
+        counts = np.zeros((len(uniq), self.n), dtype=np.int64)
+        np.add.at(counts, inv, np.concatenate([p[2] for p in self.parts]))
+        self.parts = [(uniq, sums, counts)]
+
+    def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """points (P, 3) float32, colours (P, 3) uint8, labels (P,) int64."""
+        if not self.parts:
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros(0, np.int64)
+        self._merge()
+        _, sums, counts = self.parts[0]
+        n = counts.sum(1, keepdims=True)
+        return ((sums[:, :3] / n).astype(np.float32), np.clip(np.rint(sums[:, 3:] / n), 0, 255).astype(np.uint8),
+                counts.argmax(1))
