@@ -59,6 +59,12 @@ def run_cli(*args: str, timeout: float = 600, **kw) -> subprocess.CompletedProce
                           capture_output=True, text=True, timeout=timeout, cwd=kw.pop("cwd", ROOT), **kw)
 
 
+def run_bench(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    """Run ``darnn-bench`` in a subprocess, as a user would."""
+    return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
+                          capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+
 def tree_digest(root: Path) -> dict[str, str]:
     """{relative path: sha256} of every file under ``root``."""
     return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()

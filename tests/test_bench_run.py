@@ -1,18 +1,11 @@
 """`darnn-bench run --preset smoke` end to end, the tables rebuilt from results.json, and bad input."""
 import csv
 import json
-import subprocess
-import sys
 
 import pytest
 
-from conftest import ROOT
+from conftest import run_bench as bench
 from darnn.evaluate import iou_from_predictions
-
-
-def bench(*args, timeout=900):
-    return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
-                          capture_output=True, text=True, cwd=ROOT, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

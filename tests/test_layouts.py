@@ -1,7 +1,6 @@
 """Dataset layouts: every public layout written by `scenegen convert` from a tiny render and read back, the
 checks each reader makes of its data, and the pure pieces (z-buffered cloud labels, TUM association and
 pose interpolation, PLY, the resampling views) on known answers."""
-import shutil
 
 import numpy as np
 import pytest

@@ -9,9 +9,11 @@
 ============================  ===============================================================
 
 ``open_dataset(path)`` detects the layout from the folder (``format=`` forces one); ``DataSpec`` holds a
-dataset's path with the options that read it, so that it can be recorded and opened again. Each module
-has ``NAME``, ``NEEDS`` (what detection looks for), ``detect(root)``, ``open(root, spec)`` and, to write
-the layout (``scenegen convert``), ``write_scene(ds, scene, out, progress)`` and ``finish(ds, out)``.
+dataset's path with the options that read it, so that it can be recorded and opened again. Each adapter
+(a module, or for the authors' two layouts a ``darnn_release.Release``) has ``NAME``, ``NEEDS`` (what
+detection looks for), ``detect(root)``, ``open(root, spec)``, ``OPTIONS`` (the reading options it takes)
+and, to write the layout (``scenegen convert``), ``write_scene(ds, scene, out, progress)`` and
+``finish(ds, out)`` (its index files; returns notes on what the layout could not hold).
 """
 from __future__ import annotations
 
@@ -22,8 +24,8 @@ from pathlib import Path
 from ..dataset import Dataset, DatasetError
 from . import darnn_rgbd_scene, darnn_shapenet_scene, native, rgbd_scenes_v2, tum
 
-#: name -> module, in detection order
-LAYOUTS = {m.NAME: m for m in (native, darnn_rgbd_scene, darnn_shapenet_scene, rgbd_scenes_v2, tum)}
+#: name -> adapter, in detection order
+LAYOUTS = {m.NAME: m for m in (native, darnn_rgbd_scene.LAYOUT, darnn_shapenet_scene.LAYOUT, rgbd_scenes_v2, tum)}
 LAYOUT_NAMES = tuple(LAYOUTS)
 
 
@@ -100,9 +102,9 @@ def open_dataset(data, format: str | None = None, intrinsics=None, depth_scale: 
         raise DatasetError(f"{root} {'is not a folder' if root.exists() else 'does not exist'}")
     mod = LAYOUTS[name]
     for option, value in (("--intrinsics", spec.intrinsics), ("--depth-scale", spec.depth_scale)):
-        if value is not None and option not in getattr(mod, "OPTIONS", ()):
+        if value is not None and option not in mod.OPTIONS:
             raise DatasetError(f"{name} carries its own {option[2:].replace('-', ' ')}; {option} is for the layouts "
-                               f"that do not ({', '.join(n for n, m in LAYOUTS.items() if option in getattr(m, 'OPTIONS', ()))})")
+                               f"that do not ({', '.join(n for n, m in LAYOUTS.items() if option in m.OPTIONS)})")
     if spec.format and not mod.detect(root):
         raise DatasetError(f"{root} is not in the {name} layout: it needs {mod.NEEDS}")
     ds = mod.open(root, spec)

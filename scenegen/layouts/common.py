@@ -1,6 +1,7 @@
 """What the layout adapters share: the exporter's side file, quaternion poses, class lists and palettes."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -97,11 +98,9 @@ def require_poses(scene, layout: str) -> None:
         raise DatasetError(f"{scene.name}: {missing} frames have no pose; {layout} needs one per frame")
 
 
-def frame_numbers(names: list[str], suffix: str) -> list[int]:
-    """Frame numbers of files named <digits><suffix>, sorted."""
-    out = []
-    for n in names:
-        stem = n[: -len(suffix)]
-        if stem.isdigit():
-            out.append(int(stem))
-    return sorted(out)
+def write_text(path: Path, text: str) -> None:
+    """A text file written to a temporary name beside ``path``, then renamed into place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import format as fmt
 from ..dataset import Dataset, DatasetError, Scene
-from .common import decode_palette, read_sidecar, require_poses, same_classes, write_sidecar
+from .common import decode_palette, read_sidecar, require_poses, same_classes, write_sidecar, write_text
 
 LISTS = {"train": "train.txt", "test": "val.txt"}
 META_KEYS = ("intrinsic_matrix", "factor_depth", "rotation_translation_matrix")
@@ -22,7 +22,8 @@ WRITE_FACTOR_DEPTH = 10000.0  # what the writer stores (the native layout's 0.1 
 
 @dataclass(frozen=True)
 class Release:
-    """One of the two layouts: file names ``<frame><sep><kind>.png`` and ``<frame><sep>meta.mat``."""
+    """One of the two layouts, and its adapter (``scenegen.layouts``' interface): file names
+    ``<frame><sep><kind>.png`` and ``<frame><sep>meta.mat``."""
 
     name: str
     sep: str  # "-" (RGB-D Scene) or "_" (ShapeNet Scene)
@@ -30,11 +31,26 @@ class Release:
     digits: int  # frame number width
     classes: list[dict]
 
+    OPTIONS = ()  # meta.mat carries the intrinsics and the depth unit
+
     @property
-    def needs(self) -> str:
+    def NAME(self) -> str:  # noqa: N802 - the adapter interface's name
+        return self.name
+
+    @property
+    def NEEDS(self) -> str:  # noqa: N802
         f = "0" * self.digits
         return (f"train.txt or val.txt listing scene/frame, and data/<scene>/{f}{self.sep}{self.color}.png, "
                 f"{self.sep}depth.png, {self.sep}label.png, {self.sep}meta.mat")
+
+    def open(self, root: Path, spec) -> ReleaseDataset:
+        return ReleaseDataset(root, self)
+
+    def write_scene(self, ds: Dataset, scene: Scene, out: Path, progress: bool = False) -> None:
+        write_scene(self, ds, scene, out, progress)
+
+    def finish(self, ds: Dataset, out: Path) -> list[str]:
+        return finish(self, ds, out)
 
     def file(self, root: Path, scene: str, frame: str, kind: str) -> Path:
         return root / "data" / scene / f"{frame}{self.sep}{kind}"
@@ -188,10 +204,6 @@ class ReleaseDataset(Dataset):
         return problems
 
 
-def open_release(root: Path, spec, release: Release) -> ReleaseDataset:
-    return ReleaseDataset(root, release)
-
-
 def write_scene(release: Release, ds: Dataset, scene: Scene, out: Path, progress: bool = False) -> None:
     """data/<scene>/ with every frame's colour, depth (factor 10000), label and meta.mat, as the authors' code reads."""
     import scipy.io
@@ -227,9 +239,7 @@ def finish(release: Release, ds: Dataset, out: Path) -> list[str]:
     digits = {n: max(release.digits, len(str(len(ds.scene(n)) - 1))) for n in ds.scene_names()}
     for split, name in LISTS.items():
         lines = [f"{s}/{i:0{digits[s]}d}" for s in ds.splits.get(split, []) for i in range(len(ds.scene(s)))]
-        tmp = out / f".{name}.tmp-{os.getpid()}"
-        tmp.write_text("".join(line + "\n" for line in lines))
-        os.replace(tmp, out / name)
+        write_text(out / name, "".join(line + "\n" for line in lines))
     others = sorted(set(ds.splits) - set(LISTS))
     if others:
         notes.append(f"split(s) {', '.join(others)} have no list in {release.name} (train.txt, val.txt): their scenes "

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from .. import format as fmt
-from ..dataset import IGNORE, Dataset, DatasetError, Scene, SceneObject, check_frames
+from ..dataset import Dataset, DatasetError, Scene, SceneObject, check_frames
 
 NAME = "native"
 NEEDS = f"{fmt.DATASET_FILE} (format {fmt.FORMAT_NAME!r})"
+OPTIONS: tuple[str, ...] = ()  # it carries its intrinsics and depth unit
 
 
 def detect(root: Path) -> bool:

@@ -30,11 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import format as fmt
-from ..dataset import IGNORE, Dataset, DatasetError, Scene
+from ..dataset import Dataset, DatasetError, Scene
 from ..geometry import intrinsics_matrix
 from . import cloud, ply
 from .views import _centre_indices, scaled_intrinsics
-from .common import class_list, poses_from_quaternions, quaternion_rows, read_sidecar, require_poses, write_sidecar
+from .common import (class_list, poses_from_quaternions, quaternion_rows, read_sidecar, require_poses, write_sidecar,
+                     write_text)
 
 NAME = "rgbd-scenes-v2"
 NEEDS = "imgs/scene_NN/NNNNN-color.png and -depth.png, pc/NN.ply, .label and .pose"
@@ -379,9 +380,9 @@ def write_scene(ds: Dataset, scene: Scene, out: Path, progress: bool = False) ->
                                            "diffuse_red": colours[:, 0], "diffuse_green": colours[:, 1],
                                            "diffuse_blue": colours[:, 2]})
     v2 = np.where(labels == 0, n, labels)  # background is v2's last label (10 for its 10 classes)
-    _write_text(pc / f"{key}.label", f"{len(v2)}\n" + "\n".join(map(str, v2.tolist())) + "\n")
+    write_text(pc / f"{key}.label", f"{len(v2)}\n" + "\n".join(map(str, v2.tolist())) + "\n")
     rows = np.concatenate([quaternion_rows(scene.poses, "wxyz"), scene.poses[:, :3, 3]], 1)
-    _write_text(pc / f"{key}.pose", "".join(" ".join(f"{v:.9f}" for v in r) + "\n" for r in rows))
+    write_text(pc / f"{key}.pose", "".join(" ".join(f"{v:.9f}" for v in r) + "\n" for r in rows))
 
 
 def finish(ds: Dataset, out: Path) -> list[str]:
@@ -394,8 +395,3 @@ def finish(ds: Dataset, out: Path) -> list[str]:
         notes.append("scene names without the scene_ prefix got it (v2 folders are scene_<key>)")
     return notes
 
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)

@@ -14,7 +14,6 @@ after its last, or across a gap of more than 0.1 s). No labels. The scene is nam
 """
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -24,7 +23,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from .. import format as fmt
 from ..dataset import Dataset, DatasetError, Scene
 from ..geometry import intrinsics_matrix
-from .common import poses_from_quaternions, quaternion_rows, read_sidecar, write_sidecar
+from .common import poses_from_quaternions, quaternion_rows, read_sidecar, write_sidecar, write_text
 
 NAME = "tum"
 NEEDS = "rgb.txt and depth.txt (timestamp path per line), optionally groundtruth.txt"
@@ -225,10 +224,10 @@ def write_scene(ds: Dataset, scene: Scene, out: Path, progress: bool = False) ->
         for t, p, qq in zip(stamps[ok], scene.poses[ok], q):
             gt.append(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*p[:3, 3], *qq)))  # stamps as the lists': equal
     head = "# written by scenegen convert\n# timestamp "
-    _write(folder / "rgb.txt", head + "filename\n" + "\n".join(rgb) + "\n")
-    _write(folder / "depth.txt", head + "filename\n" + "\n".join(depth) + "\n")
+    write_text(folder / "rgb.txt", head + "filename\n" + "\n".join(rgb) + "\n")
+    write_text(folder / "depth.txt", head + "filename\n" + "\n".join(depth) + "\n")
     if gt:
-        _write(folder / "groundtruth.txt", head + "tx ty tz qx qy qz qw\n" + "\n".join(gt) + "\n")
+        write_text(folder / "groundtruth.txt", head + "tx ty tz qx qy qz qw\n" + "\n".join(gt) + "\n")
     write_sidecar(folder, ds, splits={"test": [scene.name]}, depth_scale=DEPTH_SCALE)
 
 
@@ -242,8 +241,3 @@ def finish(ds: Dataset, out: Path) -> list[str]:
         notes.append("one sequence folder per scene: OUT/<scene>")
     return notes
 
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)

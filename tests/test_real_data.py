@@ -1,0 +1,122 @@
+"""The commands on the public layouts, as a user runs them: `darnn-bench run` on an RGB-D Scenes v2 folder
+(the paper's Tables 1, 2 and 4), `darnn-bench fuse` on a TUM sequence, `scenegen validate` and `convert`
+on each layout, and their one-line errors. The folders are written by `scenegen convert` from renders."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_bench as bench, run_cli
+from darnn.kinfu.trajectory import read_tum
+from scenegen.layouts import open_dataset, tum
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    """A 4-scene render (2 train, 2 test) x 6 frames at 64x48, and it in the v2 and TUM layouts."""
+    root = tmp_path_factory.mktemp("real")
+    native = root / "native"
+    proc = run_cli("render", "--scenes", "4", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
+                   "--out", str(native))
+    assert proc.returncode == 0, proc.stderr
+    for to in ("rgbd-scenes-v2", "tum"):
+        proc = run_cli("convert", str(native), str(root / to), "--to", to, "--no-progress")
+        assert proc.returncode == 0, proc.stderr
+    return root
+
+
+def test_run_on_rgbd_scenes_v2_makes_tables_1_2_and_4(folders, tmp_path, monkeypatch):
+    monkeypatch.setenv("SCENEGEN_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "results"
+    proc = bench("run", "--preset", "smoke", "--data", str(folders / "rgbd-scenes-v2"), "--input", "all",
+                 "--experiment", "all", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["layout"] == "rgbd-scenes-v2" and results["protocol"] == "rgbd-scenes"
+    assert results["data"]["path"] == str(folders / "rgbd-scenes-v2") and results["points_method"] == "vote"
+    assert {f"{m}-{i}" for m in ("fcn", "darnn") for i in ("rgb", "depth", "normal", "rgbd")} <= set(results["cells"])
+    assert {"fcn8s-rgb", "gru-rgb"} <= set(results["cells"])
+    # Table 4 by two-fold cross-validation: a test video mapped by the DA-RNN of fold 1, a train video by fold 2's
+    assert results["mapping_folds"] == 2 and "darnn-rgbd-fold2" in results["fold2_cells"]
+    ds = open_dataset(folders / "rgbd-scenes-v2")
+    mapped = set(results["mapping"]["gt"])
+    assert mapped & set(ds.splits["train"]) and mapped & set(ds.splits["test"])
+    fold2 = results["fold2_cells"]["darnn-rgbd-fold2"]
+    assert fold2["test_scenes"] == ds.splits["train"]  # trained on the test videos, scored on the train ones
+    sha = {s["labels_sha256"] for s in results["mapping"]["gt"].values()}
+    assert len(sha) == 2  # each fold's videos labelled by its own network
+    for st in results["mapping"]["gt"].values():
+        assert st["points_3d"]["method"] == "vote" and st["points_3d"]["visible"] > 0
+    report = (out / "report.md").read_text()
+    assert "(the paper's Table 2)" in report and "paper (Table 2)" in report and "the paper's Table 1" in report
+    assert "the paper (Table 4)" in report and "two-fold cross-validation" in report
+    assert "Per class beside the paper's Table 1" in report
+    for name in ("iou.csv", "architectures.csv", "points.csv"):
+        assert (out / name).is_file()
+
+
+def test_fuse_a_tum_sequence_without_labels(folders, tmp_path):
+    seq = folders / "tum" / "scene_0002"
+    proc = bench("fuse", "--data", str(seq), "--labels", "none", "--voxel-size", "0.01", "--dims", "128,128,128",
+                 "--out", str(tmp_path / "fz"), "--no-progress")  # no --scene: the folder holds one video
+    assert proc.returncode == 0, proc.stderr
+    stats = json.loads((tmp_path / "fz" / "stats.json").read_text())
+    assert stats["layout"] == "tum" and stats["scene"] == "scene_0002" and "map_labels_2d" not in stats
+    assert stats["ate"]["frames"] == 6 and stats["ate"]["rmse"] < 0.05
+    stamps, _ = read_tum(tmp_path / "fz" / "trajectory.txt")
+    listed = [t for t, _ in tum.read_list(seq / "rgb.txt")]
+    np.testing.assert_allclose(stamps, listed, atol=1e-9)  # stamped as the sequence: evo compares it directly
+    proc = bench("fuse", "--data", str(seq), "--labels", "gt", "--out", str(tmp_path / "g"), "--no-progress")
+    assert proc.returncode == 2 and "has no labels: fuse with --labels none" in proc.stderr
+
+
+def test_validate_and_convert_from_the_command_line(folders, tmp_path):
+    for sub in ("native", "rgbd-scenes-v2", "tum/scene_0001"):
+        proc = run_cli("validate", str(folders / sub), "--no-progress")
+        assert proc.returncode == 0 and ": OK, " in proc.stdout, proc.stderr
+    proc = run_cli("validate", str(folders / "rgbd-scenes-v2"), "--no-progress")
+    assert "note: scene_0000: depth 10000 units per metre" in proc.stdout
+    proc = run_cli("convert", str(folders / "tum" / "scene_0001"), str(tmp_path / "n"), "--to", "native", "--no-progress")
+    assert proc.returncode == 0 and "1 scenes, 6 frames in native" in proc.stdout, proc.stderr
+    assert open_dataset(tmp_path / "n").scene_names() == ["scene_0001"]  # the name survives the conversion
+    proc = run_cli("convert", str(folders / "tum" / "scene_0001"), str(tmp_path / "v2"), "--to", "rgbd-scenes-v2")
+    assert proc.returncode == 2 and "rgbd-scenes-v2 needs labels" in proc.stderr and not (tmp_path / "v2").exists()
+
+
+@pytest.mark.parametrize("case", ["no-layout", "short-pose", "label-count", "missing-frame", "bad-mat", "format"])
+def test_bad_real_data_is_a_one_line_error(folders, tmp_path, case):
+    import shutil
+
+    import scipy.io
+
+    v2 = tmp_path / "v2"
+    shutil.copytree(folders / "rgbd-scenes-v2", v2)
+    data, want = v2, None
+    if case == "no-layout":
+        data = tmp_path / "empty"
+        data.mkdir()
+        (data / "x.txt").write_text("")
+        want = "is in no known dataset layout (native: dataset.json"
+    elif case == "short-pose":
+        p = v2 / "pc" / "0002.pose"
+        p.write_text("".join(p.read_text().splitlines(keepends=True)[:3]))
+        want = "0002.pose has 3 lines of 7 numbers for 6 frames"
+    elif case == "label-count":
+        p = v2 / "pc" / "0002.label"
+        p.write_text(p.read_text() + "1\n")
+        want = "0002.label: first line says"
+    elif case == "missing-frame":
+        (v2 / "imgs" / "scene_0002" / "00003-color.png").unlink()
+        want = "frame 00003 is missing"
+    elif case == "bad-mat":
+        sn = tmp_path / "sn"
+        assert run_cli("convert", str(folders / "native"), str(sn), "--to", "darnn-shapenet-scene").returncode == 0
+        scipy.io.savemat(str(sn / "data" / "scene_0002" / "0000_meta.mat"), {"factor_depth": 1000.0})
+        data, want = sn, "0000_meta.mat lacks intrinsic_matrix, rotation_translation_matrix"
+    elif case == "format":
+        want = "is not in the tum layout: it needs rgb.txt and depth.txt"
+    extra = ["--format", "tum"] if case == "format" else []
+    proc = bench("fuse", "--data", str(data), "--scene", "scene_0002", "--out", str(tmp_path / "o"), "--no-progress",
+                 *extra)
+    assert proc.returncode == 2, proc.stderr
+    assert want in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
