@@ -22,6 +22,7 @@ nav:
       - scenegen: cli/scenegen.md
       - darnn-bench: cli/darnn-bench.md
   - Dataset format: dataset.md
+  - Datasets in public layouts: datasets.md
   - The protocol: protocol.md
   - Asset library: assets.md
   - Rendering: rendering.md

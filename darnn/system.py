@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import resource
-from dataclasses import dataclass
 import time
 from pathlib import Path
 
@@ -41,7 +40,7 @@ ASSOCIATIONS = ("frames", "map")
 POINT_METHODS = ("map", "vote")
 
 
-@dataclass
+@dataclasses.dataclass
 class PointsConfig:
     """How the 3D point table (the paper's Table 4) labels the dataset's reference points
     (``Dataset.reference_points``: a rendered scene's mesh surfaces, RGB-D Scenes v2's labelled cloud).
@@ -245,8 +244,8 @@ def _points(ref, kf: KinectFusion, depths, poses, est, K, classes: list[dict], c
         seen = visible(pts, ds_depths, ds_poses, K, cfg.tolerance)
         pred = point_labels(kf.volume, pts[seen])
     else:
-        frames = [kf.volume.labels_for_frame(torch.from_numpy(d), kf.K, torch.from_numpy(p).float()).cpu().numpy()
-                  for d, p, k in zip(depths, est, known) if k]
+        frames = (kf.volume.labels_for_frame(torch.from_numpy(d), kf.K, torch.from_numpy(p).float()).cpu().numpy()
+                  for d, p, k in zip(depths, est, known) if k)  # one frame at a time: a long video's would not fit
         seen, pred = vote_point_labels(pts, ds_depths, ds_poses, K, frames, len(classes), cfg.tolerance)
         pred = pred[seen]
     present = sorted(set(truth[seen].tolist()))

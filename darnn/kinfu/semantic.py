@@ -5,6 +5,8 @@ import numpy as np
 import torch
 import trimesh
 
+from typing import Iterable
+
 from scenegen.layouts.cloud import depth_tolerance
 
 from .volume import TSDFVolume
@@ -39,12 +41,12 @@ def visible(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: 
 
 
 def vote_point_labels(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
-                      frame_labels: list[np.ndarray], num_classes: int,
+                      frame_labels: Iterable[np.ndarray], num_classes: int,
                       tolerance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The paper's 3D point labels (Table 4): each point (P, 3) projected into every frame with the
     dataset's poses (N, 4, 4), visible where ``_project`` says so, votes there for the map's label of its
     pixel in ``frame_labels`` [(H, W) ints, -1 none: the map rendered into the frame with the map's own
-    poses]; its label is the most frequent vote. Returns visible (P,) bool and labels (P,) int64, -1 for a
+    poses; read one at a time, a generator will do]; its label is the most frequent vote. Returns visible (P,) bool and labels (P,) int64, -1 for a
     point never visible or with no vote."""
     votes = np.zeros((len(points), num_classes), dtype=np.int32)
     seen = np.zeros(len(points), dtype=bool)
