@@ -111,7 +111,7 @@ class CloudFuser:
         z = depth[ok].astype(np.float64)
         cam = np.stack([(u[ok] - K[0, 2]) / K[0, 0] * z, (v[ok] - K[1, 2]) / K[1, 1] * z, z], 1)
         world = cam @ pose[:3, :3].T + pose[:3, 3]
-        keys, inv = np.unique(np.floor(world / self.voxel).astype(np.int64), axis=0, return_inverse=True)
+        keys, inv = np.unique(self._keys(world), return_inverse=True)
         inv = inv.reshape(-1)
         sums = np.zeros((len(keys), 6))
         np.add.at(sums, inv, np.concatenate([world, color[ok].astype(np.float64)], 1))
@@ -122,10 +122,19 @@ class CloudFuser:
             self._merge()
 
     MERGE_ROWS = 4_000_000
+    _BITS = 21  # per axis: voxel indices within +-2^20 of the origin (5 km at 5 mm)
+
+    def _keys(self, world: np.ndarray) -> np.ndarray:
+        """(P,) one int64 per voxel of world points (P, 3): its three indices packed (a 1-D unique is ~10x
+        faster than a row-wise one)."""
+        idx = np.floor(world / self.voxel).astype(np.int64) + (1 << (self._BITS - 1))
+        if idx.size and (idx.min() < 0 or idx.max() >= 1 << self._BITS):
+            raise ValueError(f"points beyond {self.voxel * (1 << (self._BITS - 1)):g} m of the origin")
+        return (idx[:, 0] << (2 * self._BITS)) | (idx[:, 1] << self._BITS) | idx[:, 2]
 
     def _merge(self) -> None:
         keys = np.concatenate([p[0] for p in self.parts])
-        uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+        uniq, inv = np.unique(keys, return_inverse=True)
         inv = inv.reshape(-1)
         sums = np.zeros((len(uniq), 6))
         np.add.at(sums, inv, np.concatenate([p[1] for p in self.parts]))
