@@ -352,7 +352,9 @@ def run_cmd(
         p = p.with_class_weight_power(class_weight_power)
     main = distributed.world_from_env().main
     if main:
-        typer.echo(f"preset {p.name}: {p.width}x{p.height}, {p.scenes} scenes x {p.frames} frames, VGG width "
+        data_text = (f"{p.scenes} scenes x {p.frames} frames" if p.render_missing else
+                     "the --data folder" + (f", every {p.frame_step}th frame" if p.frame_step > 1 else ""))
+        typer.echo(f"preset {p.name}: {p.width}x{p.height}, {data_text}, VGG width "
                    f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
                    f"seeds {seeds}" + (f", class weights {w}" if (w := class_weights_text(p.to_dict())) else ""))
     spec = _spec(data or Path("data") / p.name, format_, intrinsics, depth_scale)

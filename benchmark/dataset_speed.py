@@ -90,7 +90,9 @@ def run(cfg: DatasetSpeedConfig, out: Path | None = None, progress: bool = True)
                 os.environ.pop("SCENEGEN_CACHE", None)
             else:
                 os.environ["SCENEGEN_CACHE"] = cache
-    result = {"config": asdict(cfg), "rows": rows}
+    from .experiments import git_revision
+
+    result = {"config": asdict(cfg), "git_revision": git_revision(), "rows": rows}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(out / "dataset_speed.json", result)
@@ -99,7 +101,8 @@ def run(cfg: DatasetSpeedConfig, out: Path | None = None, progress: bool = True)
 
 def report(result: dict) -> str:
     c = result["config"]
-    lines = [f"a {c['frames']}-frame video at {c['width']}x{c['height']} in each layout (seconds):"]
+    lines = [f"a {c['frames']}-frame video at {c['width']}x{c['height']} in each layout (seconds; git "
+             f"{str(result.get('git_revision'))[:12]}):"]
     for r in result["rows"]:
         line = (f"  {r['layout']:<21} open {r['open_seconds']:.2f}, video {r['scene_seconds']:.2f}, every frame "
                 f"{r['read_seconds']:.1f} ({r['frames_per_second']:.0f} frames/s)")

@@ -345,6 +345,9 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
         extra = {cfg2.cell_name(m, i): run_cell(cfg2, ds2, m, i, progress) for m, i in (("darnn", "rgbd"),)}
         folds.append((cfg2, ds2))
     pc = points_config(cfg, ds)
+    if not ds.has_reference_points:
+        print(f"{cfg.data} ({ds.layout}) has no labelled 3D points: its videos are mapped, but there is no Table 4 "
+              f"(RGB-D Scenes v2's pc/ clouds, or rendered meshes, give it)")
     result = {}
     for fold_cfg, fold_ds in folds:
         ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"

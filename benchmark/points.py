@@ -37,11 +37,17 @@ def point_counts(scenes: dict, classes: list[str]) -> np.ndarray:
     return out
 
 
+def scored_mapping(results: dict) -> dict:
+    """``results["mapping"]`` where its videos were scored at reference points (a dataset without them, such as
+    the authors' RGB-D Scene release, which has no labelled clouds, is mapped but has no Table 4)."""
+    return {p: scenes for p, scenes in (results.get("mapping") or {}).items()
+            if any("points_3d" in st for st in scenes.values())}
+
+
 def points_intervals(results: dict) -> dict:
     """Per pose source: Table 4's mean precision and recall with a 95% bootstrap interval over the fused videos."""
     classes = object_classes(results)
-    return {p: precision_recall_bootstrap(point_counts(scenes, classes))
-            for p, scenes in (results.get("mapping") or {}).items()}
+    return {p: precision_recall_bootstrap(point_counts(scenes, classes)) for p, scenes in scored_mapping(results).items()}
 
 
 def class_precision_recall(scenes: dict, classes: list[str]) -> dict[str, tuple[float | None, float]]:

@@ -16,7 +16,7 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
-from .points import class_precision_recall, object_classes, points_intervals
+from .points import class_precision_recall, object_classes, points_intervals, scored_mapping
 from .presets import class_weights_text
 from .results import write_csv
 
@@ -138,7 +138,7 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
 
 
 def points_table(results: dict) -> Table | None:
-    mapping = results.get("mapping") or {}
+    mapping = scored_mapping(results)
     if not mapping:
         return None
     real = results.get("protocol") == "rgbd-scenes"
@@ -456,7 +456,7 @@ def _paragraphs(results: dict) -> dict[str, str]:
         text["runtime"] = (f"The whole system (network, tracking, fusion) ran at {min(fps):.2f}-{max(fps):.2f} frames/s "
                            f"here on {results.get('device')}; the paper reports {paper.SYSTEM_FPS:.0f} frames/s on a GPU "
                            f"at 640x480.")
-    if results.get("mapping"):
+    if scored_mapping(results):
         n = sum(len(v) for v in results["mapping"].values()) // max(len(results["mapping"]), 1)
         folds = results.get("mapping_folds", 1)
         how = ("Each labelled point of the dataset's cloud is projected into every frame with the dataset's poses, "

@@ -49,7 +49,8 @@ def convert(src: DataSpec, out: Path | str, to: str, progress: bool = True) -> C
     if Path(src.path).resolve() == out.resolve():
         raise DatasetError("the source and OUT are the same folder")
     work = partial_dir(out)
-    request = {"source": src.to_dict(), "to": to}
+    # the source by its resolved folder: the same command from another working directory resumes
+    request = {"source": {**src.to_dict(), "path": str(Path(src.path).resolve())}, "to": to}
     done: list[str] = []
     if (work / RECORD).is_file():
         rec = fmt.read_json(work / RECORD)

@@ -143,6 +143,11 @@ class Dataset:
         does not know it (the map is then placed around the first frame's points)."""
         return None
 
+    @property
+    def has_reference_points(self) -> bool:
+        """Whether ``reference_points`` gives labelled 3D points (without computing them)."""
+        return False
+
     def reference_points(self, name: str, spacing: float = 0.005) -> tuple[np.ndarray, np.ndarray] | None:
         """Labelled 3D points of the scene (P, 3) world metres and class ids (P,) for the 3D point table
         (the paper's Table 4), or None when the layout has none: the native layout samples its meshes'

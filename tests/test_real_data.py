@@ -2,6 +2,7 @@
 (the paper's Tables 1, 2 and 4), `darnn-bench fuse` on a TUM sequence, `scenegen validate` and `convert`
 on each layout, and their one-line errors. The folders are written by `scenegen convert` from renders."""
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -51,8 +52,15 @@ def test_run_on_rgbd_scenes_v2_makes_tables_1_2_and_4(folders, tmp_path, monkeyp
     assert "(the paper's Table 2)" in report and "paper (Table 2)" in report and "the paper's Table 1" in report
     assert "the paper (Table 4)" in report and "two-fold cross-validation" in report
     assert "Per class beside the paper's Table 1" in report
-    for name in ("iou.csv", "architectures.csv", "points.csv"):
+    for name in ("iou.csv", "architectures.csv", "points.csv", "qualitative.png"):
         assert (out / name).is_file()
+    # the dataset moved: the tables rebuild, the figure from the new place (read at the run's size)
+    moved = tmp_path / "moved"
+    shutil.copytree(folders / "rgbd-scenes-v2", moved)
+    (out / "qualitative.png").unlink()
+    proc = bench("tables", str(out), "--data", str(moved))
+    assert proc.returncode == 0 and (out / "qualitative.png").is_file(), proc.stderr
+    assert (out / "report.md").read_text() == report
 
 
 def test_fuse_a_tum_sequence_without_labels(folders, tmp_path):
@@ -85,8 +93,6 @@ def test_validate_and_convert_from_the_command_line(folders, tmp_path):
 
 @pytest.mark.parametrize("case", ["no-layout", "short-pose", "label-count", "missing-frame", "bad-mat", "format"])
 def test_bad_real_data_is_a_one_line_error(folders, tmp_path, case):
-    import shutil
-
     import scipy.io
 
     v2 = tmp_path / "v2"

@@ -142,6 +142,10 @@ class NativeDataset(Dataset):
         meshes = self.scene_meshes(name)
         return (np.min([m.bounds[0] for _, m in meshes], axis=0), np.max([m.bounds[1] for _, m in meshes], axis=0))
 
+    @property
+    def has_reference_points(self) -> bool:
+        return self.rendered
+
     def reference_points(self, name: str, spacing: float = 0.005):
         if not self.rendered:
             return None

@@ -314,6 +314,8 @@ class V2Dataset(Dataset):
         pts, _, _ = self.scene(name).cloud()
         return np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
 
+    has_reference_points = True
+
     def reference_points(self, name: str, spacing: float = 0.005):
         pts, labels, _ = self.scene(name).cloud()
         return pts, labels

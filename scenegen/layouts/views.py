@@ -34,6 +34,10 @@ class _View(Dataset):
     def scene_extent(self, name: str):
         return self.base.scene_extent(name)
 
+    @property
+    def has_reference_points(self) -> bool:
+        return self.base.has_reference_points
+
     def reference_points(self, name: str, spacing: float = 0.005):
         return self.base.reference_points(name, spacing)
 
