@@ -240,7 +240,11 @@ def fuse_cmd(
     association: str = typer.Option("frames", help="DA-RNN states carried between frames or through the map."),
     out: Path = typer.Option(..., help="Folder for trajectory.txt, map.ply, stats.json."),
     voxel_size: float = typer.Option(0.005, help="Metres."),
-    dims: str = typer.Option("256,256,256", help="Voxels along x, y, z (multiples of 8)."),
+    dims: str = typer.Option("256,256,256", help="Voxels along x, y, z (multiples of 8; dense volume)."),
+    volume: str = typer.Option("dense", help="dense (one box of --dims voxels) or sparse (8^3-voxel blocks "
+                               "allocated where the surface is: no box to size, rooms at 5 mm)."),
+    max_blocks: int = typer.Option(0, help="sparse: at most this many blocks (0: no cap); a video that needs "
+                                   "more stops with a one-line error."),
     box_centre: str = typer.Option("scene", help="x,y,z in metres, or 'scene' (the scene's extent) or 'first-frame'."),
     label_band: float = typer.Option(0.0, help="|sdf| below which labels fuse (0: the truncation, the protocol)."),
     truncation: float = typer.Option(0.04, help="TSDF truncation, metres (the protocol: 0.04; about 3 voxels or more)."),
@@ -260,6 +264,9 @@ def fuse_cmd(
     check_choice(PROG, "--poses", poses, ("icp", "gt"))
     check_choice(PROG, "--association", association, ("frames", "map"))
     check_choice(PROG, "--points", points, ("map", "vote"))
+    check_choice(PROG, "--volume", volume, ("dense", "sparse"))
+    if max_blocks < 0:
+        fail(PROG, f"--max-blocks must be >= 0, got {max_blocks}")
     check_positive(PROG, {"--voxel-size": voxel_size, "--truncation": truncation})
     if point_tolerance < 0:
         fail(PROG, f"--point-tolerance must be >= 0, got {point_tolerance:g}")
@@ -272,7 +279,8 @@ def fuse_cmd(
         fail(PROG, "--dims takes three integers and --box-centre three numbers, scene or first-frame")
     if min(nx, ny, nz) <= 0 or any(n % 8 for n in (nx, ny, nz)):
         fail(PROG, f"--dims {dims}: each must be a positive multiple of 8")
-    vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None)
+    vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None,
+                      kind=volume, max_blocks=max_blocks or None)
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
     s = fuse_scene(_spec(data, format_, intrinsics, depth_scale), scene, out, cfg, labels, association, device,
                    progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene")

@@ -78,6 +78,26 @@ def test_fuse_a_tum_sequence_without_labels(folders, tmp_path):
     assert proc.returncode == 2 and "has no labels: fuse with --labels none" in proc.stderr
 
 
+def test_a_network_labels_a_tum_sequence_with_its_own_classes(folders, tmp_path):
+    import trimesh
+
+    from darnn.train import TrainConfig, train
+
+    cfg = TrainConfig(model="fcn", input="depth", width=0.125, dim=8, iterations=3, lr_step=3, checkpoint_every=3,
+                      device="cpu", jitter=False)
+    train(cfg, folders / "native", tmp_path / "net", progress=False)
+    proc = bench("fuse", "--data", str(folders / "tum" / "scene_0003"), "--labels", str(tmp_path / "net" / "checkpoint.pt"),
+                 "--voxel-size", "0.01", "--dims", "128,128,128", "--out", str(tmp_path / "fz"), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    stats = json.loads((tmp_path / "fz" / "stats.json").read_text())
+    native = open_dataset(folders / "native")
+    assert stats["classes"] == [c["name"] for c in native.classes]  # the checkpoint's: TUM has none
+    assert "labels_sha256" in stats and "map_labels_2d" not in stats and "points_3d" not in stats
+    mesh = trimesh.load(tmp_path / "fz" / "map.ply")
+    palette = {tuple(c["color"]) for c in native.classes} | {(128, 128, 128)}
+    assert len(mesh.vertices) and {tuple(v[:3]) for v in np.asarray(mesh.visual.vertex_colors)} <= palette
+
+
 def test_validate_and_convert_from_the_command_line(folders, tmp_path):
     for sub in ("native", "rgbd-scenes-v2", "tum/scene_0001"):
         proc = run_cli("validate", str(folders / sub), "--no-progress")

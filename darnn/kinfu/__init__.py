@@ -2,6 +2,8 @@
 from .fusion import KinectFusion, KinFuConfig
 from .icp import ICPConfig, track
 from .raycast import ModelMaps, raycast
+from .sparse import MapFullError, SparseTSDFVolume
 from .volume import TSDFVolume, VolumeConfig
 
-__all__ = ["KinectFusion", "KinFuConfig", "ICPConfig", "track", "ModelMaps", "raycast", "TSDFVolume", "VolumeConfig"]
+__all__ = ["KinectFusion", "KinFuConfig", "ICPConfig", "track", "ModelMaps", "raycast", "TSDFVolume", "VolumeConfig",
+           "SparseTSDFVolume", "MapFullError"]

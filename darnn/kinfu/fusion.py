@@ -15,6 +15,7 @@ from ..association import Association, associate, relative_pose
 from .icp import ICPConfig, track
 from .preprocess import bilateral_filter, depth_range, pyramid, scale_intrinsics, vertex_map
 from .raycast import ModelMaps, raycast
+from .sparse import SparseTSDFVolume
 from .volume import TSDFVolume, VolumeConfig
 
 POSE_MODES = ("gt", "icp")
@@ -40,6 +41,7 @@ class KinFuConfig:
             raise ValueError(f"unknown pose mode {self.poses!r}; expected gt or icp")
         if len(self.icp.iterations) != self.levels or len(self.icp.max_distance) != self.levels:
             raise ValueError(f"ICP iterations and distances need one value per pyramid level ({self.levels})")
+        self.volume.validate()
 
 
 @dataclass
@@ -59,7 +61,7 @@ class KinectFusion:
         self.cfg, self.height, self.width, self.num_classes = cfg, height, width, num_classes
         self.device = torch.device(device)
         self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device)
-        self.volume: TSDFVolume | None = None
+        self.volume: TSDFVolume | SparseTSDFVolume | None = None
         self.maps: ModelMaps | None = None  # the model raycast from the last pose
         self.poses: list[torch.Tensor] = []
         self.lost: list[int] = []
@@ -68,8 +70,10 @@ class KinectFusion:
         self._last_depth: torch.Tensor | None = None  # the last fused frame's depth (raycast hint)
         self._full: tuple[ModelMaps | None, torch.Tensor | None] = (None, None)  # full-size surface depth of maps
 
-    def _make_volume(self, depth: torch.Tensor, pose: torch.Tensor) -> TSDFVolume:
+    def _make_volume(self, depth: torch.Tensor, pose: torch.Tensor) -> TSDFVolume | SparseTSDFVolume:
         vc = self.cfg.volume
+        if vc.kind == "sparse":  # blocks wherever the surface is: no box to place
+            return SparseTSDFVolume(vc, self.num_classes, self.device)
         if self.cfg.box_centre is not None:
             centre = torch.tensor(self.cfg.box_centre, dtype=torch.float32, device=self.device)
         else:

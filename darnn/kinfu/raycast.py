@@ -1,12 +1,17 @@
-"""Rendering the model surface of a TSDFVolume by ray marching (torch, any device)."""
+"""Rendering the model surface of a TSDF volume, dense or block-sparse, by ray marching (torch, any device).
+
+The ray kernels are written once against a TSDF lookup ``at([x, y, z]) -> values`` and compiled twice: on
+the dense grid (``_trilinear``) and on the sparse blocks (``sparse.sparse_trilinear``)."""
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import torch
 
 from ..compiled import Fused
+from .sparse import SparseTSDFVolume, sparse_trilinear
 from .volume import TSDFVolume
 
 
@@ -52,13 +57,12 @@ def _trilinear(tsdf: torch.Tensor, origin: torch.Tensor, vs: float, p: list[torc
     return out
 
 
-@Fused
-def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
+def _bracket(lookup, vs: float, o, dirs, hint):
     """Rays o + s dirs (dirs (P, 3)) with an expected depth ``hint`` (P,): the TSDF crossing inside
     [hint - 2 voxels, hint + 2 voxels] by two steps of regula falsi. Returns (s (P,), ok (P,)): ok where
     the bracket holds a + to - crossing."""
     d = [dirs[:, i] for i in range(3)]
-    at = lambda s: _trilinear(tsdf, origin, vs, [o[i] + s * d[i] for i in range(3)])  # noqa: E731
+    at = lambda s: lookup([o[i] + s * d[i] for i in range(3)])  # noqa: E731
     a, b = hint - 2 * vs, hint + 2 * vs
     va, vb = at(a), at(b)
     ok = (va > 0) & (va < 1) & (vb <= 0)
@@ -71,15 +75,14 @@ def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
     return a + (b - a) * va / (va - vb).clamp_min(1e-12), ok
 
 
-@Fused
-def _first_crossing(tsdf, origin, vs: float, o, dirs, s0, s1, n: int):
+def _first(lookup, vs: float, o, dirs, s0, s1, n: int):
     """Rays o + s dirs (dirs (R, 3)) sampled at n points half a voxel apart from s0 (R,), up to s1 (R,):
     the first sample behind a surface (TSDF <= 0) ends the ray, and the crossing is interpolated from the
     sample before it (the ray's start where it is the first). What ``_march`` finds with its minimum step
     everywhere: over a window of two truncations that is ~33 samples, one batched lookup instead of a
     loop of small ones. Returns (s (R,), found (R,))."""
     s = s0[:, None] + (0.5 * vs) * torch.arange(n, device=s0.device, dtype=s0.dtype)[None, :]  # (R, n)
-    val = _trilinear(tsdf, origin, vs, [o[i] + s * dirs[:, i:i + 1] for i in range(3)])
+    val = lookup([o[i] + s * dirs[:, i:i + 1] for i in range(3)])
     behind = (val <= 0) & (s < s1[:, None])
     found = behind.any(1)
     j = behind.int().argmax(1, keepdim=True)  # the first sample behind a surface
@@ -90,18 +93,60 @@ def _first_crossing(tsdf, origin, vs: float, o, dirs, s0, s1, n: int):
     return (sa + (sb - sa) * a / (a - b).clamp_min(1e-12))[:, 0], found
 
 
-@Fused
-def _gradient_normals(tsdf, origin, vs: float, p):
+def _normals(lookup, vs: float, p):
     """Unit normals (3, P) at world points p (3, P) from forward differences of the TSDF (one voxel)."""
     pts = [p[0], p[1], p[2]]
-    here = _trilinear(tsdf, origin, vs, pts)
-    grad = [_trilinear(tsdf, origin, vs, [pts[j] + (vs if j == i else 0.0) for j in range(3)]) - here
-            for i in range(3)]
+    here = lookup(pts)
+    grad = [lookup([pts[j] + (vs if j == i else 0.0) for j in range(3)]) - here for i in range(3)]
     norm = (grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]).sqrt().clamp_min(1e-12)
     return torch.stack([gi / norm for gi in grad])
 
 
-def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int, width: int,
+# the kernels on the dense grid (tsdf (nz, ny, nx), origin (3,)) ...
+@Fused
+def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
+    return _bracket(lambda p: _trilinear(tsdf, origin, vs, p), vs, o, dirs, hint)
+
+
+@Fused
+def _first_crossing(tsdf, origin, vs: float, o, dirs, s0, s1, n: int):
+    return _first(lambda p: _trilinear(tsdf, origin, vs, p), vs, o, dirs, s0, s1, n)
+
+
+@Fused
+def _gradient_normals(tsdf, origin, vs: float, p):
+    return _normals(lambda q: _trilinear(tsdf, origin, vs, q), vs, p)
+
+
+# ... and on the sparse blocks (sorted keys, their slots, the flat TSDF)
+@Fused
+def _bracketed_crossing_sparse(keys, slots, flat, vs: float, o, dirs, hint):
+    return _bracket(lambda p: sparse_trilinear(keys, slots, flat, vs, p), vs, o, dirs, hint)
+
+
+@Fused
+def _first_crossing_sparse(keys, slots, flat, vs: float, o, dirs, s0, s1, n: int):
+    return _first(lambda p: sparse_trilinear(keys, slots, flat, vs, p), vs, o, dirs, s0, s1, n)
+
+
+@Fused
+def _gradient_normals_sparse(keys, slots, flat, vs: float, p):
+    return _normals(lambda q: sparse_trilinear(keys, slots, flat, vs, q), vs, p)
+
+
+def _kernels(volume):
+    """(bracketed crossing, first crossing, normals) bound to a volume's TSDF."""
+    vs = volume.cfg.voxel_size
+    if isinstance(volume, SparseTSDFVolume):
+        args = (volume.index.keys, volume.index.slots, volume.tsdf, vs)
+        fns = (_bracketed_crossing_sparse, _first_crossing_sparse, _gradient_normals_sparse)
+    else:
+        args = (volume.grid[0], volume.origin, vs)
+        fns = (_bracketed_crossing, _first_crossing, _gradient_normals)
+    return tuple(functools.partial(f, *args) for f in fns)
+
+
+def raycast(volume: TSDFVolume | SparseTSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int, width: int,
             hint: torch.Tensor | None = None, fill: bool = False, near: float = 0.25, far: float = 6.0,
             max_steps: int = 512) -> ModelMaps:
     """Surface seen from ``pose`` (camera to world) with intrinsics K, at height x width.
@@ -124,8 +169,9 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     rays_c = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1).reshape(-1, 3)
     dirs = rays_c @ pose[:3, :3].T  # world directions; the ray parameter s is the camera z-depth
     o = pose[:3, 3]
-    s0, s1 = _box_interval(o, dirs, volume.origin, volume.extent)
+    s0, s1 = _box_interval(o, dirs, volume.origin, volume.extent)  # sparse: the allocated blocks' box
     s0, s1 = s0.clamp_min(near), s1.clamp_max(far)
+    bracketed, first_crossing, gradient_normals = _kernels(volume)
     hit_s = torch.zeros(rays_c.shape[0], device=dev)
     tsdf_at = lambda idx, s: volume.sample(o + s[:, None] * dirs[idx], "tsdf")[:, 0]  # noqa: E731
     if hint is None:
@@ -133,15 +179,13 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     else:
         h = hint.to(dev, torch.float32).reshape(-1)
         hinted = ((h > 0) & (s0 < s1)).nonzero().squeeze(1)
-        hs, ok = _bracketed_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, hinted),
-                                     h.index_select(0, hinted))
+        hs, ok = bracketed(o, dirs.index_select(0, hinted), h.index_select(0, hinted))
         hit_s[hinted[ok]] = hs[ok]
         rest = hinted[~ok]  # no crossing in the bracket: search a truncation either side, densely
         if rest.numel():
             lo = torch.maximum(s0.index_select(0, rest), h.index_select(0, rest) - trunc)
             hi = torch.minimum(s1.index_select(0, rest), h.index_select(0, rest) + trunc)
-            hs, found = _first_crossing(volume.grid[0], volume.origin, vs, o, dirs.index_select(0, rest), lo, hi,
-                                        int(math.ceil(2 * trunc / (0.5 * vs))) + 1)
+            hs, found = first_crossing(o, dirs.index_select(0, rest), lo, hi, int(math.ceil(2 * trunc / (0.5 * vs))) + 1)
             hit_s[rest[found]] = hs[found]
         march = ((h <= 0) & (s0 < s1)).nonzero().squeeze(1) if fill else hinted[:0]
     _march(tsdf_at, march, s0, s1, hit_s, vs, trunc, max_steps)
@@ -150,7 +194,7 @@ def raycast(volume: TSDFVolume, K: torch.Tensor, pose: torch.Tensor, height: int
     hit = hit_s > 0
     normals = torch.zeros_like(pts)
     if hit.any():
-        normals[hit] = _gradient_normals(volume.grid[0], volume.origin, vs, pts[hit].T.contiguous()).T
+        normals[hit] = gradient_normals(pts[hit].T.contiguous()).T
     pts = torch.where(hit[:, None], pts, torch.zeros_like(pts))
     return ModelMaps(depth, pts.reshape(height, width, 3), normals.reshape(height, width, 3), K)
 

@@ -9,7 +9,6 @@ from typing import Iterable
 
 from scenegen.layouts.cloud import depth_tolerance
 
-from .volume import TSDFVolume
 
 
 def _project(points: np.ndarray, depth: np.ndarray, pose: np.ndarray, K: np.ndarray, tolerance: float | None):
@@ -74,7 +73,7 @@ def precision_recall(truth: np.ndarray, predicted: np.ndarray, class_ids: list[i
     return out
 
 
-def point_labels(volume: TSDFVolume, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
+def point_labels(volume, points: np.ndarray, chunk: int = 200_000) -> np.ndarray:
     """Map labels (P,) of world points, -1 where the map has none."""
     out = []
     for i in range(0, len(points), chunk):
@@ -83,19 +82,27 @@ def point_labels(volume: TSDFVolume, points: np.ndarray, chunk: int = 200_000) -
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
-def semantic_mesh(volume: TSDFVolume, colours: np.ndarray | None = None) -> trimesh.Trimesh:
-    """Marching cubes of the TSDF's zero level over observed voxels, in world metres; vertices coloured
-    by their map class (colours: (C, 3) uint8, grey where unlabelled) when the map has labels."""
+def semantic_mesh(volume, colours: np.ndarray | None = None) -> trimesh.Trimesh:
+    """Marching cubes of the TSDF's zero level over observed voxels, in world metres (a dense volume in one
+    piece, a sparse one chunk by chunk, the seams' vertices merged); vertices coloured by their map class
+    (colours: (C, 3) uint8, grey where unlabelled) when the map has labels."""
     from skimage.measure import marching_cubes
 
-    tsdf = volume.tsdf.cpu().numpy()
-    observed = volume.weight.cpu().numpy() > 0
-    if not (observed.any() and tsdf[observed].min() < 0 < tsdf[observed].max()):
+    parts = []
+    for first, tsdf_t, weight_t in volume.surface_chunks():
+        tsdf = tsdf_t.cpu().numpy()
+        observed = weight_t.cpu().numpy() > 0
+        if not (observed.any() and tsdf[observed].min() < 0 < tsdf[observed].max()):
+            continue
+        verts, faces, _, _ = marching_cubes(tsdf, level=0.0, mask=observed)
+        world = first.cpu().numpy() + volume.cfg.voxel_size * verts[:, ::-1]  # (z, y, x) -> x, y, z
+        # skimage orders faces for increasing values outward; the TSDF grows towards free space, so flip
+        parts.append(trimesh.Trimesh(world, faces[:, ::-1], process=False))
+    if not parts:
         return trimesh.Trimesh()
-    verts, faces, _, _ = marching_cubes(tsdf, level=0.0, mask=observed)
-    world = volume.origin.cpu().numpy() + volume.cfg.voxel_size * verts[:, ::-1]  # (z, y, x) -> x, y, z
-    # skimage orders faces for increasing values outward; the TSDF grows towards free space, so flip
-    mesh = trimesh.Trimesh(world, faces[:, ::-1], process=False)
+    mesh = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+    if len(parts) > 1:
+        mesh.merge_vertices()
     if volume.probs is not None and colours is not None:
         lab = point_labels(volume, world)
         rgb = np.where(lab[:, None] >= 0, colours[np.clip(lab, 0, None)], 128).astype(np.uint8)

@@ -16,6 +16,7 @@ from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
 
 BLOCK = 8  # voxels per block side: integration touches only the blocks near the measured surface
+VOLUME_KINDS = ("dense", "sparse")
 
 
 @dataclass
@@ -27,6 +28,14 @@ class VolumeConfig:
     label_max_weight: float = 100.0  # class-probability weight cap (PROTOCOL.md)
     bilinear_depth: bool = True  # depth at a voxel's projection: bilinear (see _depth_at) or nearest pixel
     label_band: float | None = None  # |sdf| below which labels are fused; None: the truncation (PROTOCOL.md)
+    kind: str = "dense"  # dense: one box of dims voxels; sparse: 8^3-voxel blocks where the surface is (darnn.kinfu.sparse)
+    max_blocks: int | None = None  # sparse: at most this many blocks (None: as many as memory holds)
+
+    def validate(self) -> None:
+        if self.kind not in VOLUME_KINDS:
+            raise ValueError(f"unknown volume {self.kind!r}; expected dense or sparse")
+        if self.max_blocks is not None and self.max_blocks <= 0:
+            raise ValueError(f"max_blocks must be positive, got {self.max_blocks}")
 
 
 def _depth_at(depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torch.Tensor, bilinear: bool,
@@ -209,6 +218,11 @@ class TSDFVolume:
             flat.index_copy_(1, li, (flat.index_select(1, li) * lw_old + obs) / (lw_old + 1))
             lw.index_copy_(0, li, (lw_old + 1).clamp(max=self.cfg.label_max_weight))
         return int(idx.numel())
+
+    def surface_chunks(self):
+        """Pieces for marching cubes, (world centre of the first voxel (3,), tsdf, weight) as (nz, ny, nx):
+        the whole grid, once."""
+        yield self.origin, self.tsdf, self.weight
 
     def labels_at(self, points: torch.Tensor) -> torch.Tensor:
         """Class of the map at world points (P, 3): argmax of the trilinearly interpolated probabilities;

@@ -1,0 +1,273 @@
+"""A block-sparse TSDF volume with class probabilities (voxel hashing, Niessner et al. 2013): blocks of
+8^3 voxels allocated on first touch near the measured surface, so memory follows the observed surface and
+no box needs sizing. The same interface as the dense ``TSDFVolume`` (integrate, sample, labels at points
+and for a frame, the surface for marching cubes, bytes used), on any device.
+
+Voxel (ix, iy, iz) has its centre at ``voxel_size * (ix, iy, iz)`` (world metres: the grid is world-aligned,
+so nothing depends on where a video starts). Its block is ``floor(i / 8)`` per axis; a block's key packs
+its three indices, offset by 2^20, into one int64 (21 bits each: +-2^20 blocks of 8 voxels, 42 km at
+5 mm). The index is the allocated keys kept sorted beside their storage slots (``BlockIndex``): a lookup is
+one ``torch.searchsorted``. Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
+class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSDF 1, weight 0, no labels.
+"""
+from __future__ import annotations
+
+import torch
+
+from scenegen.errors import UserError
+
+from ..compiled import Fused
+from .preprocess import scale_intrinsics, vertex_map
+from .volume import BLOCK, VolumeConfig, _project_voxels, _running_average
+
+BITS = 21
+OFFSET = 1 << (BITS - 1)
+VOXELS = BLOCK ** 3
+
+
+class MapFullError(UserError, RuntimeError):
+    """The video needs more blocks than ``max_blocks`` allows (a one-line error at the command line)."""
+
+
+def pack(b: torch.Tensor) -> torch.Tensor:
+    """Block indices (..., 3) int64 -> keys (...) int64."""
+    b = b + OFFSET
+    return (b[..., 0] << (2 * BITS)) | (b[..., 1] << BITS) | b[..., 2]
+
+
+def unpack(keys: torch.Tensor) -> torch.Tensor:
+    """Keys (...) int64 -> block indices (..., 3) int64."""
+    mask = (1 << BITS) - 1
+    return torch.stack([(keys >> (2 * BITS)) & mask, (keys >> BITS) & mask, keys & mask], -1) - OFFSET
+
+
+class BlockIndex:
+    """Allocated block keys, sorted, and the storage slot of each (slots are given in allocation order)."""
+
+    def __init__(self, device: torch.device):
+        self.keys = torch.zeros(0, dtype=torch.int64, device=device)
+        self.slots = torch.zeros(0, dtype=torch.int64, device=device)
+
+    def __len__(self) -> int:
+        return int(self.keys.numel())
+
+    def lookup(self, q: torch.Tensor) -> torch.Tensor:
+        """Slots (N,) of keys q (N,), -1 where unallocated."""
+        return _lookup(self.keys, self.slots, q)
+
+    def insert(self, q: torch.Tensor) -> torch.Tensor:
+        """Slots (N,) of unique keys q (N,), allocating the missing ones (the next free slots, in q's order)."""
+        s = self.lookup(q)
+        new = s < 0
+        if new.any():
+            n = len(self)
+            fresh = q[new]
+            s = s.clone()
+            s[new] = torch.arange(n, n + fresh.numel(), device=q.device)
+            keys, order = torch.sort(torch.cat([self.keys, fresh]))
+            self.keys, self.slots = keys, torch.cat([self.slots, s[new]])[order]
+        return s
+
+
+def _lookup(keys: torch.Tensor, slots: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    if keys.numel() == 0:
+        return torch.full_like(q, -1)
+    pos = torch.searchsorted(keys, q).clamp_max(keys.numel() - 1)
+    return torch.where(keys[pos] == q, slots[pos], torch.full_like(q, -1))
+
+
+def _voxel_address(keys, slots, ix, iy, iz):
+    """Flat storage index of voxels (ix, iy, iz) (int64, any shape) and whether they are allocated."""
+    b = torch.stack([torch.div(ix, BLOCK, rounding_mode="floor"), torch.div(iy, BLOCK, rounding_mode="floor"),
+                     torch.div(iz, BLOCK, rounding_mode="floor")], -1)
+    slot = _lookup(keys, slots, pack(b).reshape(-1)).view(ix.shape)
+    local = ((iz - BLOCK * b[..., 2]) * BLOCK + (iy - BLOCK * b[..., 1])) * BLOCK + (ix - BLOCK * b[..., 0])
+    return slot.clamp_min(0) * VOXELS + local, slot >= 0
+
+
+def sparse_trilinear(keys, slots, flat, vs: float, p: list[torch.Tensor], outside: float = 1.0) -> torch.Tensor:
+    """Values of ``flat`` (slots x 512,) trilinear between voxel centres at world points p = [x, y, z] (each of
+    one shape), unallocated corners counting as ``outside`` (1: unobserved TSDF)."""
+    g = [pi / vs for pi in p]
+    lo = [gi.floor() for gi in g]
+    f = [gi - li for gi, li in zip(g, lo)]
+    lo = [li.long() for li in lo]
+    out = torch.zeros_like(g[0])
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                idx, ok = _voxel_address(keys, slots, lo[0] + cx, lo[1] + cy, lo[2] + cz)
+                wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
+                val = flat.index_select(0, idx.reshape(-1)).view(idx.shape)
+                out = out + torch.where(ok, val, outside) * wgt
+    return out
+
+
+@Fused
+def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float) -> torch.Tensor:
+    """Block keys (5 H W,) of 5 points per pixel over [d - trunc, d + trunc] along its ray (world frame),
+    each point's nearest voxel then its block, as integration visits voxels; -1 for pixels without depth."""
+    h, w = depth.shape
+    v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
+                          torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
+    x, y = (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]
+    s = depth[None] + torch.linspace(-trunc, trunc, 5, device=depth.device, dtype=depth.dtype)[:, None, None]
+    c = [(pose[i, 0] * x + pose[i, 1] * y + pose[i, 2]) * s + pose[i, 3] for i in range(3)]
+    b = torch.stack([torch.div(torch.round(ci / vs), BLOCK, rounding_mode="floor").long() for ci in c], -1)
+    keys = pack(b)
+    return torch.where((depth[None] > 0).expand_as(keys), keys, torch.full_like(keys, -1)).reshape(-1)
+
+
+class SparseTSDFVolume:
+    """TSDF, weights and (optionally) class probabilities in 8^3-voxel blocks allocated near the surface.
+
+    ``max_blocks`` (default ``cfg.max_blocks``) caps the blocks (memory: ``bytes_per_block`` each); a video that needs more stops with
+    ``MapFullError``. Attributes shared with ``TSDFVolume``: ``cfg``, ``device``, ``num_classes``, ``probs``
+    (None without labels), ``origin`` and ``extent`` (the allocated blocks' first and last voxel centres)."""
+
+    def __init__(self, cfg: VolumeConfig, num_classes: int = 0, device="cpu", max_blocks: int | None = None,
+                 capacity: int = 1024):
+        self.cfg, self.num_classes = cfg, num_classes
+        self.device = torch.device(device)
+        self.max_blocks = max_blocks if max_blocks is not None else cfg.max_blocks
+        self.index = BlockIndex(self.device)
+        self.capacity = 0
+        self.tsdf = torch.zeros(0, device=self.device)
+        self.weight = torch.zeros(0, device=self.device)
+        self.probs = torch.zeros(num_classes, 0, device=self.device) if num_classes else None
+        self.label_weight = torch.zeros(0, device=self.device) if num_classes else None
+        self._grow(min(capacity, self.max_blocks or capacity))
+        b = torch.arange(BLOCK, device=self.device)
+        z, y, x = torch.meshgrid(b, b, b, indexing="ij")
+        self._block_xyz = torch.stack([x, y, z], -1).reshape(-1, 3).float()  # (512, 3), local flat order (z, y, x)
+
+    @property
+    def bytes_per_block(self) -> int:
+        return VOXELS * 4 * (2 + (self.num_classes + 1 if self.num_classes else 0))
+
+    @property
+    def blocks(self) -> int:
+        return len(self.index)
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the map's storage (its allocated capacity) and index."""
+        return self.capacity * self.bytes_per_block + 16 * len(self.index)
+
+    def _grow(self, needed: int) -> None:
+        if self.max_blocks is not None and needed > self.max_blocks:
+            raise MapFullError(f"the map needs {needed} blocks of {BLOCK}^3 voxels, more than --max-blocks "
+                               f"{self.max_blocks} ({self.max_blocks * self.bytes_per_block / 2 ** 30:.2f} GiB); "
+                               f"raise it, or use larger voxels")
+        if needed <= self.capacity:
+            return
+        cap = max(needed, 2 * self.capacity)
+        if self.max_blocks is not None:
+            cap = min(cap, self.max_blocks)
+        extra = (cap - self.capacity) * VOXELS
+
+        def grown(t: torch.Tensor, fill: float) -> torch.Tensor:
+            return torch.cat([t, torch.full((*t.shape[:-1], extra), fill, device=self.device)], -1)
+
+        self.tsdf, self.weight = grown(self.tsdf, 1.0), grown(self.weight, 0.0)
+        if self.num_classes:
+            self.probs, self.label_weight = grown(self.probs, 0.0), grown(self.label_weight, 0.0)
+        self.capacity = cap
+
+    def block_coords(self) -> torch.Tensor:
+        """(M, 3) int64 indices of the allocated blocks, in slot order."""
+        coords = torch.zeros(len(self.index), 3, dtype=torch.int64, device=self.device)
+        coords[self.index.slots] = unpack(self.index.keys)
+        return coords
+
+    @property
+    def origin(self) -> torch.Tensor:
+        if not len(self.index):
+            return torch.zeros(3, device=self.device)
+        return self.cfg.voxel_size * BLOCK * unpack(self.index.keys).amin(0).float()
+
+    @property
+    def extent(self) -> torch.Tensor:
+        if not len(self.index):
+            return torch.zeros(3, device=self.device)
+        return self.cfg.voxel_size * (BLOCK * (unpack(self.index.keys).amax(0) + 1) - 1).float()
+
+    def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
+                  probs: torch.Tensor | None = None) -> int:
+        """Fuse one depth image (H, W) seen from ``pose``, as ``TSDFVolume.integrate`` does, allocating the
+        blocks its truncation band passes through. Returns the number of voxels updated."""
+        K = K.to(self.device, torch.float32)
+        pose = pose.to(self.device, torch.float32)
+        depth = depth.to(self.device, torch.float32)
+        if not (depth > 0).any():
+            return 0
+        vs, trunc = self.cfg.voxel_size, self.cfg.truncation
+        keys = _band_block_keys(depth[::2, ::2], scale_intrinsics(K, 2), pose, vs, trunc)
+        keys = torch.unique(keys[keys >= 0])
+        self._grow(len(self.index) + int((self.index.lookup(keys) < 0).sum()))  # before the index changes
+        slots = self.index.insert(keys)
+        first = BLOCK * unpack(keys)  # (M, 3) each block's first voxel
+        R, t = pose[:3, :3], pose[:3, 3]
+        corner = R.T @ (vs * first.float() - t).T  # (3, M) camera coordinates of the first voxels
+        sdf, pix, keep = _project_voxels(corner, vs * R.T @ self._block_xyz.T, depth, K, self.cfg.bilinear_depth, trunc)
+        idx = (slots[:, None] * VOXELS + torch.arange(VOXELS, device=self.device)).reshape(-1)
+        sel = keep.nonzero().squeeze(1)
+        idx, sdf, pix = idx.index_select(0, sel), sdf.index_select(0, sel), pix.index_select(0, sel)
+        new, new_w = _running_average(self.tsdf, self.weight, idx, sdf, trunc, self.cfg.max_weight)
+        self.tsdf.index_copy_(0, idx, new)
+        self.weight.index_copy_(0, idx, new_w)
+        if probs is not None and self.probs is not None:
+            band = trunc if self.cfg.label_band is None else self.cfg.label_band
+            near = (sdf.abs() < band).nonzero().squeeze(1)
+            li, lp = idx.index_select(0, near), pix.index_select(0, near)
+            lw_old = self.label_weight.index_select(0, li)
+            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
+            self.probs.index_copy_(1, li, (self.probs.index_select(1, li) * lw_old + obs) / (lw_old + 1))
+            self.label_weight.index_copy_(0, li, (lw_old + 1).clamp(max=self.cfg.label_max_weight))
+        return int(idx.numel())
+
+    def sample(self, points: torch.Tensor, what: str = "tsdf") -> torch.Tensor:
+        """Trilinear samples at world points (P, 3): (P, 1) of ``tsdf`` or ``weight``, (P, C) of ``probs``;
+        unallocated voxels count as unobserved (TSDF 1, weight 0, probabilities 0)."""
+        p = list(points.to(self.device, torch.float32).T)
+        k, s, vs = self.index.keys, self.index.slots, self.cfg.voxel_size
+        if what == "tsdf":
+            return sparse_trilinear(k, s, self.tsdf, vs, p, 1.0)[:, None]
+        if what == "weight":
+            return sparse_trilinear(k, s, self.weight, vs, p, 0.0)[:, None]
+        if what == "probs":
+            return torch.stack([sparse_trilinear(k, s, self.probs[c], vs, p, 0.0) for c in range(self.num_classes)], -1)
+        raise ValueError(f"unknown field {what!r}")
+
+    def labels_at(self, points: torch.Tensor) -> torch.Tensor:
+        """Class of the map at world points (P, 3): argmax of the interpolated probabilities; -1 where none."""
+        p = self.sample(points, "probs")
+        lab = p.argmax(-1)
+        return torch.where(p.sum(-1) > 1e-6, lab, torch.full_like(lab, -1))
+
+    def labels_for_frame(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """2D labels (H, W) long from the map at each pixel's back-projection with ``pose``; -1 without depth
+        or label."""
+        depth = depth.to(self.device, torch.float32)
+        pose = pose.to(self.device, torch.float32)
+        pts = vertex_map(depth, K.to(self.device, torch.float32)).reshape(-1, 3) @ pose[:3, :3].T + pose[:3, 3]
+        lab = self.labels_at(pts).reshape(depth.shape)
+        return torch.where(depth > 0, lab, torch.full_like(lab, -1))
+
+    def surface_chunks(self, size: int = 4):
+        """The allocated region as dense pieces for marching cubes: per chunk of size^3 blocks (one voxel of
+        overlap with the next chunk), (world centre of its first voxel (3,), tsdf (n, n, n), weight (n, n, n))
+        as (z, y, x) arrays, n = size * 8 + 1."""
+        coords = unpack(self.index.keys)
+        if not coords.numel():
+            return
+        n = size * BLOCK + 1
+        r = torch.arange(n, device=self.device)
+        z, y, x = torch.meshgrid(r, r, r, indexing="ij")
+        for c in torch.unique(torch.div(coords, size, rounding_mode="floor"), dim=0):
+            first = c * size * BLOCK
+            idx, ok = _voxel_address(self.index.keys, self.index.slots, first[0] + x, first[1] + y, first[2] + z)
+            flat = idx.reshape(-1)
+            tsdf = torch.where(ok, self.tsdf.index_select(0, flat).view(ok.shape), 1.0)
+            weight = torch.where(ok, self.weight.index_select(0, flat).view(ok.shape), 0.0)
+            yield self.cfg.voxel_size * first.float(), tsdf, weight

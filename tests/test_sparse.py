@@ -1,0 +1,128 @@
+"""The block-sparse TSDF volume against the dense one on analytic shapes, its index, its memory, and a
+scene larger than any dense box."""
+import numpy as np
+import pytest
+import torch
+
+from darnn.kinfu import MapFullError, SparseTSDFVolume, TSDFVolume, VolumeConfig, raycast
+from darnn.kinfu.semantic import semantic_mesh
+from darnn.kinfu.sparse import BLOCK, BlockIndex, pack, unpack
+from scenegen.errors import UserError
+from scenegen.geometry import look_at
+from test_kinfu import H, K, W, sphere_depth
+
+VS = 0.01
+CENTRE, RADIUS = np.array([0.0, 0.0, 0.0]), 0.25
+
+
+def _views(n=8, elevation=0.5, distance=1.2):
+    return [look_at(np.array([np.cos(a), np.sin(a), elevation]) * distance, CENTRE)
+            for a in np.radians(np.arange(0, 360, 360 / n))]
+
+
+def _fuse_sphere(vol, views, classes=0):
+    for pose in views:
+        depth = torch.from_numpy(sphere_depth(pose, CENTRE, RADIUS))
+        probs = None
+        if classes:  # class 1 on the upper half of the image, 0 below
+            probs = torch.zeros(classes, H, W)
+            probs[1, : H // 2], probs[0, H // 2:] = 1.0, 1.0
+        vol.integrate(depth, torch.tensor(K), torch.tensor(pose), probs)
+
+
+def test_sparse_and_dense_hold_the_same_tsdf_on_shared_voxels():
+    # a dense box whose origin is on the world grid of blocks: the same voxels, the same blocks visited
+    origin = -BLOCK * VS * 4 * np.ones(3)
+    dense = TSDFVolume(VolumeConfig(voxel_size=VS, dims=(64, 64, 64)), origin, num_classes=2)
+    sparse = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), num_classes=2, capacity=8)
+    views = _views()
+    _fuse_sphere(dense, views, 2)
+    _fuse_sphere(sparse, views, 2)
+    # every dense voxel the map observed, read from the sparse one at its centre
+    idx = torch.nonzero(dense.weight > 0)  # (N, 3) z, y, x
+    pts = dense.origin + VS * idx.flip(1).float()
+    # (trilinear at a centre: float rounding of the position leaves ~1e-6 of a neighbour in)
+    torch.testing.assert_close(sparse.sample(pts, "weight")[:, 0], dense.weight[tuple(idx.T)], atol=1e-3, rtol=0)
+    diff = (sparse.sample(pts, "tsdf")[:, 0] - dense.tsdf[tuple(idx.T)]).abs()
+    # the same to float rounding, but where that rounding moves a voxel's projection across a pixel boundary
+    # at the sphere's silhouette (a few dozen of 76 thousand), where the depth jumps
+    assert (diff < 1e-4).float().mean() > 0.999 and diff.max() < 0.1
+    # where a label was fused and one class leads (elsewhere ~1e-6 of a neighbour, or float rounding, decides)
+    p = dense.probs[(slice(None), *idx.T)]
+    labelled = (dense.label_weight[tuple(idx.T)] > 0) & ((p[1] - p[0]).abs() > 0.05)
+    assert labelled.sum() > 5000
+    torch.testing.assert_close(sparse.labels_at(pts[labelled]), dense.labels_at(pts[labelled]))
+    assert sparse.sample(pts, "weight").gt(0).all() and len(idx) > 10000
+    # both render the same surface from a new view, and their meshes agree
+    pose = torch.tensor(look_at(np.array([0.4, 1.0, 0.6]), CENTRE))
+    a = raycast(dense, torch.tensor(K), pose, H, W, fill=True)
+    b = raycast(sparse, torch.tensor(K), pose, H, W, fill=True)
+    both = a.valid & b.valid
+    gap = (a.depth[both] - b.depth[both]).abs()
+    assert both.sum() > 0.95 * a.valid.sum() and gap.median() < 1e-5 and gap.max() < 2e-3  # (the silhouette voxels)
+    from scipy.spatial import cKDTree
+
+    ma, mb = semantic_mesh(dense), semantic_mesh(sparse)  # one piece; chunk by chunk, seams merged
+    assert len(mb.vertices) == len(ma.vertices) > 10000 and len(mb.faces) == len(ma.faces)
+    gap = cKDTree(ma.vertices).query(mb.vertices)[0]
+    assert np.percentile(gap, 99.5) < 1e-4 and gap.max() < VS / 2  # (the silhouette voxels again)
+
+
+def test_blocks_are_allocated_only_near_the_surface_and_memory_follows_it():
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS / 2, kind="sparse"))
+    _fuse_sphere(vol, _views())
+    vs = vol.cfg.voxel_size
+    centres = vs * (BLOCK * vol.block_coords().double() + (BLOCK - 1) / 2)
+    dist = (np.linalg.norm(centres.numpy() - CENTRE, axis=1) - RADIUS)
+    reach = vol.cfg.truncation + np.sqrt(3) * BLOCK * vs / 2 + vs  # the band, a block's half-diagonal, rounding
+    assert np.abs(dist).max() < reach
+    # the sphere's shell, not its box: a dense grid over the same blocks' bounds holds far more
+    lo, hi = vol.block_coords().amin(0), vol.block_coords().amax(0)
+    box_blocks = int(torch.prod(hi - lo + 1))
+    assert vol.blocks < 0.4 * box_blocks
+    assert vol.nbytes <= vol.capacity * vol.bytes_per_block + 16 * vol.blocks
+
+
+def test_the_index_under_growth_and_neighbouring_keys():
+    rng = np.random.default_rng(0)
+    coords = torch.from_numpy(rng.integers(-2 ** 19, 2 ** 19, (5000, 3)))
+    coords[:100] = torch.tensor([0, 0, 0]) + torch.from_numpy(rng.integers(-1, 2, (100, 3)))  # dense near 0
+    assert torch.equal(unpack(pack(coords)), coords)
+    keys = torch.unique(pack(coords))
+    index = BlockIndex(torch.device("cpu"))
+    first = index.insert(keys[::2])
+    second = index.insert(keys)  # the first half again: same slots, the rest new
+    assert torch.equal(second[::2], first) and len(index) == len(keys)
+    assert torch.equal(torch.sort(second).values, torch.arange(len(keys)))
+    assert torch.equal(index.lookup(keys), second)
+    assert (index.lookup(pack(torch.tensor([[2 ** 19 + 5, 0, 0]]))) == -1).all()
+    # storage grows by doubling and keeps what it held
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), capacity=1)
+    _fuse_sphere(vol, _views(2))
+    before = vol.sample(torch.tensor([[0.0, 0.0, RADIUS]]), "tsdf").clone()
+    assert vol.capacity >= vol.blocks > 1
+    _fuse_sphere(vol, _views(2, elevation=-0.5))
+    after = vol.sample(torch.tensor([[0.0, 0.0, RADIUS]]), "tsdf")
+    torch.testing.assert_close(after, before)  # the top was seen only by the first views
+
+
+def test_a_scene_larger_than_the_dense_box_maps_whole():
+    """Two walls 3 m apart: a 1.28 m dense box holds one at most, the sparse volume both."""
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=0.02, truncation=0.08, kind="sparse"))
+    for z_wall, eye in ((1.0, [0.0, 0.0, 0.0]), (-2.0, [0.0, 0.0, -1.0])):
+        pose = look_at(np.array(eye), np.array(eye) + np.array([0.0, 0.0, np.sign(z_wall - eye[2])]), up=(0, 1, 0))
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ pose[:3, :3].T
+        depth = ((z_wall - pose[2, 3]) / rays[..., 2]).astype(np.float32)
+        vol.integrate(torch.from_numpy(depth), torch.tensor(K), torch.tensor(pose))
+        m = raycast(vol, torch.tensor(K), torch.tensor(pose), H, W, hint=torch.from_numpy(depth))  # as tracking
+        err = (m.vertices[m.valid][:, 2] - z_wall).abs()
+        assert m.valid.float().mean() > 0.95 and (err < 0.005).float().mean() > 0.95  # (a voxel off at the frustum's edge)
+    assert float(vol.extent[2] - vol.origin[2]) > 3.0
+
+
+def test_max_blocks_stops_with_a_clear_error():
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse", max_blocks=10))
+    with pytest.raises(MapFullError, match="more than --max-blocks 10") as e:
+        _fuse_sphere(vol, _views(1))
+    assert isinstance(e.value, UserError)
