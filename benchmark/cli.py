@@ -245,6 +245,10 @@ def fuse_cmd(
                                "allocated where the surface is: no box to size, rooms at 5 mm)."),
     max_blocks: int = typer.Option(0, help="sparse: at most this many blocks (0: no cap); a video that needs "
                                    "more stops with a one-line error."),
+    label_fusion: str = typer.Option("average", help="average (the paper's running mean of the class "
+                                     "probabilities) or bayes (their product, renormalised, in log space)."),
+    label_every: int = typer.Option(1, help="Label every K-th frame (the network runs on those only); the map, "
+                                    "and DA-RNN's states through the association, carry the labels between."),
     box_centre: str = typer.Option("scene", help="x,y,z in metres, or 'scene' (the scene's extent) or 'first-frame'."),
     label_band: float = typer.Option(0.0, help="|sdf| below which labels fuse (0: the truncation, the protocol)."),
     truncation: float = typer.Option(0.04, help="TSDF truncation, metres (the protocol: 0.04; about 3 voxels or more)."),
@@ -265,6 +269,8 @@ def fuse_cmd(
     check_choice(PROG, "--association", association, ("frames", "map"))
     check_choice(PROG, "--points", points, ("map", "vote"))
     check_choice(PROG, "--volume", volume, ("dense", "sparse"))
+    check_choice(PROG, "--label-fusion", label_fusion, ("average", "bayes"))
+    check_positive(PROG, {"--label-every": label_every})
     if max_blocks < 0:
         fail(PROG, f"--max-blocks must be >= 0, got {max_blocks}")
     check_positive(PROG, {"--voxel-size": voxel_size, "--truncation": truncation})
@@ -280,10 +286,11 @@ def fuse_cmd(
     if min(nx, ny, nz) <= 0 or any(n % 8 for n in (nx, ny, nz)):
         fail(PROG, f"--dims {dims}: each must be a positive multiple of 8")
     vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None,
-                      kind=volume, max_blocks=max_blocks or None)
+                      kind=volume, max_blocks=max_blocks or None, label_fusion=label_fusion)
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
     s = fuse_scene(_spec(data, format_, intrinsics, depth_scale), scene, out, cfg, labels, association, device,
-                   progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene")
+                   progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene",
+                   label_every=label_every)
     ate_text = f"ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm" if s["ate"] else "no ground truth (no ATE)"
     line = (f"{s['scene']}: {s['frames']} frames at {s['fps']:.2f} frames/s, {ate_text}, "
             f"{len(s['lost_frames'])} lost, map {s['map_bytes'] / 2 ** 20:.0f} MiB")

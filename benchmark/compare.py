@@ -18,7 +18,7 @@ from scenegen.errors import UserError
 from darnn.metrics import mean_precision_recall, paired_bootstrap, precision_recall_bootstrap
 
 from .experiments import video_matrices
-from .points import object_classes, point_counts
+from .points import object_classes, point_counts, source_text
 from .tables import INPUT_NAMES, MODEL_NAMES
 
 COLUMNS = ["cell", "class", "A", "B", "B - A", "low", "high"]
@@ -91,7 +91,7 @@ def _points_rows(a: dict, b: dict, samples: int) -> list[list]:
         d = precision_recall_bootstrap(cb, samples, minus=ca)
         va, vb = mean_precision_recall(ca.sum(0)), mean_precision_recall(cb.sum(0))  # (precision, recall)
         for j, k in enumerate(("precision", "recall")):
-            rows.append([f"3D points, {poses} poses ({len(both)} videos)", f"MEAN {k}", 100 * float(va[j]),
+            rows.append([f"3D points, {source_text(poses)} ({len(both)} videos)", f"MEAN {k}", 100 * float(va[j]),
                          100 * float(vb[j]), 100 * d[k]["value"], 100 * d[k]["low"], 100 * d[k]["high"]])
     return rows
 

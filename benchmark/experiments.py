@@ -313,6 +313,10 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     return {"poses": out, "ate_rmse": stats}
 
 
+#: Table 4's maps: the dataset's poses, KinectFusion's, and the dataset's with the Bayesian label fusion
+MAPPING_SOURCES = ("gt", "icp", "gt+bayes")
+
+
 def mapping_folds(cfg: RunConfig, ds: Dataset) -> int:
     """Folds of Table 4: the preset's, else 2 on RGB-D Scenes (the paper maps all 14 videos, each labelled by
     the DA-RNN not trained on it) and 1 on ShapeNet Scene (its test videos)."""
@@ -352,17 +356,20 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
     for fold_cfg, fold_ds in folds:
         ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"
         sha = file_sha256(ckpt)
-        for poses in ("gt", "icp"):
+        for source in MAPPING_SOURCES if cfg.preset.bayes_ablation else MAPPING_SOURCES[:2]:
+            poses, rule = source.split("+") if "+" in source else (source, "average")
             for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
-                out = cfg.out / "mapping" / poses / name
+                out = cfg.out / "mapping" / source / name
                 done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
                 # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
-                # and it was scored the way this run scores
-                if not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method:
-                    fuse_scene(fold_ds, name, out, kinfu_config(cfg, fold_ds, name, poses), str(ckpt), "frames",
-                               cfg.device, progress, points=pc)
+                # and it was made and scored the way this run does
+                if (not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method
+                        or done.get("label_fusion", "average") != rule):
+                    kc = kinfu_config(cfg, fold_ds, name, poses)
+                    kc.volume.label_fusion = rule
+                    fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc)
                     done = fmt.read_json(out / "stats.json")
-                result.setdefault(poses, {})[name] = done
+                result.setdefault(source, {})[name] = done
     return result, extra
 
 

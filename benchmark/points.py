@@ -50,6 +50,24 @@ def points_intervals(results: dict) -> dict:
     return {p: precision_recall_bootstrap(point_counts(scenes, classes)) for p, scenes in scored_mapping(results).items()}
 
 
+def source_text(source: str) -> str:
+    """A Table 4 map source as words: "gt" -> "gt poses", "gt+bayes" -> "gt poses, Bayesian fusion"."""
+    poses, _, rule = source.partition("+")
+    return f"{poses} poses" + (", Bayesian fusion" if rule == "bayes" else "")
+
+
+def fusion_comparison(results: dict) -> dict | None:
+    """Table 4's mean precision and recall with the Bayesian label fusion minus the running mean (dataset poses),
+    with a paired bootstrap interval over the videos both mapped; None without the ablation."""
+    mapping = scored_mapping(results)
+    if "gt+bayes" not in mapping or "gt" not in mapping:
+        return None
+    both = [s for s in mapping["gt"] if s in mapping["gt+bayes"]]
+    classes = object_classes(results)
+    pick = lambda src: point_counts({s: mapping[src][s] for s in both}, classes)  # noqa: E731
+    return precision_recall_bootstrap(pick("gt+bayes"), minus=pick("gt"))
+
+
 def class_precision_recall(scenes: dict, classes: list[str]) -> dict[str, tuple[float | None, float]]:
     """{class: (precision or None when never predicted, recall)} pooled over the fused videos, for the
     classes they contain."""

@@ -51,6 +51,7 @@ class Preset:
     render_missing: bool = True  # render the dataset (scenes x frames) when --data does not exist; else an error
     mapping_folds: int | None = None  # Table 4's folds; None: by protocol (2 on RGB-D Scenes, as the paper)
     points_method: str | None = None  # Table 4's point labels (darnn.system.PointsConfig); None: by protocol
+    bayes_ablation: bool = True  # Table 4 also with the Bayesian label fusion (dataset poses): "gt+bayes"
     runtime_frames: int = 10  # frames timed for the runtime table's inference rows
 
     def to_dict(self) -> dict:

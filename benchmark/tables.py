@@ -16,7 +16,8 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
-from .points import class_precision_recall, object_classes, points_intervals, scored_mapping
+from .points import (class_precision_recall, fusion_comparison, object_classes, points_intervals, scored_mapping,
+                     source_text)
 from .presets import class_weights_text
 from .results import write_csv
 
@@ -142,7 +143,7 @@ def points_table(results: dict) -> Table | None:
     if not mapping:
         return None
     real = results.get("protocol") == "rgbd-scenes"
-    header = ["Class"] + [f"DA-RNN RGB-D, {p} poses (P / R)" for p in mapping] + (["the paper (Table 4)"] if real else [])
+    header = ["Class"] + [f"DA-RNN RGB-D, {source_text(p)} (P / R)" for p in mapping] + (["the paper (Table 4)"] if real else [])
     classes = object_classes(results)
     pooled = {p: class_precision_recall(scenes, classes) for p, scenes in mapping.items()}
     rows = []
@@ -160,7 +161,19 @@ def points_table(results: dict) -> Table | None:
                             for p in mapping] + them)
     rows.append(["MEAN, 95% CI over videos"] + [" / ".join(_range_text(ci[p][k]) for k in ("precision", "recall"))
                                                 for p in mapping] + ([""] if real else []))
+    fc = fusion_comparison(results)
+    if fc:  # the label-fusion ablation: Bayesian minus the running mean, paired over the videos
+        diff = " / ".join(f"{100 * fc[k]['value']:+.1f} [{100 * fc[k]['low']:+.1f}, {100 * fc[k]['high']:+.1f}]"
+                          for k in ("precision", "recall"))
+        rows.append(["Bayesian - running mean (95% CI)"] + [diff if p == "gt+bayes" else "" for p in mapping]
+                    + ([""] if real else []))
     return Table("points", header, rows)
+
+
+def _points_difference(x: dict) -> str:
+    """A Table 4 difference {"value", "low", "high"} (fractions) as "+1.2 [-0.3, +2.6] points, a gain ..."."""
+    words = verdict(x)
+    return f"{100 * x['value']:+.1f} [{100 * x['low']:+.1f}, {100 * x['high']:+.1f}] points, {words}"
 
 
 def _range_text(x: dict) -> str:
@@ -215,7 +228,7 @@ def runtime_table(results: dict) -> Table:
     for poses, scenes in (results.get("mapping") or {}).items():
         sf = [st["stage_fps"] for st in scenes.values()]
         fusion = [1.0 / sum(1.0 / f[k] for k in ("integrate", "raycast") if f.get(k)) for f in sf]
-        rows.append([f"system, {poses} poses ({len(sf)} video{'s' * (len(sf) != 1)}, medians): network "
+        rows.append([f"system, {source_text(poses)} ({len(sf)} video{'s' * (len(sf) != 1)}, medians): network "
                      f"{Table.fmt(_median([f.get('network') for f in sf]))}, tracking "
                      f"{Table.fmt(_median([f.get('track') for f in sf]))}, fusion {Table.fmt(_median(fusion))} frames/s",
                      None, _median([st["fps"] for st in scenes.values()])])
@@ -504,7 +517,11 @@ def claims(results: dict) -> list[str]:
             return f"{Table.fmt(100 * x['value'])} {_range_text(x)}"
         out.append(f"3D point precision / recall (Table 4: {paper.TABLE4_MEAN['precision']} / "
                    f"{paper.TABLE4_MEAN['recall']}; 95% bootstrap interval over the fused videos): " + ", ".join(
-                       f"{p} poses {pct(c['precision'])} / {pct(c['recall'])}" for p, c in ci.items()) + ".")
+                       f"{source_text(p)} {pct(c['precision'])} / {pct(c['recall'])}" for p, c in ci.items()) + ".")
+        fc = fusion_comparison(results)
+        if fc:
+            out.append("Bayesian label fusion minus the running mean (dataset poses; paired bootstrap over the videos): "
+                       "precision " + _points_difference(fc["precision"]) + ", recall " + _points_difference(fc["recall"]) + ".")
     return out or ["no comparison in this run"]
 
 

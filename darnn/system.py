@@ -28,7 +28,7 @@ from .allocator import retain_freed_memory
 from .device import pick_device
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
-from .inference import recurrent_step
+from .inference import carry_states
 from .train import RECURRENT, check_classes, load_checkpoint
 from .kinfu.fusion import KinectFusion, KinFuConfig
 from .kinfu.semantic import point_labels, precision_recall, semantic_mesh, visible, vote_point_labels
@@ -64,8 +64,9 @@ class _Labeller:
     """Class probabilities (C, H, W) per frame: one-hot ground truth, or a network (recurrent ones carry
     their states by data association with the poses KinectFusion uses, between frames or through the map)."""
 
-    def __init__(self, source: str, ds: Dataset, association: str, device: torch.device):
-        self.source, self.ds, self.association = source, ds, association
+    def __init__(self, source: str, ds: Dataset, association: str, device: torch.device, every: int = 1):
+        self.source, self.ds, self.association, self.every = source, ds, association, every
+        self.association_seconds = 0.0
         self.model = self.cfg = None
         self.classes = ds.classes if source == "gt" else []
         if source not in ("gt", "none"):
@@ -81,7 +82,7 @@ class _Labeller:
 
     @torch.no_grad()
     def __call__(self, scene, index: int, pose: torch.Tensor, kf: KinectFusion) -> torch.Tensor | None:
-        if self.source == "none":
+        if self.source == "none" or index % self.every:  # between labelled frames the map carries the labels
             return None
         if self.source == "gt":
             label = torch.from_numpy(scene.label(index).astype(np.int64))
@@ -92,11 +93,14 @@ class _Labeller:
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
             logits = self.model(s.x[None].to(self.device))
-        elif self.association == "frames" or self.prev is None:
-            logits, self.h, self.w, _ = recurrent_step(self.model, s, self.prev, self.h, self.w, self.K, self.device)
-        else:  # through the map: frame t+1 back-projected with its pose, tested against the map seen from t
-            a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
-            self.h, self.w = carry(a, self.h, self.w)
+        else:  # states carried from the last labelled frame, between frames or through the map, then the step
+            t0 = time.perf_counter()
+            if self.association == "frames" or self.prev is None:
+                self.h, self.w, _ = carry_states(self.model, s, self.prev, self.h, self.w, self.K, self.device)
+            else:  # frame t+1 back-projected with its pose, tested against the map seen from t
+                a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
+                self.h, self.w = carry(a, self.h, self.w)
+            self.association_seconds += time.perf_counter() - t0
             logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
         return torch.softmax(logits[0], 0).cpu()
@@ -114,12 +118,14 @@ WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
 
 def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
-               points: PointsConfig | None = None, box_from_scene: bool = True) -> dict:
+               points: PointsConfig | None = None, box_from_scene: bool = True, label_every: int = 1) -> dict:
     """Fuse one video of ``data`` (a folder in any layout, a ``scenegen.layouts.DataSpec`` or a Dataset);
     ``scene_name`` None: the dataset's one video. ``labels``: gt (the label pass), none (geometry only) or a
     checkpoint (its classes label the map; a dataset with labels must have the same ones).
     ``box_from_scene``: centre the volume on the scene's extent where the dataset knows it, unless cfg names
-    a centre (otherwise KinectFusion centres it on the first frame's points)."""
+    a centre (otherwise KinectFusion centres it on the first frame's points). ``label_every`` K: the labels
+    (network or ground truth) of every K-th frame only; the map carries them between, and a recurrent
+    network's states are carried from the last labelled frame."""
     cfg = cfg or KinFuConfig()
     points = points or PointsConfig()
     if association not in ASSOCIATIONS:
@@ -129,6 +135,8 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     except ValueError as e:
         raise UserError(str(e)) from None
     points.validate()
+    if label_every < 1:
+        raise UserError(f"--label-every must be >= 1, got {label_every}")
     ds = open_dataset(data)
     if scene_name is None:
         names = ds.scene_names()
@@ -158,10 +166,10 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         extent = ds.scene_extent(scene_name)
         if extent is not None:
             cfg = dataclasses.replace(cfg, box_centre=tuple(float(v) for v in (extent[0] + extent[1]) / 2))
-    labeller = _Labeller(labels, ds, association, dev)
+    labeller = _Labeller(labels, ds, association, dev, label_every)
     classes = labeller.classes
     kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
-    stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "integrate": 0.0, "raycast": 0.0}
+    stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "association": 0.0, "integrate": 0.0, "raycast": 0.0}
     # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
     t_start = t_steady = time.perf_counter()
@@ -170,16 +178,18 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         if i == warmup:
             t_steady = time.perf_counter()
             stage = dict.fromkeys(stage, 0.0)
+            labeller.association_seconds = 0.0
         depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
         depths.append(depth)
         res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
-        t0 = time.perf_counter()
+        t0, a0 = time.perf_counter(), labeller.association_seconds
         probs = labeller(scene, i, res.pose, kf)
-        stage["network"] += time.perf_counter() - t0
+        stage["network"] += time.perf_counter() - t0 - (labeller.association_seconds - a0)
         kf.fuse(probs)
         for k, v in res.seconds.items():
             stage[k] += v
     end = time.perf_counter()
+    stage["association"] = labeller.association_seconds
     total, steady = end - t_start, end - t_steady
     n = len(scene) - warmup  # frames timed for frames/s
     est = torch.stack(kf.poses).double().cpu().numpy()
@@ -188,7 +198,9 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     stats = {
         "box": {"min": box_lo.tolist(), "max": kf.volume.extent.cpu().numpy().tolist()},
         "scene": scene_name, "layout": ds.layout, "frames": len(scene), "poses": cfg.poses, "labels": labels,
-        "association": association, "device": str(dev), "lost_frames": kf.lost,
+        "association": association, "volume": cfg.volume.kind, "label_fusion": cfg.volume.label_fusion,
+        "label_every": label_every,
+        "device": str(dev), "lost_frames": kf.lost,
         "seconds": total, "warmup_frames": warmup, "fps": n / steady if steady else 0.0,
         "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},
         "reference_poses": int(known.sum()),

@@ -126,3 +126,29 @@ def test_max_blocks_stops_with_a_clear_error():
     with pytest.raises(MapFullError, match="more than --max-blocks 10") as e:
         _fuse_sphere(vol, _views(1))
     assert isinstance(e.value, UserError)
+
+
+def test_label_fusion_rules_on_known_answers():
+    from darnn.kinfu.volume import fuse_labels
+
+    def run(rule, observations, cap=100.0):
+        probs, weight = torch.zeros(2, 1), torch.zeros(1)
+        for o in observations:
+            fuse_labels(probs, weight, torch.tensor([0]), torch.tensor(o, dtype=torch.float32)[:, None], rule, cap)
+        return probs[:, 0], weight[0]
+
+    p, w = run("average", [[0.8, 0.2], [0.2, 0.8]])
+    torch.testing.assert_close(p, torch.tensor([0.5, 0.5]))
+    assert w == 2
+    # Bayes: uniform prior x (0.8, 0.2) = (0.8, 0.2); x (0.6, 0.4) = (0.48, 0.08) / 0.56
+    p, _ = run("bayes", [[0.8, 0.2], [0.6, 0.4]])
+    torch.testing.assert_close(p, torch.tensor([0.48, 0.08]) / 0.56)
+    # an unlabelled pixel (all zeros) leaves a Bayesian voxel as it was; the running mean is diluted
+    p, w = run("bayes", [[0.8, 0.2], [0.0, 0.0]])
+    torch.testing.assert_close(p, torch.tensor([0.8, 0.2]))
+    p, _ = run("average", [[0.8, 0.2], [0.0, 0.0]])
+    torch.testing.assert_close(p, torch.tensor([0.4, 0.1]))
+    # one confident frame against many mild ones: the product follows the evidence, the mean the majority
+    mild = [[0.4, 0.6]] * 9 + [[0.99, 0.01]]  # (2/3)^9 x 99 = 2.6 for class 0; the mean 0.46
+    assert run("bayes", mild)[0].argmax() == 0 and run("average", mild)[0].argmax() == 1
+    assert run("average", [[1.0, 0.0]] * 5, cap=3.0)[1] == 3  # the weight cap

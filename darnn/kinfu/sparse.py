@@ -18,7 +18,7 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, _running_average
+from .volume import BLOCK, VolumeConfig, _project_voxels, _running_average, fuse_labels
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -220,10 +220,8 @@ class SparseTSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (sdf.abs() < band).nonzero().squeeze(1)
             li, lp = idx.index_select(0, near), pix.index_select(0, near)
-            lw_old = self.label_weight.index_select(0, li)
             obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
-            self.probs.index_copy_(1, li, (self.probs.index_select(1, li) * lw_old + obs) / (lw_old + 1))
-            self.label_weight.index_copy_(0, li, (lw_old + 1).clamp(max=self.cfg.label_max_weight))
+            fuse_labels(self.probs, self.label_weight, li, obs, self.cfg.label_fusion, self.cfg.label_max_weight)
         return int(idx.numel())
 
     def sample(self, points: torch.Tensor, what: str = "tsdf") -> torch.Tensor:

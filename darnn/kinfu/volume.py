@@ -17,6 +17,28 @@ from .preprocess import scale_intrinsics, vertex_map
 
 BLOCK = 8  # voxels per block side: integration touches only the blocks near the measured surface
 VOLUME_KINDS = ("dense", "sparse")
+LABEL_FUSION = ("average", "bayes")
+_MIN_LIKELIHOOD = 1e-4  # a class the network gives ~0 is not ruled out for good by one frame (Bayesian rule)
+
+
+def fuse_labels(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rule: str,
+                cap: float) -> None:
+    """Update voxels ``idx`` (L,) of the class probabilities ``probs`` (C, N) and their weights (N,) in place
+    with observed probabilities ``obs`` (C, L) (all zeros: no label at that pixel).
+
+    average (the paper's): the running mean, weight capped at ``cap``. bayes (SemanticFusion, Kimera): the
+    voxel's distribution times the observation, renormalised, computed in log space, with observations
+    floored at 1e-4; a voxel seen for the first time starts uniform. Both keep probabilities (summing to 1
+    where labelled, 0 where never), so sampling and argmax read them alike; the weight counts observations."""
+    w_old = weight.index_select(0, idx)
+    old = probs.index_select(1, idx)
+    if rule == "average":
+        new = (old * w_old + obs) / (w_old + 1)
+    else:
+        prior = torch.where(w_old > 0, old, torch.full_like(old, 1.0 / probs.shape[0]))
+        new = torch.softmax(torch.log(prior.clamp_min(1e-30)) + torch.log(obs.clamp_min(_MIN_LIKELIHOOD)), 0)
+    probs.index_copy_(1, idx, new)
+    weight.index_copy_(0, idx, (w_old + 1).clamp(max=cap))
 
 
 @dataclass
@@ -28,12 +50,15 @@ class VolumeConfig:
     label_max_weight: float = 100.0  # class-probability weight cap (PROTOCOL.md)
     bilinear_depth: bool = True  # depth at a voxel's projection: bilinear (see _depth_at) or nearest pixel
     label_band: float | None = None  # |sdf| below which labels are fused; None: the truncation (PROTOCOL.md)
+    label_fusion: str = "average"  # average: the paper's running mean; bayes: a Bayesian update in log space (fuse_labels)
     kind: str = "dense"  # dense: one box of dims voxels; sparse: 8^3-voxel blocks where the surface is (darnn.kinfu.sparse)
     max_blocks: int | None = None  # sparse: at most this many blocks (None: as many as memory holds)
 
     def validate(self) -> None:
         if self.kind not in VOLUME_KINDS:
             raise ValueError(f"unknown volume {self.kind!r}; expected dense or sparse")
+        if self.label_fusion not in LABEL_FUSION:
+            raise ValueError(f"unknown label fusion {self.label_fusion!r}; expected average or bayes")
         if self.max_blocks is not None and self.max_blocks <= 0:
             raise ValueError(f"max_blocks must be positive, got {self.max_blocks}")
 
@@ -211,12 +236,9 @@ class TSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (sdf.abs() < band).nonzero().squeeze(1)
             li, lp = idx.index_select(0, near), pix.index_select(0, near)
-            lw = self.label_weight.view(-1)
-            lw_old = lw.index_select(0, li)
-            flat = self.probs.view(self.num_classes, -1)
             obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
-            flat.index_copy_(1, li, (flat.index_select(1, li) * lw_old + obs) / (lw_old + 1))
-            lw.index_copy_(0, li, (lw_old + 1).clamp(max=self.cfg.label_max_weight))
+            fuse_labels(self.probs.view(self.num_classes, -1), self.label_weight.view(-1), li, obs,
+                        self.cfg.label_fusion, self.cfg.label_max_weight)
         return int(idx.numel())
 
     def surface_chunks(self):
