@@ -104,8 +104,10 @@ class V2Scene(Scene):
             raise DatasetError(f"{self.pc['pose']} has {len(rows)} lines of {rows.shape[1] if rows.ndim == 2 else 0} "
                                f"numbers for {len(numbers)} frames; it needs one line of 7 (w x y z tx ty tz) per frame")
         self.rows = rows
-        self._cloud = None
-        self.poses = poses_from_quaternions(rows, "wxyz", q_first=True)
+        try:
+            self.poses = poses_from_quaternions(rows, "wxyz", q_first=True)
+        except DatasetError as e:
+            raise DatasetError(f"{self.pc['pose']}: {e}") from None
         self.stamps = None
         self.check = ds.checked(self)  # the depth unit and pose convention, against the cloud
 
@@ -129,9 +131,7 @@ class V2Scene(Scene):
 
     def cloud(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The labelled cloud: points (P, 3) float64, DA-RNN class ids (P,), spacing (metres)."""
-        if self._cloud is None:
-            self._cloud = self.ds.read_cloud(self)
-        return self._cloud
+        return self.ds.cloud(self)
 
     def label(self, index: int) -> np.ndarray:
         self._check_index(index)
@@ -186,12 +186,20 @@ class V2Dataset(Dataset):
                        "splits": split_from, "intrinsics": list(k), "intrinsics_from": k_from,
                        "depth_scale": spec.depth_scale, "checks": {}}
         self._checks: dict[str, dict] = {}
+        self._clouds: dict[str, tuple] = {}  # the last two scenes' clouds (labelling, extent, Table 4 read one)
 
     def scene(self, name: str) -> V2Scene:
         self.require_scene(name)
         return V2Scene(self, name)
 
     # -- the cloud --
+    def cloud(self, scene: V2Scene) -> tuple[np.ndarray, np.ndarray, float]:
+        if scene.name not in self._clouds:
+            if len(self._clouds) >= 2:
+                self._clouds.pop(next(iter(self._clouds)))
+            self._clouds[scene.name] = self.read_cloud(scene)
+        return self._clouds[scene.name]
+
     def read_cloud(self, scene: V2Scene) -> tuple[np.ndarray, np.ndarray, float]:
         v = ply.read_vertices(scene.pc["ply"])
         if not {"x", "y", "z"} <= set(v):
@@ -251,7 +259,7 @@ class V2Dataset(Dataset):
         return result
 
     def _check(self, scene: V2Scene) -> dict:
-        pts, _, spacing = self.read_cloud(scene)
+        pts, _, spacing = self.cloud(scene)
         n = len(scene.rows)
         frames = sorted({0, n // 2, n - 1})
         # at about 160 pixels across (a quarter of 640x480): a sample of the cloud then covers the pixels it
