@@ -318,6 +318,21 @@ def kinfu_vs_open3d(
                     out / "kinfu_vs_open3d.json")
 
 
+@app.command("kinfu-scale")
+def kinfu_scale(
+    frames: int = typer.Option(60, help="Frames of each video."),
+    size: str = typer.Option("640x480", help="Image size WxH."),
+    out: Path = typer.Option(Path("results/bench"), help="Folder for kinfu_scale.json."),
+    progress: bool = typer.Option(True),
+) -> None:
+    """The dense and sparse maps' memory, speed and ATE on a table-top and a room, each run in its own process."""
+    from .kinfu_scale import ScaleConfig, report, run
+
+    w, h = _size("--size", size)
+    check_positive(PROG, {"--frames": frames})
+    _run_and_report(lambda: run(ScaleConfig(frames, w, h), out, progress), report, out / "kinfu_scale.json")
+
+
 @app.command("run")
 def run_cmd(
     input_: str = typer.Option("depth", "--input", help="rgb, depth, normal, rgbd or all (Table 3's columns)."),

@@ -152,3 +152,27 @@ def test_label_fusion_rules_on_known_answers():
     mild = [[0.4, 0.6]] * 9 + [[0.99, 0.01]]  # (2/3)^9 x 99 = 2.6 for class 0; the mean 0.46
     assert run("bayes", mild)[0].argmax() == 0 and run("average", mild)[0].argmax() == 1
     assert run("average", [[1.0, 0.0]] * 5, cap=3.0)[1] == 3  # the weight cap
+
+
+def test_the_room_video_lands_on_its_walls_and_furniture(tmp_path):
+    from benchmark.room import BOXES, ROOM, write_room
+    from scenegen.layouts import open_dataset
+
+    ds = open_dataset(write_room(tmp_path / "room", frames=4, width=80, height=60))
+    scene = ds.scene("room")
+    for i in range(len(scene)):
+        f = scene.frame(i)
+        v, u = np.mgrid[0:60, 0:80]
+        z = f.depth.astype(np.float64)
+        cam = np.stack([(u - ds.K[0, 2]) / ds.K[0, 0] * z, (v - ds.K[1, 2]) / ds.K[1, 1] * z, z], -1)
+        world = cam.reshape(-1, 3) @ f.pose[:3, :3].T + f.pose[:3, 3]
+        lab = f.label.reshape(-1)
+        # background on a wall, the floor or the ceiling; each piece of furniture on its box's surface
+        lo, hi = ROOM
+        wall = np.minimum(np.abs(world - lo), np.abs(world - hi)).min(1)
+        assert (z > 0).all() and wall[lab == 0].max() < 1e-3
+        for cls, blo, bhi in BOXES:
+            p = world[lab == cls]
+            out = np.maximum(blo - p, p - bhi).max(1)  # 0 on the surface, < 0 inside
+            assert len(p) == 0 or np.abs(out).max() < 1e-3
+    assert {c for c, _, _ in BOXES} <= set(np.unique(np.concatenate([scene.label(i).ravel() for i in range(4)])))
