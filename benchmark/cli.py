@@ -1,6 +1,7 @@
 """The ``darnn-bench`` command line."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import typer
@@ -357,6 +358,8 @@ def run_cmd(
     class_weight_power: float | None = typer.Option(
         None, help="Override the preset's class-balanced loss on every input: weights (median frequency / "
                    "frequency) ** this (0: the paper's plain cross-entropy); recorded as the preset's in results.json."),
+    volume: str | None = typer.Option(None, help="Override the preset's map: dense (a box) or sparse (blocks where "
+                                      "the surface is); recorded as the preset's."),
     progress: bool = typer.Option(True),
 ) -> None:
     """The paper's experiments: train, evaluate, tables (CSV, LaTeX), plots and report.md; resumable;
@@ -380,6 +383,9 @@ def run_cmd(
         if not class_weight_power >= 0:
             fail(PROG, f"--class-weight-power must be >= 0, got {class_weight_power:g}")
         p = p.with_class_weight_power(class_weight_power)
+    if volume is not None:
+        check_choice(PROG, "--volume", volume, ("dense", "sparse"))
+        p = dataclasses.replace(p, volume=volume)
     main = distributed.world_from_env().main
     if main:
         data_text = (f"{p.scenes} scenes x {p.frames} frames" if p.render_missing else

@@ -279,16 +279,18 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, 
 def kinfu_config(cfg: RunConfig, ds: Dataset, name: str, poses: str = "icp"):
     """The preset's KinectFusion for one video: its volume centred on the scene's extent where the dataset
     knows it; with ``volume_fit`` the voxels as small as the preset's but large enough for the box to hold
-    that extent (rooms get coarser voxels than table-tops), the truncation at least 3 voxels."""
+    that extent (rooms get coarser voxels than table-tops), the truncation at least 3 voxels. A sparse
+    preset's map has no box: the voxel and truncation are the preset's."""
     from darnn.kinfu import KinFuConfig, VolumeConfig
 
     p = cfg.preset
     extent = ds.scene_extent(name)
     voxel = p.voxel_size
-    if p.volume_fit and extent is not None:
+    if p.volume_fit and extent is not None and p.volume == "dense":
         voxel = max(voxel, float(np.max((extent[1] - extent[0]) * 1.1 / np.asarray(p.volume_dims))))
     centre = None if extent is None else tuple(float(v) for v in (extent[0] + extent[1]) / 2)
-    volume = VolumeConfig(voxel, p.volume_dims, truncation=max(p.truncation, 3 * voxel) if p.volume_fit else p.truncation)
+    volume = VolumeConfig(voxel, p.volume_dims, truncation=max(p.truncation, 3 * voxel) if p.volume_fit else p.truncation,
+                          kind=p.volume)
     return KinFuConfig(volume=volume, poses=poses, box_centre=centre)
 
 
@@ -364,7 +366,7 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
                 # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
                 # and it was made and scored the way this run does
                 if (not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method
-                        or done.get("label_fusion", "average") != rule):
+                        or done.get("label_fusion", "average") != rule or done.get("volume", "dense") != cfg.preset.volume):
                     kc = kinfu_config(cfg, fold_ds, name, poses)
                     kc.volume.label_fusion = rule
                     fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc)

@@ -44,6 +44,7 @@ class Preset:
     voxel_size: float = 0.005
     volume_dims: tuple[int, int, int] = (256, 256, 256)
     truncation: float = 0.04  # metres (PROTOCOL.md)
+    volume: str = "dense"  # the map: dense (a box of volume_dims) or sparse (blocks where the surface is)
     # the map's box holds the scene's extent (its labelled cloud, or its meshes): voxels no smaller than
     # voxel_size but large enough for volume_dims to hold it, truncation at least 3 voxels (rooms)
     volume_fit: bool = False
