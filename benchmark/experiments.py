@@ -315,8 +315,16 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     return {"poses": out, "ate_rmse": stats}
 
 
-#: Table 4's maps: the dataset's poses, KinectFusion's, and the dataset's with the Bayesian label fusion
-MAPPING_SOURCES = ("gt", "icp", "gt+bayes")
+def mapping_sources(p: Preset) -> list[str]:
+    """Table 4's maps: the dataset's poses and KinectFusion's, and the ablations on the dataset's poses: the
+    Bayesian label fusion ("gt+bayes") and labels of every K-th frame only ("gt+everyK")."""
+    return ["gt", "icp"] + (["gt+bayes"] if p.bayes_ablation else []) + [f"gt+every{k}" for k in p.label_every_ablation]
+
+
+def parse_source(source: str) -> tuple[str, str, int]:
+    """A map source as (poses, label fusion rule, label every K)."""
+    poses, _, option = source.partition("+")
+    return poses, "bayes" if option == "bayes" else "average", int(option[5:]) if option.startswith("every") else 1
 
 
 def mapping_folds(cfg: RunConfig, ds: Dataset) -> int:
@@ -358,18 +366,20 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
     for fold_cfg, fold_ds in folds:
         ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"
         sha = file_sha256(ckpt)
-        for source in MAPPING_SOURCES if cfg.preset.bayes_ablation else MAPPING_SOURCES[:2]:
-            poses, rule = source.split("+") if "+" in source else (source, "average")
+        for source in mapping_sources(cfg.preset):
+            poses, rule, every = parse_source(source)
             for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
                 out = cfg.out / "mapping" / source / name
                 done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
                 # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
                 # and it was made and scored the way this run does
                 if (not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method
-                        or done.get("label_fusion", "average") != rule or done.get("volume", "dense") != cfg.preset.volume):
+                        or done.get("label_fusion", "average") != rule or done.get("volume", "dense") != cfg.preset.volume
+                        or done.get("label_every", 1) != every):
                     kc = kinfu_config(cfg, fold_ds, name, poses)
                     kc.volume.label_fusion = rule
-                    fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc)
+                    fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc,
+                               label_every=every)
                     done = fmt.read_json(out / "stats.json")
                 result.setdefault(source, {})[name] = done
     return result, extra

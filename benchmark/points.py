@@ -51,21 +51,42 @@ def points_intervals(results: dict) -> dict:
 
 
 def source_text(source: str) -> str:
-    """A Table 4 map source as words: "gt" -> "gt poses", "gt+bayes" -> "gt poses, Bayesian fusion"."""
-    poses, _, rule = source.partition("+")
-    return f"{poses} poses" + (", Bayesian fusion" if rule == "bayes" else "")
+    """A Table 4 map source as words: "gt" -> "gt poses", "gt+bayes" -> "gt poses, Bayesian fusion",
+    "gt+every4" -> "gt poses, labels every 4th frame"."""
+    poses, _, option = source.partition("+")
+    if option == "bayes":
+        return f"{poses} poses, Bayesian fusion"
+    if option.startswith("every"):
+        return f"{poses} poses, labels every {_ordinal(int(option[5:]))} frame"
+    return f"{poses} poses"
 
 
-def fusion_comparison(results: dict) -> dict | None:
-    """Table 4's mean precision and recall with the Bayesian label fusion minus the running mean (dataset poses),
-    with a paired bootstrap interval over the videos both mapped; None without the ablation."""
+def _ordinal(k: int) -> str:
+    suffix = "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
+    return f"{k}{suffix}"
+
+
+def ablation_comparisons(results: dict) -> dict:
+    """{ablation source: Table 4's mean precision and recall of that map minus the dataset-pose map ("gt"),
+    with a paired bootstrap interval over the videos both mapped} for the "gt+..." sources (Bayesian label
+    fusion, labels every K-th frame)."""
     mapping = scored_mapping(results)
-    if "gt+bayes" not in mapping or "gt" not in mapping:
-        return None
-    both = [s for s in mapping["gt"] if s in mapping["gt+bayes"]]
+    if "gt" not in mapping:
+        return {}
     classes = object_classes(results)
-    pick = lambda src: point_counts({s: mapping[src][s] for s in both}, classes)  # noqa: E731
-    return precision_recall_bootstrap(pick("gt+bayes"), minus=pick("gt"))
+    out = {}
+    for source in mapping:
+        if source.startswith("gt+"):
+            both = [s for s in mapping["gt"] if s in mapping[source]]
+            pick = lambda src: point_counts({s: mapping[src][s] for s in both}, classes)  # noqa: E731
+            out[source] = precision_recall_bootstrap(pick(source), minus=pick("gt"))
+    return out
+
+
+def map_iou_2d(scenes: dict) -> float | None:
+    """Mean over the fused videos of the map's 2D mean IoU read back into their frames (``map_labels_2d``)."""
+    v = [st["map_labels_2d"]["mean_iou"] for st in scenes.values() if st.get("map_labels_2d")]
+    return float(np.mean(v)) if v else None
 
 
 def class_precision_recall(scenes: dict, classes: list[str]) -> dict[str, tuple[float | None, float]]:

@@ -53,6 +53,7 @@ class Preset:
     mapping_folds: int | None = None  # Table 4's folds; None: by protocol (2 on RGB-D Scenes, as the paper)
     points_method: str | None = None  # Table 4's point labels (darnn.system.PointsConfig); None: by protocol
     bayes_ablation: bool = True  # Table 4 also with the Bayesian label fusion (dataset poses): "gt+bayes"
+    label_every_ablation: tuple[int, ...] = (2, 4)  # Table 4 also labelling every K-th frame only: "gt+every2", ...
     runtime_frames: int = 10  # frames timed for the runtime table's inference rows
 
     def to_dict(self) -> dict:

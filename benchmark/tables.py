@@ -16,8 +16,8 @@ from scenegen import format as fmt
 from scenegen.errors import UserError
 
 from . import paper_numbers as paper
-from .points import (class_precision_recall, fusion_comparison, object_classes, points_intervals, scored_mapping,
-                     source_text)
+from .points import (ablation_comparisons, class_precision_recall, map_iou_2d, object_classes, points_intervals,
+                     scored_mapping, source_text)
 from .presets import class_weights_text
 from .results import write_csv
 
@@ -161,12 +161,13 @@ def points_table(results: dict) -> Table | None:
                             for p in mapping] + them)
     rows.append(["MEAN, 95% CI over videos"] + [" / ".join(_range_text(ci[p][k]) for k in ("precision", "recall"))
                                                 for p in mapping] + ([""] if real else []))
-    fc = fusion_comparison(results)
-    if fc:  # the label-fusion ablation: Bayesian minus the running mean, paired over the videos
-        diff = " / ".join(f"{100 * fc[k]['value']:+.1f} [{100 * fc[k]['low']:+.1f}, {100 * fc[k]['high']:+.1f}]"
-                          for k in ("precision", "recall"))
-        rows.append(["Bayesian - running mean (95% CI)"] + [diff if p == "gt+bayes" else "" for p in mapping]
-                    + ([""] if real else []))
+    ab = ablation_comparisons(results)
+    if ab:  # the ablations on the dataset's poses, each minus the plain map, paired over the videos
+        diff = {s: " / ".join(f"{100 * c[k]['value']:+.1f} [{100 * c[k]['low']:+.1f}, {100 * c[k]['high']:+.1f}]"
+                              for k in ("precision", "recall")) for s, c in ab.items()}
+        rows.append(["minus gt poses (95% CI)"] + [diff.get(p, "") for p in mapping] + ([""] if real else []))
+    rows.append(["2D mean IoU of the map (%)"] + [Table.fmt(_pct(map_iou_2d(mapping[p]))) for p in mapping]
+                + ([""] if real else []))
     return Table("points", header, rows)
 
 
@@ -518,10 +519,10 @@ def claims(results: dict) -> list[str]:
         out.append(f"3D point precision / recall (Table 4: {paper.TABLE4_MEAN['precision']} / "
                    f"{paper.TABLE4_MEAN['recall']}; 95% bootstrap interval over the fused videos): " + ", ".join(
                        f"{source_text(p)} {pct(c['precision'])} / {pct(c['recall'])}" for p, c in ci.items()) + ".")
-        fc = fusion_comparison(results)
-        if fc:
-            out.append("Bayesian label fusion minus the running mean (dataset poses; paired bootstrap over the videos): "
-                       "precision " + _points_difference(fc["precision"]) + ", recall " + _points_difference(fc["recall"]) + ".")
+        for source, c in ablation_comparisons(results).items():
+            out.append(f"Table 4 with {source_text(source)[len('gt poses, '):]} minus the plain map (dataset poses; "
+                       f"paired bootstrap over the videos): precision {_points_difference(c['precision'])}, recall "
+                       f"{_points_difference(c['recall'])}.")
     return out or ["no comparison in this run"]
 
 

@@ -101,3 +101,29 @@ def test_the_tidy_table_has_table_4_per_class_and_the_means_interval():
     assert (mean["value"], mean["low"], mean["high"], mean["seed"]) == (0.5, 0.0, 1.0, 3)
     assert np.isnan(df.loc[("can", "point_recall_gt"), "low"])  # per class: no interval
     assert ("background", "point_recall_gt") not in df.index
+
+
+def test_the_mapping_ablations_are_paired_differences_against_the_plain_map():
+    from benchmark.points import ablation_comparisons, map_iou_2d, scored_mapping, source_text
+
+    names = {1: "table", 2: "can"}
+    plain = {v: _video([1, 1, 2, 2], [1, 1, 1, 1], names) for v in "abc"}  # cans called table: can recall 0
+    better = {v: _video([1, 1, 2, 2], [1, 1, 2, 2], names) for v in "abc"}  # every point right
+    for st, iou in zip(list(plain.values()) + list(better.values()), [0.4, 0.5, 0.6, 0.9, 0.9, 0.9]):
+        st["map_labels_2d"] = {"mean_iou": iou}
+    results = {"classes": ["background", "table", "can"],
+               "mapping": {"gt": plain, "gt+bayes": better, "gt+every2": plain, "icp": {"a": {"fps": 1.0}}}}
+    assert list(scored_mapping(results)) == ["gt", "gt+bayes", "gt+every2"]  # icp has no points scored
+    ab = ablation_comparisons(results)
+    assert set(ab) == {"gt+bayes", "gt+every2"}
+    # plain: table precision 2/4, can never predicted -> mean precision 0.5; recall (1 + 0) / 2 = 0.5
+    assert ab["gt+bayes"]["precision"]["value"] == pytest.approx(0.5)
+    assert ab["gt+bayes"]["recall"]["value"] == pytest.approx(0.5)
+    assert ab["gt+bayes"]["recall"]["low"] == pytest.approx(0.5)  # alike videos: no spread
+    assert ab["gt+every2"]["recall"] == {"value": 0.0, "low": 0.0, "high": 0.0}
+    assert map_iou_2d(plain) == pytest.approx(0.5) and map_iou_2d(results["mapping"]["icp"]) is None
+    assert source_text("gt+every2") == "gt poses, labels every 2nd frame"
+    rows = {r[0]: r for r in points_table(results).rows}
+    assert rows["minus gt poses (95% CI)"][1:] == ["", "+50.0 [+50.0, +50.0] / +50.0 [+50.0, +50.0]",
+                                                  "+0.0 [+0.0, +0.0] / +0.0 [+0.0, +0.0]"]
+    assert rows["2D mean IoU of the map (%)"][1:] == ["50.0", "90.0", "50.0"]
