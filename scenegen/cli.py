@@ -51,6 +51,9 @@ def render(
     shard: str | None = typer.Option(None, help="Render only shard K/N (scenes with index = K mod N), or auto: "
                                      "from a Slurm array task or a Kubernetes Indexed Job; then scenegen merge."),
     shard_count: int = typer.Option(0, help="N for --shard auto in a Kubernetes Indexed Job (its completions)."),
+    depth_noise: str = typer.Option("none", help="Sensor noise on the depth pass: none (the protocol), kinect-v1 "
+                                    "or azure (their published models; the other passes stay the same)."),
+    keep_clean_depth: bool = typer.Option(False, help="With --depth-noise: the clean depth too, in depth_clean/."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
     """Render RGB, depth, class-label and instance passes along camera orbits."""
@@ -63,7 +66,14 @@ def render(
         fail(PROG, "--shard-count needs --shard")
     part = parse_shard(shard, shard_count) if shard is not None else None
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed, render=RenderConfig(width=width, height=height),
+    from .noise import MODELS
+
+    check_choice(PROG, "--depth-noise", depth_noise, MODELS)
+    if keep_clean_depth and depth_noise == "none":
+        fail(PROG, "--keep-clean-depth keeps the clean depth beside a noisy one; give --depth-noise")
+    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed,
+                             render=RenderConfig(width=width, height=height, depth_noise=depth_noise,
+                                                 keep_clean_depth=keep_clean_depth),
                              assets=_asset_config(shapenet_root, assets_dir, assets_up))
     check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
     platform = gl.resolve(gl_platform)

@@ -68,6 +68,8 @@ class RenderConfig:
     znear: float = 0.05
     zfar: float = 20.0
     png_compression: int = 1  # zlib level for the PNGs: 1 is ~3x faster than 6, ~15% larger
+    depth_noise: str = "none"  # none | kinect-v1 | azure (scenegen.noise); the ShapeNet Scene protocol is clean
+    keep_clean_depth: bool = False  # with noise: the clean depth too, in depth_clean/
 
     def intrinsics(self) -> tuple[float, float, float, float]:
         """(fx, fy, cx, cy) in pixels: the protocol's values scaled to this image size."""

@@ -9,6 +9,7 @@
     OUT/scenes/scene_0000/depth/000000.png   uint16 depth, metres x DEPTH_SCALE, 0 = no surface
     OUT/scenes/scene_0000/label/000000.png   uint8 class id (0 = background, 255 = no label)
     OUT/scenes/scene_0000/instance/000000.png  uint8 instance id (0 = none)
+    OUT/scenes/scene_0000/depth_clean/000000.png  with --depth-noise and --keep-clean-depth: the clean depth
 
 Rendered datasets hold all four passes; a dataset converted from another layout (``scenegen convert``)
 holds those its source had (``passes`` in dataset.json) and says where it came from (``source``).
@@ -43,6 +44,7 @@ DEPTH_SCALE = 10000  # depth PNG units per metre (0.1 mm)
 MAX_DEPTH = 65535 / DEPTH_SCALE  # deeper surfaces are stored as 0
 
 DATASET_FILE = "dataset.json"
+CLEAN_DEPTH = "depth_clean"  # with sensor noise and --keep-clean-depth: the rendered depth, beside the noisy one
 SCENE_FILE = "scene.json"
 USD_FILE = "scene.usda"  # the same scene as a USD stage (scenegen.usd)
 SCENES_DIR = "scenes"
@@ -173,7 +175,17 @@ def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], 
         "seed": config["seed"],
         "config": config,
         "assets": assets,
+        "depth_noise": {"model": render.get("depth_noise", "none"),
+                        "constants": noise_constants(render.get("depth_noise", "none")),
+                        "clean_depth": CLEAN_DEPTH if render.get("keep_clean_depth") and
+                        render.get("depth_noise", "none") != "none" else None},
     }
+
+
+def noise_constants(model: str) -> dict:
+    from .noise import CONSTANTS
+
+    return CONSTANTS[model]
 
 
 def converted_header(classes: list[dict], K: np.ndarray, width: int, height: int, splits: dict, passes: tuple,

@@ -140,6 +140,11 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
 
 
 def _check_recipe(out: Path, stored: dict | None, wanted: dict) -> None:
+    if stored is not None:  # settings added since the folder was started take their defaults
+        try:
+            stored = {**stored, "config": GeneratorConfig.from_dict(stored["config"]).to_dict()}
+        except (TypeError, ValueError):
+            pass  # unknown fields: compared as they are, and refused below
     if stored is not None and stored["config"] != wanted["config"]:
         raise OutputError(f"--out {out} holds a dataset made with other settings "
                           f"({_describe_difference(stored['config'], wanted['config'])}); choose another --out")

@@ -13,7 +13,7 @@ import signal
 from pathlib import Path
 
 from . import format as fmt
-from . import gl
+from . import gl, noise
 from .assets.library import SelectedLibrary, Selection
 from .classes import classes
 from .compose import compose_scene, scene_name
@@ -84,11 +84,19 @@ def render_scene(index: int, write: bool = True) -> dict:
     renderer = _state["renderer"]
     renderer.set_scene(spec)
     level = cfg.render.png_compression
+    model = cfg.render.depth_noise
+    keep_clean = write and model != "none" and cfg.render.keep_clean_depth
+    if keep_clean:
+        (tmp / fmt.CLEAN_DEPTH).mkdir()
     for i, pose in enumerate(spec.camera_poses):
         passes = renderer.render(pose)
+        # the noise draws from its own stream: every other pass is the same with or without it
+        depth = noise.apply(model, passes.depth, passes.color, _state["K"], noise.frame_rng(cfg.seed, index, i))
         if write:
             fmt.write_png(fmt.frame_file(tmp, "color", i), passes.color, level)
-            fmt.write_png(fmt.frame_file(tmp, "depth", i), fmt.encode_depth(passes.depth), level)
+            fmt.write_png(fmt.frame_file(tmp, "depth", i), fmt.encode_depth(depth), level)
+            if keep_clean:
+                fmt.write_png(fmt.frame_file(tmp, fmt.CLEAN_DEPTH, i), fmt.encode_depth(passes.depth), level)
             fmt.write_png(fmt.frame_file(tmp, "label", i), passes.label, level)
             fmt.write_png(fmt.frame_file(tmp, "instance", i), passes.instance, level)
         if _state["queue"] is not None:

@@ -201,8 +201,13 @@ def _check_rendered_frame(ds: NativeDataset, scene: NativeScene, index: int, cla
     unknown = set(np.unique(label).tolist()) - class_ids
     if unknown:
         problems.append(f"label has unknown class ids {sorted(unknown)}")
+    # with sensor noise the depth pass has holes and shifted edges: the clean depth, where kept, is checked
+    noisy = ds.config.get("render", {}).get("depth_noise", "none") != "none"
+    clean = fmt.frame_file(scene.path, fmt.CLEAN_DEPTH, index)
+    if noisy and clean.is_file():
+        depth = fmt.read_png(clean)
     mismatch = int(np.count_nonzero((label > 0) != (depth > 0)))
-    if mismatch:
+    if mismatch and (not noisy or clean.is_file()):
         problems.append(f"{mismatch} pixels where label and depth disagree on whether there is a surface")
     if np.any((inst > 0) != (label > 0)):
         problems.append("instance and label disagree on which pixels are background")

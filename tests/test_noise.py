@@ -1,0 +1,117 @@
+"""Depth sensor noise on known geometry: planes facing the camera, a slanted plane, a step edge, dark
+surfaces, and determinism; and `scenegen render --depth-noise` keeping every other pass."""
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from scenegen import noise
+from scenegen.geometry import intrinsics_matrix
+
+W, H = 320, 240
+K = intrinsics_matrix(350.0, 350.0, 159.5, 119.5)
+
+
+def _plane(z0: float, slope: float = 0.0) -> np.ndarray:
+    """Depth of the plane z = z0 + slope x (camera frame) at every pixel."""
+    u = np.arange(W)[None, :].repeat(H, 0)
+    rx = (u - K[0, 2]) / K[0, 0]
+    return (z0 / (1 - slope * rx)).astype(np.float32)
+
+
+def _kinect_sigma(z: float) -> float:
+    """The Kinect v1 model's axial sigma at z facing the camera (Nguyen et al.; the disparity quantisation
+    on top moves it by under 15% here: on a plane at one depth the rounding is the same for every pixel)."""
+    s0, s1, z0, _ = noise.KINECT_V1["axial_m"]
+    return s0 + s1 * (z - z0) ** 2
+
+
+@pytest.mark.parametrize("z", [1.0, 2.0])
+def test_kinect_v1_axial_sigma_of_a_facing_plane(z):
+    clean = _plane(z)
+    out = noise.kinect_v1(clean, K, np.random.default_rng(0))
+    err = out[out > 0] - z
+    assert (out > 0).mean() > 0.99 and abs(err.mean()) < 0.2 * _kinect_sigma(z)
+    assert err.std() == pytest.approx(_kinect_sigma(z), rel=0.15)
+    slanted = _plane(z, slope=1.2)  # about 50 degrees off the ray at the centre
+    centre = np.s_[:, W // 2 - 20:W // 2 + 20]
+    out_s = noise.kinect_v1(slanted, K, np.random.default_rng(0))
+    es = (out_s - slanted)[centre][out_s[centre] > 0]
+    assert es.std() > 1.2 * err.std()  # more noise at incidence
+
+
+@pytest.mark.parametrize("z", [1.0, 2.0])
+def test_azure_axial_sigma_of_a_facing_plane(z):
+    out = noise.azure(_plane(z), np.full((H, W, 3), 128, np.uint8), K, np.random.default_rng(0))
+    s0, s1, z0 = noise.AZURE["axial_m"]
+    assert (out > 0).all() and (out - z).std() == pytest.approx(s0 + s1 * (z - z0), rel=0.15)
+
+
+def _step():
+    """A box face at 1 m (columns 100-219, rows 60-179) in front of a wall at 2 m."""
+    d = np.full((H, W), 2.0, np.float32)
+    d[60:180, 100:220] = 1.0
+    return d
+
+
+def test_a_step_edge_loses_depth_along_its_boundary():
+    d = _step()
+    out = noise.kinect_v1(d, K, np.random.default_rng(1))
+    boundary = np.zeros_like(d, bool)
+    boundary[59:181, [99, 100, 219, 220]] = True
+    boundary[[59, 60, 179, 180], 99:221] = True
+    assert (out[boundary] == 0).all()
+    # the projector, a baseline to the right, shadows the wall left of the box: f b (1/1 - 1/2) pixels
+    shadow = int(noise.KINECT_V1["baseline_m"] * noise.KINECT_V1["ir_focal_px_at_640"] * W / 640 * 0.5)
+    assert (out[70:170, 100 - shadow + 2:98] == 0).mean() > 0.95
+    assert (out[70:170, 225:235] > 0).mean() > 0.95  # right of the box: lit
+    assert (out[70:170, 110:210] > 0).mean() > 0.99 and (out[5:50, 5:90] > 0).mean() > 0.99  # away from edges
+    near = d.copy()
+    near[60:180, 100:220] = 1.5  # a step of 0.5 m: flying pixels, not holes
+    az = noise.azure(near, np.full((H, W, 3), 128, np.uint8), K, np.random.default_rng(1))
+    edge = az[70:170, [99, 100]]
+    flying = (edge > 1.52) & (edge < 1.98)  # between the two surfaces, beyond either's noise
+    assert flying.mean() > 0.8 and ((edge > 1.49) & (edge < 2.01)).all()
+    assert (noise.azure(d, np.full((H, W, 3), 128, np.uint8), K, np.random.default_rng(1))[boundary] == 0).all()
+
+
+def test_azure_holes_on_dark_surfaces_and_across_big_jumps():
+    colour = np.full((H, W, 3), 128, np.uint8)
+    colour[:, :40] = 8  # a dark strip
+    d = _step()
+    d[:, 280:] = 3.5  # a jump of 1.5 m
+    out = noise.azure(d, colour, K, np.random.default_rng(2))
+    assert (out[:, :40] == 0).all() and (out[:, 279:281] == 0).all() and (out[:, 45:95] > 0).all()
+
+
+def test_noise_is_deterministic_per_stream():
+    d = _step()
+    a = noise.kinect_v1(d, K, noise.frame_rng(0, 3, 7))
+    assert np.array_equal(a, noise.kinect_v1(d, K, noise.frame_rng(0, 3, 7)))
+    assert not np.array_equal(a, noise.kinect_v1(d, K, noise.frame_rng(0, 3, 8)))
+    assert noise.apply("none", d, None, K, None) is d
+    with pytest.raises(ValueError, match="unknown depth noise"):
+        noise.apply("kinect-v9", d, None, K, np.random.default_rng())
+
+
+def test_render_with_noise_keeps_every_other_pass_and_the_same_bytes(tmp_path):
+    from conftest import tree_digest
+    from scenegen import format as fmt
+
+    args = ["render", "--scenes", "1", "--frames", "3", "--width", "64", "--height", "48", "--no-progress"]
+    for name, extra in (("clean", []), ("noisy", ["--depth-noise", "kinect-v1", "--keep-clean-depth"]),
+                        ("again", ["--depth-noise", "kinect-v1", "--keep-clean-depth"])):
+        proc = run_cli(*args, "--out", str(tmp_path / name), *extra)
+        assert proc.returncode == 0, proc.stderr
+    clean, noisy = tree_digest(tmp_path / "clean"), tree_digest(tmp_path / "noisy")
+    assert noisy == tree_digest(tmp_path / "again")  # the same bytes run to run
+    for path, digest in clean.items():
+        if "/depth/" in path:
+            assert noisy[path] != digest  # the depth pass is the noisy one ...
+            assert noisy[path.replace("/depth/", f"/{fmt.CLEAN_DEPTH}/")] == digest  # ... the clean one beside it
+        elif path.endswith(".png"):
+            assert noisy[path] == digest, path  # colour, label, instance: the same
+    header = fmt.read_json(tmp_path / "noisy" / "dataset.json")
+    assert header["depth_noise"]["model"] == "kinect-v1" and header["depth_noise"]["constants"]["baseline_m"] == 0.075
+    assert run_cli("validate", str(tmp_path / "noisy"), "--no-progress").returncode == 0
+    bad = run_cli(*args, "--out", str(tmp_path / "x"), "--keep-clean-depth")
+    assert bad.returncode == 2 and "give --depth-noise" in bad.stderr and not (tmp_path / "x").exists()
