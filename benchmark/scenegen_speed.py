@@ -1,4 +1,5 @@
-"""How fast `scenegen render` is, against a bare render loop, in one run.
+"""How fast `scenegen render` is, against a bare render loop, in one run; and with sensor noise on the depth
+(``--depth-noise``: each model's end-to-end frames/s over the clean run's, the same scenes and pool).
 
 Both sides render the same scenes with the same worker pool and the same
 passes (colour, and the label pass that yields depth, class and instance).
@@ -37,6 +38,7 @@ class SpeedConfig:
     gl: str = "auto"
     seed: int = 0
     protocol_frames: int = 100 * 100  # the size the "full protocol" estimate is made for
+    noise_models: tuple[str, ...] = ("kinect-v1", "azure")  # rendered again with each, for their cost
 
 
 ENCODE_FRAMES = 40  # frames of the written dataset the PNG encoders are compared on
@@ -99,6 +101,11 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         frames = [{p: fmt.read_png(fmt.frame_file(sc, p, i)) for p in fmt.PASSES}
                   for sc in sorted(written.iterdir()) for i in range(cfg.frames)][:ENCODE_FRAMES]
         encoders = compare_encoders(frames)
+        noisy = {}
+        for model in cfg.noise_models:  # the same scenes again, the depth pass with the sensor's noise
+            ng = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
+                                 render=RenderConfig(width=cfg.width, height=cfg.height, depth_noise=model))
+            noisy[model] = render_dataset(ng, Path(tmp) / f"noise-{model}", platform, workers, progress).fps
     bare_fps = sum(r["frames"] for r in bare) / bare_s
     per_worker: dict[int, list[float]] = {}
     for r in bare:  # results arrive in completion order, so per worker they are in time order
@@ -115,6 +122,8 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "end_to_end_seconds": summary.seconds,
         "bytes_per_frame": summary.bytes_on_disk / max(summary.frames_written, 1),
         "protocol_minutes_estimate": cfg.protocol_frames / summary.fps / 60,
+        # end to end with each sensor noise model, and over the clean run's frames/s (target >= 0.9)
+        "noise_fps": noisy, "noise_ratio": {m: f / summary.fps for m, f in noisy.items()},
         # resident memory of each worker after each of its scenes, in order (bare loop)
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
@@ -135,6 +144,9 @@ def report(result: dict) -> str:
         f"  scenegen render      {result['end_to_end_fps']:7.2f} frames/s   ratio {result['ratio']:.2f} (target >= 0.7)",
         f"  full protocol (100 x 100) at this rate: {result['protocol_minutes_estimate']:.1f} min (target <= 10)",
         f"  disk {result['bytes_per_frame'] / 1e3:.0f} kB/frame",
+    ] + [
+        f"  with --depth-noise {m}: {f:7.2f} frames/s, {result['noise_ratio'][m]:.2f} of the clean run (target >= 0.9)"
+        for m, f in result.get("noise_fps", {}).items()
     ] + [
         f"  PNG encoding alone, same {result['png_encoders']['frames']} frames x 4 passes: " + "; ".join(
             f"{k} {v['fps']:.0f} frames/s {v['bytes_per_frame'] / 1e3:.0f} kB/frame"

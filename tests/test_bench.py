@@ -24,6 +24,7 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
         assert enc[name]["fps"] > 0 and enc[name]["bytes_per_frame"] > 0
     # the written dataset is our encoder at level 1: its PNG bytes per frame are what that encoder gives
     assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
+    assert set(result["noise_fps"]) == {"kinect-v1", "azure"} and "with --depth-noise kinect-v1" in proc.stdout
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):
