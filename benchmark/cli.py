@@ -337,7 +337,9 @@ def kinfu_scale(
 @app.command("run")
 def run_cmd(
     input_: str = typer.Option("depth", "--input", help="rgb, depth, normal, rgbd or all (Table 3's columns)."),
-    experiment: str = typer.Option("inputs", help="inputs (Table 3), architectures (Table 1), mapping (Table 4) or all."),
+    experiment: str = typer.Option("inputs", help="inputs (Table 3), architectures (Table 1), mapping (Table 4), all "
+                                   "(the three), or noise (Depth trained and tested on clean and on sensor-noise "
+                                   "renders: the sim-to-real table)."),
     preset: str | None = typer.Option(None, help="smoke, cpu, paper, rgbd-scenes or paper-rgbd-scenes (default: "
                                       "paper on CUDA, cpu otherwise)."),
     data: Path | None = typer.Option(None, help="Dataset folder in any layout (default data/<preset>/; rendered "

@@ -42,7 +42,7 @@ from darnn.train import TrainConfig, config_as_today, train
 from .presets import Preset
 from .render import render
 
-EXPERIMENTS = ("inputs", "architectures", "mapping", "all")
+EXPERIMENTS = ("inputs", "architectures", "mapping", "all", "noise")
 ROOT = Path(__file__).resolve().parents[1]
 #: layouts of the paper's real data (RGB-D Scenes); every other layout is read under the ShapeNet Scene protocol
 REAL_LAYOUTS = ("rgbd-scenes-v2", "darnn-rgbd-scene")
@@ -71,6 +71,7 @@ class RunConfig:
     intrinsics: tuple[float, float, float, float] | None = None  # for layouts without them
     depth_scale: float | None = None  # raw depth units per metre, for layouts without it
     fold: int = 1  # 2: the second fold of a two-fold cross-validation (train and test exchanged; Table 4)
+    tag: str = ""  # cells made on another dataset than the run's own (the noisy twin: "noisy")
 
     @property
     def spec(self) -> DataSpec:
@@ -80,7 +81,7 @@ class RunConfig:
                         p.frame_step, swap_splits=self.fold == 2)
 
     def cell_name(self, model: str, inp: str) -> str:
-        return f"{model}-{inp}" + ("-fold2" if self.fold == 2 else "")
+        return f"{model}-{inp}" + ("-fold2" if self.fold == 2 else "") + (f"-{self.tag}" if self.tag else "")
 
     @property
     def seed_list(self) -> list[int]:
@@ -101,6 +102,8 @@ def cells_for(cfg: RunConfig) -> list[tuple[str, str]]:
         cells += [(m, "rgb") for m in ("fcn8s", "fcn", "gru", "darnn")]
     if cfg.experiment in ("mapping", "all"):
         cells += [("darnn", "rgbd")]
+    if cfg.experiment == "noise":  # the clean Depth cells (Table 3's); the noisy twin's are run_noise's
+        cells += [("fcn", "depth"), ("darnn", "depth")]
     seen, out = set(), []
     # a recurrent cell that starts from the trained FCN of its input needs that FCN cell first
     cells = [d for m, i in cells for d in ([("fcn", i)] if cfg.preset.starts_from_fcn(m) else []) + [(m, i)]]
@@ -487,6 +490,11 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         # every rank under torchrun; run_mapping then finds them trained
         cfg2 = dataclasses.replace(cfg, fold=2)
         run_cell(cfg2, open_dataset(cfg2.spec), "darnn", "rgbd", progress)
+    noise = results.get("noise")
+    if cfg.experiment == "noise":  # trains on every rank under torchrun, like the cells above
+        from .noise_experiment import run_noise
+
+        noise = run_noise(cfg, progress)
     if not main:
         return {}
     if cfg.experiment in ("mapping", "all"):
@@ -499,7 +507,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         "batch": cfg.batch, "ranks": world.size, "effective_batch": cfg.batch * world.size,
         "torch_threads": torch.get_num_threads(), "versions": versions(), "git_revision": revision,
         "classes": [c["name"] for c in ds.classes], "cells": cells, "comparisons": comparisons(cells),
-        "mapping": mapping, "fold2_cells": fold2, "mapping_folds": mapping_folds(cfg, ds),
+        "mapping": mapping, "fold2_cells": fold2, "mapping_folds": mapping_folds(cfg, ds), "noise": noise,
         "points_method": points_config(cfg, ds).method,
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
         "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),

@@ -54,6 +54,8 @@ class Preset:
     points_method: str | None = None  # Table 4's point labels (darnn.system.PointsConfig); None: by protocol
     bayes_ablation: bool = True  # Table 4 also with the Bayesian label fusion (dataset poses): "gt+bayes"
     label_every_ablation: tuple[int, ...] = (2, 4)  # Table 4 also labelling every K-th frame only: "gt+every2", ...
+    noise_model: str = "kinect-v1"  # --experiment noise: the sensor model of the noisy twin (scenegen.noise)
+    noise_kinfu_scenes: int = 2  # --experiment noise: test videos KinectFusion maps on clean and noisy depth
     runtime_frames: int = 10  # frames timed for the runtime table's inference rows
 
     def to_dict(self) -> dict:

@@ -238,7 +238,25 @@ def runtime_table(results: dict) -> Table:
                       f"device {results.get('device')}, {results.get('torch_threads')} threads")
 
 
-TABLE_NAMES = ("iou", "architectures", "points", "ablations", "runtime")
+def noise_table(results: dict) -> Table | None:
+    """The sim-to-real table (``--experiment noise``): FCN and DA-RNN Depth by training and test data."""
+    nz = results.get("noise")
+    if not nz:
+        return None
+    keys = ["clean->clean", "clean->noisy", "noisy->noisy", "noisy->clean"]
+    header = ["Depth input"] + [f"trained {k.split('->')[0]}, tested {k.split('->')[1]}" for k in keys]
+    rows = [[MODEL_NAMES[m]] + [_pct(nz["mean_iou"][k][m]) for k in keys] for m in ("fcn", "darnn")]
+    rows.append(["DA-RNN - FCN (95% CI)"] + [interval_text(_difference(nz["comparisons"][k])) for k in keys])
+    return Table("noise", header, rows, note=f"Mean IoU (%); noise: {nz['model']} (scenegen.noise); differences "
+                 f"in mean IoU points with a 95% paired-bootstrap interval over the {len(nz['test_scenes'])} test videos.")
+
+
+def _difference(c: dict) -> dict:
+    """A contrast_bootstrap result in paired_bootstrap's form (for interval_text and verdict)."""
+    return {**c, "difference": c["value"]}
+
+
+TABLE_NAMES = ("iou", "architectures", "points", "ablations", "runtime", "noise")
 
 
 def build_tables(results: dict) -> list[Table]:
@@ -249,7 +267,7 @@ def build_tables(results: dict) -> list[Table]:
     # Table 1 only when the architectures experiment ran (FCN and DA-RNN RGB alone are Table 3's columns)
     arch = [f"{m}-rgb" for m in ("fcn8s", "fcn", "gru", "darnn")] if {"fcn8s-rgb", "gru-rgb"} & set(cells) else []
     tables = [iou_table(results, inputs, "iou", True), iou_table(results, arch, "architectures", False),
-              points_table(results), ablation_table(results), runtime_table(results)]
+              points_table(results), ablation_table(results), runtime_table(results), noise_table(results)]
     return [t for t in tables if t is not None]
 
 
@@ -465,6 +483,23 @@ def _paragraphs(results: dict) -> dict[str, str]:
             parts.append(part)
         text["ablations"] = ". ".join(parts) + (". The paper has no such table; it attributes DA-RNN's gain over FCN "
                                                 "to the recurrence through the association.")
+    nz = results.get("noise")
+    if nz:
+        c = nz["comparisons"]
+        m = _difference(c["margin-noisy-minus-clean"])
+        text["noise"] = (f"DA-RNN's margin over FCN trained and tested on noisy depth minus the margin on clean depth: "
+                         f"{interval_text(m)} points, {verdict(m)} (does the recurrence help more when single frames "
+                         f"are worse?). The noise costs FCN trained on clean renders "
+                         f"{interval_text(_difference(c['fcn-noisy-test-clean-train']))} and DA-RNN "
+                         f"{interval_text(_difference(c['darnn-noisy-test-clean-train']))}; training on the noisy twin "
+                         f"gives back {interval_text(_difference(c['fcn-noisy-train-on-noisy-test']))} (FCN) and "
+                         f"{interval_text(_difference(c['darnn-noisy-train-on-noisy-test']))} (DA-RNN) on the noisy "
+                         f"test videos.")
+        ates = nz.get("kinfu") or {}
+        if ates:
+            med = {k: float(np.median([r[k] for r in ates.values() if k in r])) for k in next(iter(ates.values()))}
+            text["noise"] += (" KinectFusion's ATE RMSE (median over " + str(len(ates)) + " test videos): " + ", ".join(
+                f"{k.replace('_', ' on ')} depth {1000 * v:.2f} mm" for k, v in med.items()) + ".")
     if results.get("mapping"):
         fps = [st["fps"] for scenes in results["mapping"].values() for st in scenes.values()]
         text["runtime"] = (f"The whole system (network, tracking, fusion) ran at {min(fps):.2f}-{max(fps):.2f} frames/s "
@@ -574,7 +609,8 @@ def build(root: Path | str, data=None) -> list[Path]:
     inputs_name, inputs_numbers = paper.inputs_table(results.get("protocol", "shapenet-scene"))
     titles = {"iou": f"Pixel IoU by network input (the paper's {inputs_name})", "architectures":
               "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
-              "ablations": "Ablations", "runtime": "Runtime"}
+              "ablations": "Ablations", "runtime": "Runtime",
+              "noise": "Sensor noise: trained and tested on clean and on noisy depth (beyond the paper)"}
     for t in tables:
         md += [f"## {titles.get(t.name, t.name)}", "", t.markdown()]
         if t.name == "iou":

@@ -63,27 +63,39 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
     (resamples where the class is absent from both are left out).
     Returns {"difference", "low", "high", "level", "samples", "videos", "seeds"}.
     """
-    a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
-    if a.ndim == 3:
-        a = a[None]
-    if b.ndim == 3:
-        b = b[None]
-    if a.shape[1:] != b.shape[1:]:
-        raise ValueError(f"paired bootstrap needs the same videos and classes: {a.shape} vs {b.shape}")
+    out = contrast_bootstrap([(1.0, a), (-1.0, b)], samples, level, seed, cls)
+    out["difference"] = out.pop("value")
+    return out
+
+
+def contrast_bootstrap(terms: list[tuple[float, np.ndarray]], samples: int = 2000, level: float = 0.95,
+                       seed: int = 0, cls: int | None = None) -> dict:
+    """sum_i w_i x mean IoU (or class ``cls``'s IoU) of method i, with a paired bootstrap interval over the
+    test videos: ``paired_bootstrap`` for any number of methods. terms: [(w_i, (S_i, V, n, n) or (V, n, n)
+    per-video confusion matrices)], all on the same V videos; e.g. [(1, a1), (-1, b1), (-1, a2), (1, b2)] is
+    a's margin over b on one test set minus it on another set of the same videos.
+    Returns {"value", "low", "high", "level", "samples", "videos", "seeds"}."""
+    mats = []
+    for _, m in terms:
+        m = np.asarray(m, dtype=np.int64)
+        mats.append(m[None] if m.ndim == 3 else m)
+    if any(m.shape[1:] != mats[0].shape[1:] for m in mats):
+        raise ValueError(f"paired bootstrap needs the same videos and classes: {[m.shape for m in mats]}")
     stat = _batched_mean_iou if cls is None else (lambda m: class_iou(m)[..., cls])
-    s, v = a.shape[:2]
+    v = mats[0].shape[1]
+    weights = [float(w) for w, _ in terms]
     with np.errstate(invalid="ignore"):
-        point = float(np.mean(stat(a.sum(1))) - np.mean(stat(b.sum(1))))
+        point = float(sum(w * np.mean(stat(m.sum(1))) for w, m in zip(weights, mats)))
     rng = np.random.default_rng(seed)
-    diffs = np.empty(samples)
+    values = np.empty(samples)
     for start in range(0, samples, 256):  # chunks bound the (chunk, S, n, n) sums' memory
         counts = _draw_counts(rng, min(256, samples - start), v)
-        sa = np.einsum("kv,svij->ksij", counts, a)
-        sb = np.einsum("kv,svij->ksij", counts, b)
-        diffs[start:start + len(counts)] = stat(sa).mean(1) - stat(sb).mean(1)
-    low, high = _percentile_interval(diffs, level)
-    return {"difference": point, "low": low, "high": high, "level": level, "samples": samples,
-            "videos": int(v), "seeds": int(max(s, b.shape[0]))}
+        with np.errstate(invalid="ignore"):
+            values[start:start + len(counts)] = sum(w * stat(np.einsum("kv,svij->ksij", counts, m)).mean(1)
+                                                    for w, m in zip(weights, mats))
+    low, high = _percentile_interval(values, level)
+    return {"value": point, "low": low, "high": high, "level": level, "samples": samples, "videos": int(v),
+            "seeds": int(max(m.shape[0] for m in mats))}
 
 
 def _draw_counts(rng: np.random.Generator, k: int, v: int) -> np.ndarray:

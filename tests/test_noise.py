@@ -115,3 +115,28 @@ def test_render_with_noise_keeps_every_other_pass_and_the_same_bytes(tmp_path):
     assert run_cli("validate", str(tmp_path / "noisy"), "--no-progress").returncode == 0
     bad = run_cli(*args, "--out", str(tmp_path / "x"), "--keep-clean-depth")
     assert bad.returncode == 2 and "give --depth-noise" in bad.stderr and not (tmp_path / "x").exists()
+
+
+def test_the_noise_experiment_trains_on_both_and_tests_on_both(tmp_path):
+    import json
+
+    from conftest import run_bench
+
+    data, out = tmp_path / "data", tmp_path / "results"
+    proc = run_bench("run", "--preset", "smoke", "--experiment", "noise", "--data", str(data), "--out", str(out),
+                     "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert f"{data}-kinect-v1: rendering the noisy twin" in proc.stdout
+    results = json.loads((out / "results.json").read_text())
+    nz = results["noise"]
+    assert set(nz["mean_iou"]) == {"clean->clean", "clean->noisy", "noisy->noisy", "noisy->clean"}
+    assert nz["mean_iou"]["clean->clean"]["fcn"] == results["cells"]["fcn-depth"]["eval"]["mean_iou"]
+    for cell in ("fcn-depth-noisy", "darnn-depth-noisy"):  # trained on the twin, their own cells
+        rec = json.loads((out / "cells" / f"{cell}-seed0.json").read_text())
+        assert rec["eval"]["mean_iou"] == nz["mean_iou"]["noisy->noisy"][cell.split("-")[0]]
+    assert {"margin-noisy-minus-clean", "fcn-noisy-test-clean-train", "darnn-noisy-train-on-noisy-test"} <= set(nz["comparisons"])
+    c = nz["comparisons"]["clean->clean"]  # the contrast's point is the plain difference of the two mean IoUs
+    assert c["value"] == pytest.approx(nz["mean_iou"]["clean->clean"]["darnn"] - nz["mean_iou"]["clean->clean"]["fcn"])
+    assert set(next(iter(nz["kinfu"].values()))) >= {"ours_clean", "ours_noisy"}
+    report = (out / "report.md").read_text()
+    assert "## Sensor noise" in report and "trained noisy, tested clean" in report and (out / "noise.csv").is_file()
