@@ -168,6 +168,27 @@ def assets_preview(
     typer.echo(f"wrote {out} ({sheet.width}x{sheet.height}, {len(sel.classes)} classes x {per_class})")
 
 
+@app.command("noise-preview")
+def noise_preview_cmd(
+    out: Path = typer.Option(..., help="PNG file for the figure."),
+    width: int = typer.Option(640),
+    height: int = typer.Option(480),
+    seed: int = typer.Option(0),
+    gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
+) -> None:
+    """One rendered frame's clean depth beside each --depth-noise model's, and where each lost or moved it."""
+    check_positive(PROG, {"--width": width, "--height": height})
+    check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
+    if out.suffix.lower() != ".png":
+        fail(PROG, f"--out {out} must end in .png")
+    if not out.parent.is_dir():
+        fail(PROG, f"--out {out}: folder {out.parent} does not exist")
+    gl.activate(gl.resolve(gl_platform))
+    from .noise_preview import figure
+
+    typer.echo(f"wrote {figure(out, width, height, seed)}")
+
+
 @app.command("validate")
 def validate_cmd(
     root: Path = typer.Argument(..., help="Dataset folder, in any layout."),

@@ -140,3 +140,10 @@ def test_the_noise_experiment_trains_on_both_and_tests_on_both(tmp_path):
     assert set(next(iter(nz["kinfu"].values()))) >= {"ours_clean", "ours_noisy"}
     report = (out / "report.md").read_text()
     assert "## Sensor noise" in report and "trained noisy, tested clean" in report and (out / "noise.csv").is_file()
+
+
+def test_noise_preview_writes_its_figure(tmp_path):
+    proc = run_cli("noise-preview", "--out", str(tmp_path / "n.png"), "--width", "64", "--height", "48")
+    assert proc.returncode == 0 and (tmp_path / "n.png").stat().st_size > 1000, proc.stderr
+    bad = run_cli("noise-preview", "--out", str(tmp_path / "n.jpg"))
+    assert bad.returncode == 2 and "must end in .png" in bad.stderr
