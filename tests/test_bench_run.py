@@ -112,17 +112,20 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
 
 
 def test_a_map_is_kept_only_while_the_folders_darnn_labelled_it(smoke, tmp_path):
-    from benchmark.experiments import RunConfig, run
+    import hashlib
+
+    from benchmark.experiments import RunConfig, mapping_sources, run
     from benchmark.presets import PRESETS
-    from darnn.models.backbone import file_sha256
 
     data, _ = smoke
     cfg = RunConfig(preset=PRESETS["smoke"], inputs=("rgbd",), experiment="mapping", data=data, out=tmp_path)
     results = run(cfg, progress=False)
-    sha = file_sha256(tmp_path / "train" / "darnn-rgbd" / "seed0" / "checkpoint.pt")
+    sha = hashlib.sha256((tmp_path / "train" / "darnn-rgbd" / "seed0" / "checkpoint.pt").read_bytes()).hexdigest()
     assert {st["labels_sha256"] for v in results["mapping"].values() for st in v.values()} == {sha}
     maps = sorted((tmp_path / "mapping").rglob("map.ply"))
-    assert len(maps) == 2 * PRESETS["smoke"].mapping_scenes  # dataset and KinectFusion poses
+    # one map per source (dataset and KinectFusion poses, and the ablations on the dataset's) and test video
+    assert [m.parent.parent.name for m in maps] == sorted(mapping_sources(PRESETS["smoke"])) * PRESETS["smoke"].mapping_scenes
+    assert len(maps) == 5 * PRESETS["smoke"].mapping_scenes
     stamps = [m.stat().st_mtime_ns for m in maps]
     run(cfg, progress=False)
     assert [m.stat().st_mtime_ns for m in maps] == stamps  # the same network: every map kept
