@@ -1,5 +1,7 @@
-"""How fast `scenegen render` is, against a bare render loop, in one run; and with sensor noise on the depth
-(``--depth-noise``: each model's end-to-end frames/s over the clean run's, the same scenes and pool).
+"""How fast `scenegen render` is, against a bare render loop, in one run; with sensor noise on the depth
+(``--depth-noise``: each model's end-to-end frames/s over the clean run's, the same scenes and pool); and the
+room protocol (``--protocol rgbd-scenes``, clean depth, the same number of scenes, frames and size) over the
+table-top's.
 
 Both sides render the same scenes with the same worker pool and the same
 passes (colour, and the label pass that yields depth, class and instance).
@@ -39,6 +41,7 @@ class SpeedConfig:
     seed: int = 0
     protocol_frames: int = 100 * 100  # the size the "full protocol" estimate is made for
     noise_models: tuple[str, ...] = ("kinect-v1", "azure")  # rendered again with each, for their cost
+    rooms: bool = True  # the room protocol too, for its cost
 
 
 ENCODE_FRAMES = 40  # frames of the written dataset the PNG encoders are compared on
@@ -106,6 +109,12 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
             ng = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
                                  render=RenderConfig(width=cfg.width, height=cfg.height, depth_noise=model))
             noisy[model] = render_dataset(ng, Path(tmp) / f"noise-{model}", platform, workers, progress).fps
+        rooms = None
+        if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
+            rg = GeneratorConfig.for_protocol("rgbd-scenes", scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
+                                              render_width=cfg.width, render_height=cfg.height,
+                                              render_depth_noise="none")
+            rooms = render_dataset(rg, Path(tmp) / "rooms", platform, workers, progress).fps
     bare_fps = sum(r["frames"] for r in bare) / bare_s
     per_worker: dict[int, list[float]] = {}
     for r in bare:  # results arrive in completion order, so per worker they are in time order
@@ -124,6 +133,8 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "protocol_minutes_estimate": cfg.protocol_frames / summary.fps / 60,
         # end to end with each sensor noise model, and over the clean run's frames/s (target >= 0.9)
         "noise_fps": noisy, "noise_ratio": {m: f / summary.fps for m, f in noisy.items()},
+        # end to end with the room protocol, and over the table-top's frames/s (target >= 0.5)
+        "rooms_fps": rooms, "rooms_ratio": None if rooms is None else rooms / summary.fps,
         # resident memory of each worker after each of its scenes, in order (bare loop)
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
@@ -147,7 +158,9 @@ def report(result: dict) -> str:
     ] + [
         f"  with --depth-noise {m}: {f:7.2f} frames/s, {result['noise_ratio'][m]:.2f} of the clean run (target >= 0.9)"
         for m, f in result.get("noise_fps", {}).items()
-    ] + [
+    ] + ([
+        f"  --protocol rgbd-scenes (rooms): {result['rooms_fps']:7.2f} frames/s, {result['rooms_ratio']:.2f} of the "
+        "table-top's (target >= 0.5)"] if result.get("rooms_fps") else []) + [
         f"  PNG encoding alone, same {result['png_encoders']['frames']} frames x 4 passes: " + "; ".join(
             f"{k} {v['fps']:.0f} frames/s {v['bytes_per_frame'] / 1e3:.0f} kB/frame"
             for k, v in result["png_encoders"].items() if isinstance(v, dict))

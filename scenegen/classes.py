@@ -1,23 +1,31 @@
-"""The semantic classes, as ``assets_manifest.yaml`` defines them (read once per process, on first use)."""
+"""The semantic classes of each protocol, as its manifest defines them (read once per process, on first use).
+
+``shapenet-scene`` (the default, ``assets_manifest.yaml``): the table-top classes of ShapeNet Scene.
+``rgbd-scenes`` (``rooms_manifest.yaml``): RGB-D Scenes v2's classes, numbered as DA-RNN's code numbers them.
+"""
 from __future__ import annotations
 
 from functools import lru_cache
 
-from .manifest import ClassSpec, Manifest, load_manifest
+from .manifest import PROTOCOL_CLASSES, ClassSpec, Manifest, load_manifest
 
+PROTOCOLS: tuple[str, ...] = tuple(PROTOCOL_CLASSES)
 #: The six classes that stand on the table (the table itself is class "table"); their roles are fixed.
 TABLETOP_CLASSES: tuple[str, ...] = ("bottle", "can", "cap", "keyboard", "monitor", "mug")
+#: The room protocol's furniture and the small objects that stand on its tables.
+ROOM_FURNITURE: tuple[str, ...] = ("coffee_table", "office_chair", "sofa", "table")
+ROOM_OBJECTS: tuple[str, ...] = ("bowl", "cap", "cereal_box", "coffee_mug", "soda_can")
 
 
 @lru_cache(maxsize=None)
-def manifest() -> Manifest:
-    return load_manifest()
+def manifest(protocol: str = "shapenet-scene") -> Manifest:
+    return load_manifest(protocol=protocol)
 
 
-def classes() -> tuple[ClassSpec, ...]:
-    """All classes, background first, ordered by id."""
-    return manifest().classes
+def classes(protocol: str = "shapenet-scene") -> tuple[ClassSpec, ...]:
+    """All classes of a protocol, background first, ordered by id."""
+    return manifest(protocol).classes
 
 
-def class_spec(name: str) -> ClassSpec:
-    return manifest().by_name()[name]
+def class_spec(name: str, protocol: str = "shapenet-scene") -> ClassSpec:
+    return manifest(protocol).by_name()[name]

@@ -8,7 +8,7 @@ import typer
 
 from . import gl
 from .classes import class_spec, classes
-from .config import AssetConfig, GeneratorConfig, RenderConfig
+from .config import AssetConfig, GeneratorConfig
 from .dataset import validate
 from .cliutil import check_choice, check_positive, fail, run_app
 from .generate import check_output, default_workers, merge_shards, render_dataset
@@ -19,7 +19,8 @@ SHAPENET_HELP = "A ShapeNetCore v2 tree to take shapes from."
 ASSETS_DIR_HELP = "A folder with one sub-folder of mesh files per class."
 ASSETS_UP_HELP = "Up axis of the --assets-dir files: z or y."
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Synthetic RGB-D table-top scenes in the ShapeNet Scene protocol of DA-RNN; RGB-D "
+                  help="Synthetic RGB-D scenes: table-tops in the ShapeNet Scene protocol of DA-RNN, rooms in the classes "
+                       "of RGB-D Scenes v2; RGB-D "
                        "datasets in their public layouts checked and converted.")
 FORMAT_HELP = ("The dataset's layout: native, rgbd-scenes-v2, darnn-rgbd-scene, darnn-shapenet-scene or tum "
                "(default: detected from the folder).")
@@ -37,8 +38,13 @@ def _asset_config(shapenet_root: Path | None, assets_dir: Path | None, assets_up
 
 @app.command()
 def render(
-    scenes: int = typer.Option(100, help="Number of scenes (first half train, second half test)."),
-    frames: int = typer.Option(100, help="Frames per scene."),
+    protocol: str = typer.Option("shapenet-scene", help="What to render: shapenet-scene (table-tops along orbits, "
+                                 "the paper's synthetic protocol) or rgbd-scenes (rooms with furniture along "
+                                 "handheld paths, RGB-D Scenes v2's classes; docs/protocol.md)."),
+    scenes: int | None = typer.Option(None, help="Number of scenes, first half train, second half test (default: "
+                                      "shapenet-scene 100, rgbd-scenes 14)."),
+    frames: int | None = typer.Option(None, help="Frames per scene (default: shapenet-scene 100, rgbd-scenes 600: "
+                                      "20 s at 30 frames/s)."),
     width: int = typer.Option(640, help="Image width; the intrinsics scale with it."),
     height: int = typer.Option(480, help="Image height; the intrinsics scale with it."),
     out: Path = typer.Option(Path("data/shapenet_scene"), help="Output folder (resumed if it holds the same dataset)."),
@@ -51,12 +57,22 @@ def render(
     shard: str | None = typer.Option(None, help="Render only shard K/N (scenes with index = K mod N), or auto: "
                                      "from a Slurm array task or a Kubernetes Indexed Job; then scenegen merge."),
     shard_count: int = typer.Option(0, help="N for --shard auto in a Kubernetes Indexed Job (its completions)."),
-    depth_noise: str = typer.Option("none", help="Sensor noise on the depth pass: none (the protocol), kinect-v1 "
-                                    "or azure (their published models; the other passes stay the same)."),
+    depth_noise: str | None = typer.Option(None, help="Sensor noise on the depth pass: none, kinect-v1 or azure "
+                                           "(their published models; the other passes stay the same). Default: "
+                                           "shapenet-scene none, rgbd-scenes kinect-v1."),
     keep_clean_depth: bool = typer.Option(False, help="With --depth-noise: the clean depth too, in depth_clean/."),
     progress: bool = typer.Option(True, help="Show a progress bar."),
 ) -> None:
-    """Render RGB, depth, class-label and instance passes along camera orbits."""
+    """Render RGB, depth, class-label and instance passes along camera orbits (table-tops) or handheld walks (rooms)."""
+    from .classes import PROTOCOLS
+
+    check_choice(PROG, "--protocol", protocol, PROTOCOLS)
+    given = {k: v for k, v in (("scenes", scenes), ("frames", frames), ("render_depth_noise", depth_noise))
+             if v is not None}
+    config = GeneratorConfig.for_protocol(protocol, seed=seed, render_width=width, render_height=height,
+                                          render_keep_clean_depth=keep_clean_depth, **given,
+                                          assets=_asset_config(shapenet_root, assets_dir, assets_up))
+    scenes, frames, depth_noise = config.scenes, config.frames, config.render.depth_noise
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
     if workers < 0:
         fail(PROG, f"--workers must be >= 0, got {workers}")
@@ -71,10 +87,6 @@ def render(
     check_choice(PROG, "--depth-noise", depth_noise, MODELS)
     if keep_clean_depth and depth_noise == "none":
         fail(PROG, "--keep-clean-depth keeps the clean depth beside a noisy one; give --depth-noise")
-    config = GeneratorConfig(scenes=scenes, frames=frames, seed=seed,
-                             render=RenderConfig(width=width, height=height, depth_noise=depth_noise,
-                                                 keep_clean_depth=keep_clean_depth),
-                             assets=_asset_config(shapenet_root, assets_dir, assets_up))
     check_output(out)  # before the GL probe: nothing is written, whichever of the two fails
     platform = gl.resolve(gl_platform)
     summary = render_dataset(config, out, platform, workers or default_workers(), progress, part)

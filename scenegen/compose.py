@@ -27,6 +27,7 @@ class PlacedObject:
     asset: Asset
     scale: float  # uniform factor from the asset's units to metres
     pose: np.ndarray  # (4, 4) object to world; world point = pose @ (scale * vertex)
+    protocol: str = "shapenet-scene"  # whose class numbering the object's class takes
 
     @property
     def class_name(self) -> str:
@@ -34,7 +35,7 @@ class PlacedObject:
 
     @property
     def class_id(self) -> int:
-        return class_spec(self.asset.class_name).id
+        return class_spec(self.asset.class_name, self.protocol).id
 
 
 @dataclass
@@ -65,9 +66,9 @@ def scene_name(index: int) -> str:
     return f"scene_{index:04d}"
 
 
-def scale_to_size(asset: Asset) -> float:
+def scale_to_size(asset: Asset, protocol: str = "shapenet-scene") -> float:
     extent = asset.bounds[1] - asset.bounds[0]
-    return class_spec(asset.class_name).size / float(extent.max())
+    return class_spec(asset.class_name, protocol).size / float(extent.max())
 
 
 def footprint(half_x: float, half_y: float, centre: np.ndarray, yaw: float) -> np.ndarray:
@@ -90,7 +91,8 @@ def rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def place_objects(assets: list[Asset], top_bounds: np.ndarray, top_z: float, cfg: PlacementConfig,
-                  rng: np.random.Generator, first_instance: int = 2) -> list[PlacedObject]:
+                  rng: np.random.Generator, first_instance: int = 2,
+                  protocol: str = "shapenet-scene") -> list[PlacedObject]:
     """Rest ``assets`` on the table top with random yaw, uniform position and no footprint overlap.
 
     top_bounds: (2, 2) [[xmin, ymin], [xmax, ymax]] of the table top in world metres.
@@ -100,7 +102,7 @@ def place_objects(assets: list[Asset], top_bounds: np.ndarray, top_z: float, cfg
     a layout that gets stuck is started again, up to ``layout_attempts`` times.
     Instance ids follow the order of ``assets``.
     """
-    scales = [scale_to_size(a) for a in assets]
+    scales = [scale_to_size(a, protocol) for a in assets]
     areas = [float(np.prod((a.bounds[1, :2] - a.bounds[0, :2]) * s)) for a, s in zip(assets, scales)]
     order = sorted(range(len(assets)), key=lambda k: -areas[k])
     for _ in range(cfg.layout_attempts):
@@ -113,7 +115,7 @@ def place_objects(assets: list[Asset], top_bounds: np.ndarray, top_z: float, cfg
             poses[k] = pose
             quads.append(quad)
         else:
-            return [PlacedObject(first_instance + k, a, scales[k], poses[k]) for k, a in enumerate(assets)]
+            return [PlacedObject(first_instance + k, a, scales[k], poses[k], protocol) for k, a in enumerate(assets)]
     names = ", ".join(a.class_name for a in assets)
     size = np.round(top_bounds[1] - top_bounds[0], 3).tolist()
     raise PlacementError(f"could not fit {names} on a {size} m table top with margin {cfg.margin} m "
@@ -165,11 +167,15 @@ def sample_lights(cfg: LightConfig, target: np.ndarray, rng: np.random.Generator
 
 
 def compose_scene(config: GeneratorConfig, index: int, library: AssetLibrary) -> SceneSpec:
-    """The complete, deterministic description of scene ``index`` of a dataset."""
+    """The complete, deterministic description of scene ``index`` of a dataset (its protocol's kind of scene)."""
+    if config.protocol == "rgbd-scenes":
+        from .room import compose_room
+
+        return compose_room(config, index, library)
     rng = scene_rng(config.seed, index)
     split = "train" if index < config.train_scenes else "test"
 
-    table_asset = library.load("table", _choose(library.model_ids("table", split), rng))
+    table_asset = library.load("table", choose(library.model_ids("table", split), rng))
     t_scale = scale_to_size(table_asset)
     tb = table_asset.bounds * t_scale
     table = PlacedObject(1, table_asset, t_scale, make_pose(np.eye(3), [-(tb[0, 0] + tb[1, 0]) / 2,
@@ -182,7 +188,7 @@ def compose_scene(config: GeneratorConfig, index: int, library: AssetLibrary) ->
     if not 1 <= n <= len(TABLETOP_CLASSES):
         raise ValueError(f"objects_per_scene must be in 1..{len(TABLETOP_CLASSES)}, got {n}")
     classes = [TABLETOP_CLASSES[i] for i in rng.permutation(len(TABLETOP_CLASSES))[:n]]
-    assets = [library.load(c, _choose(library.model_ids(c, split), rng)) for c in classes]
+    assets = [library.load(c, choose(library.model_ids(c, split), rng)) for c in classes]
     objects = place_objects(assets, top_bounds, top_z, config.placement, rng)
 
     target = np.array([0.0, 0.0, top_z])
@@ -192,7 +198,7 @@ def compose_scene(config: GeneratorConfig, index: int, library: AssetLibrary) ->
     return SceneSpec(index, split, [table] + objects, lights, ambient, background, poses, target)
 
 
-def _choose(ids, rng: np.random.Generator) -> str:
+def choose(ids, rng: np.random.Generator) -> str:
     if not ids:
         raise PlacementError("the asset library has no model for this class and split")
     return ids[int(rng.integers(len(ids)))]

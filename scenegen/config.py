@@ -13,6 +13,8 @@ from typing import Any, get_type_hints
 PROTOCOL_WIDTH, PROTOCOL_HEIGHT = 640, 480
 PROTOCOL_FX = PROTOCOL_FY = 700.0
 PROTOCOL_CX, PROTOCOL_CY = 320.0, 240.0
+#: The Kinect v1's colour focal length at 640x480 (RGB-D Scenes v2's readers, the authors' camera.json).
+KINECT_FOCAL = 570.3
 
 
 @dataclass
@@ -36,6 +38,43 @@ class CameraConfig:
     azimuth_noise: float = 0.1  # std of the per-frame azimuth step noise
     elevation_noise: float = 0.1  # std of the elevation random walk step
     roll_noise: float = 0.1  # std of the roll random walk step
+
+
+@dataclass
+class WalkConfig:
+    """The room protocol's handheld path: a person walking a loop around the room's furniture at 30 frames/s,
+    looking at its tables; lengths in metres, angles in degrees."""
+
+    fps: float = 30.0
+    speed: float = 0.35  # walking speed, m/s
+    wall_clearance: float = 0.6  # the loop keeps this far inside the walls
+    furniture_clearance: float = 0.4  # and this far outside every piece of furniture
+    wobble: float = 0.1  # the loop's radius varies by up to this fraction
+    height_min: float = 1.2  # the camera's height above the floor (held in the hand or at the eye)
+    height_max: float = 1.6
+    bob: float = 0.02  # the step's up-and-down, metres at 1.8 Hz
+    look_period: float = 12.0  # seconds to turn from one table to the other and back
+    shake_position: float = 0.004  # std of the hand's shake, metres (smoothed over shake_frames)
+    shake_angle: float = 0.4  # std of the hand's turn and roll shake, degrees
+    shake_frames: float = 4.0  # std, in frames, of the Gaussian that smooths the shake
+
+
+@dataclass
+class RoomConfig:
+    """What stands in a room (protocol rgbd-scenes): a sofa with a coffee table before it, a table with office
+    chairs around it, and table-top objects on both tables."""
+
+    chairs_min: int = 1
+    chairs_max: int = 2
+    objects_min: int = 2  # table-top objects per table (classes drawn with repeats)
+    objects_max: int = 4
+    furniture_margin: float = 0.15  # metres between pieces of furniture
+    coffee_table_gap: float = 0.35  # from the sofa's front to the coffee table
+    layout_attempts: int = 400  # room layouts tried before giving up (the second half with chairs_min chairs)
+    light_count_min: int = 2  # point lights under the ceiling
+    light_count_max: int = 4
+    light_energy: float = 1.2  # irradiance scale at table height, as LightConfig's energy
+    walk: WalkConfig = field(default_factory=WalkConfig)
 
 
 @dataclass
@@ -70,12 +109,13 @@ class RenderConfig:
     png_compression: int = 1  # zlib level for the PNGs: 1 is ~3x faster than 6, ~15% larger
     depth_noise: str = "none"  # none | kinect-v1 | azure (scenegen.noise); the ShapeNet Scene protocol is clean
     keep_clean_depth: bool = False  # with noise: the clean depth too, in depth_clean/
+    focal: float = PROTOCOL_FX  # pixels at 640x480 (the room protocol: the Kinect's 570.3)
 
     def intrinsics(self) -> tuple[float, float, float, float]:
         """(fx, fy, cx, cy) in pixels: the protocol's values scaled to this image size."""
         sx = self.width / PROTOCOL_WIDTH
         sy = self.height / PROTOCOL_HEIGHT
-        return PROTOCOL_FX * sx, PROTOCOL_FY * sy, PROTOCOL_CX * sx, PROTOCOL_CY * sy
+        return self.focal * sx, self.focal * sy, PROTOCOL_CX * sx, PROTOCOL_CY * sy
 
 
 @dataclass
@@ -95,9 +135,11 @@ class GeneratorConfig:
     scenes: int = 100
     frames: int = 100
     seed: int = 0
+    protocol: str = "shapenet-scene"  # or "rgbd-scenes": rooms along handheld paths (scenegen.room)
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     lights: LightConfig = field(default_factory=LightConfig)
+    room: RoomConfig = field(default_factory=RoomConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     assets: AssetConfig = field(default_factory=AssetConfig)
 
@@ -110,8 +152,30 @@ class GeneratorConfig:
         return asdict(self)
 
     @classmethod
+    def for_protocol(cls, protocol: str, **overrides: Any) -> "GeneratorConfig":
+        """A protocol's defaults: ``rgbd-scenes`` has 14 videos (7 train, 7 test) of 600 frames (20 s at 30
+        frames/s), Kinect v1 depth noise and the Kinect's focal length. ``overrides`` are GeneratorConfig
+        fields, or RenderConfig fields given as ``render_<name>``."""
+        if protocol not in PROTOCOL_DEFAULTS:
+            raise ValueError(f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOL_DEFAULTS)}")
+        top, render = dict(PROTOCOL_DEFAULTS[protocol][0]), dict(PROTOCOL_DEFAULTS[protocol][1])
+        for key, value in overrides.items():
+            if key.startswith("render_"):
+                render[key[len("render_"):]] = value
+            else:
+                top[key] = value
+        return cls(protocol=protocol, render=RenderConfig(**render), **top)
+
+    @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "GeneratorConfig":
         return _from_dict(cls, data)
+
+
+#: Each protocol's defaults: (GeneratorConfig fields, RenderConfig fields).
+PROTOCOL_DEFAULTS: dict[str, tuple[dict, dict]] = {
+    "shapenet-scene": ({}, {}),
+    "rgbd-scenes": ({"scenes": 14, "frames": 600}, {"depth_noise": "kinect-v1", "focal": KINECT_FOCAL}),
+}
 
 
 def _from_dict(cls, data: dict[str, Any]):

@@ -166,7 +166,7 @@ def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], 
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "classes": [{"id": c.id, "name": c.name, "color": list(c.color), "size": c.size, "synset": c.synset}
-                    for c in classes()],
+                    for c in classes(config.get("protocol", "shapenet-scene"))],
         "image_size": {"width": render["width"], "height": render["height"]},
         "intrinsics": _matrix(K),
         "depth_scale": DEPTH_SCALE,

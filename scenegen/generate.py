@@ -115,7 +115,7 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     out = Path(out)
     check_output(out)
     # A broken manifest or asset folder fails here, before anything is written.
-    selection = select_assets(list(classes()), config.assets, progress)
+    selection = select_assets(list(classes(config.protocol)), config.assets, progress)
     wanted = {"config": config.to_dict(), "assets": selection.to_dict()}
     _check_recipe(out, _stored_recipe(out), wanted)
     names = [scene_name(i) for i in range(config.scenes)]

@@ -10,9 +10,16 @@ import yaml
 from .errors import UserError
 
 DEFAULT_PATH = Path(__file__).resolve().parents[1] / "assets_manifest.yaml"
+ROOMS_PATH = Path(__file__).resolve().parents[1] / "rooms_manifest.yaml"
 SOURCES = ("shapenet", "folder", "procedural")
-#: The classes the toolkit has procedural families and a protocol role for.
+#: The classes the toolkit has procedural families and a protocol role for, per protocol.
 KNOWN_CLASSES = ("background", "table", "monitor", "bottle", "mug", "can", "keyboard", "cap")
+ROOM_CLASSES = ("background", "bowl", "cap", "cereal_box", "coffee_mug", "coffee_table", "office_chair", "soda_can",
+                "sofa", "table")
+PROTOCOL_CLASSES = {"shapenet-scene": KNOWN_CLASSES, "rgbd-scenes": ROOM_CLASSES}
+#: Each protocol's manifest and the environment variable that names another.
+PROTOCOL_MANIFESTS = {"shapenet-scene": ("SCENEGEN_MANIFEST", DEFAULT_PATH),
+                      "rgbd-scenes": ("SCENEGEN_ROOMS_MANIFEST", ROOMS_PATH)}
 
 
 class ManifestError(UserError, ValueError):
@@ -39,12 +46,15 @@ class Manifest:
         return {c.name: c for c in self.classes}
 
 
-def manifest_path() -> Path:
-    return Path(os.environ.get("SCENEGEN_MANIFEST", DEFAULT_PATH))
+def manifest_path(protocol: str = "shapenet-scene") -> Path:
+    variable, default = PROTOCOL_MANIFESTS[protocol]
+    return Path(os.environ.get(variable, default))
 
 
-def load_manifest(path: Path | str | None = None) -> Manifest:
-    path = Path(path) if path is not None else manifest_path()
+def load_manifest(path: Path | str | None = None, protocol: str = "shapenet-scene") -> Manifest:
+    """The manifest at ``path`` (default: the protocol's), checked against the protocol's classes."""
+    path = Path(path) if path is not None else manifest_path(protocol)
+    known = PROTOCOL_CLASSES[protocol]
     try:
         data = yaml.safe_load(path.read_text())
     except OSError as e:
@@ -55,12 +65,12 @@ def load_manifest(path: Path | str | None = None) -> Manifest:
         raise ManifestError(f"{path}: needs a top-level 'classes' list")
     if data.get("version") != 1:
         raise ManifestError(f"{path}: version must be 1, got {data.get('version')!r}")
-    classes = [_parse_class(path, i, entry) for i, entry in enumerate(data["classes"])]
-    _check_unique(path, classes)
+    classes = [_parse_class(path, i, entry, known) for i, entry in enumerate(data["classes"])]
+    _check_unique(path, classes, known)
     return Manifest(path, tuple(sorted(classes, key=lambda c: c.id)))
 
 
-def _parse_class(path: Path, index: int, entry) -> ClassSpec:
+def _parse_class(path: Path, index: int, entry, known: tuple[str, ...]) -> ClassSpec:
     where = f"{path}: classes[{index}]"
     if not isinstance(entry, dict):
         raise ManifestError(f"{where} must be a mapping")
@@ -73,8 +83,8 @@ def _parse_class(path: Path, index: int, entry) -> ClassSpec:
             raise ManifestError(f"{where}: missing field '{field}'")
         return entry[field]
 
-    if name not in KNOWN_CLASSES:
-        raise ManifestError(f"{where}: unknown class name (field 'name'); known: {', '.join(KNOWN_CLASSES)}")
+    if name not in known:
+        raise ManifestError(f"{where}: unknown class name (field 'name'); known: {', '.join(known)}")
     cid = need("id")
     if not isinstance(cid, int) or isinstance(cid, bool) or not 0 <= cid <= 255:
         raise ManifestError(f"{where}: field 'id' must be an integer in 0..255, got {cid!r}")
@@ -85,15 +95,17 @@ def _parse_class(path: Path, index: int, entry) -> ClassSpec:
     unknown = sorted(set(entry) - {"id", "name", "color", "size", "synset", "paper_instances", "sources"})
     if unknown:
         raise ManifestError(f"{where}: unknown field '{unknown[0]}'")
-    if name == "background":
-        if cid != 0:
-            raise ManifestError(f"{where}: field 'id' of background must be 0")
+    if name == "background" and cid != 0:
+        raise ManifestError(f"{where}: field 'id' of background must be 0")
+    if name == "background" and "sources" not in entry:  # nothing drawn: the empty space around the scene
         return ClassSpec(0, name, tuple(color))
     size = need("size")
     if not isinstance(size, (int, float)) or isinstance(size, bool) or not size > 0:
         raise ManifestError(f"{where}: field 'size' must be a positive number of metres, got {size!r}")
-    synset = need("synset")
-    if not (isinstance(synset, str) and len(synset) == 8 and synset.isdigit()):
+    # a synset is needed only where ShapeNet is a source (it has no cereal box, and no room)
+    wanted = isinstance(entry.get("sources"), list) and "shapenet" in entry["sources"]
+    synset = need("synset") if wanted else entry.get("synset", "")
+    if (wanted or synset != "") and not (isinstance(synset, str) and len(synset) == 8 and synset.isdigit()):
         raise ManifestError(f"{where}: field 'synset' must be an 8-digit string, got {synset!r}")
     count = need("paper_instances")
     if not isinstance(count, int) or isinstance(count, bool) or count < 1:
@@ -106,7 +118,7 @@ def _parse_class(path: Path, index: int, entry) -> ClassSpec:
     return ClassSpec(cid, name, tuple(color), float(size), synset, count, tuple(sources))
 
 
-def _check_unique(path: Path, classes: list[ClassSpec]) -> None:
+def _check_unique(path: Path, classes: list[ClassSpec], known: tuple[str, ...]) -> None:
     for field in ("id", "name"):
         seen = set()
         for c in classes:
@@ -114,6 +126,6 @@ def _check_unique(path: Path, classes: list[ClassSpec]) -> None:
             if value in seen:
                 raise ManifestError(f"{path}: field '{field}' {value!r} appears twice")
             seen.add(value)
-    missing = sorted(set(KNOWN_CLASSES) - {c.name for c in classes})
+    missing = sorted(set(known) - {c.name for c in classes})
     if missing:
         raise ManifestError(f"{path}: no entry for class '{missing[0]}'")

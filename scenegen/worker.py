@@ -49,7 +49,7 @@ def init_worker(platform: str, config: dict, selection: dict, root: str, queue) 
     K = intrinsics_matrix(*cfg.render.intrinsics())
     _state.update(
         config=cfg, K=K, root=Path(root), queue=queue,
-        library=SelectedLibrary(Selection.from_dict(selection), {c.name: c for c in classes()}),
+        library=SelectedLibrary(Selection.from_dict(selection), {c.name: c for c in classes(cfg.protocol)}),
         renderer=FrameRenderer(cfg.render.width, cfg.render.height, K, cfg.render.znear, cfg.render.zfar),
     )
     if queue is not None:

@@ -18,10 +18,13 @@ def test_procedural_family_is_deterministic_valid_and_varied(cls):
         assert part.mesh.is_watertight and part.mesh.is_winding_consistent and part.mesh.volume > 0
     lo, hi = one.bounds
     from scenegen.classes import class_spec
+    from scenegen.manifest import KNOWN_CLASSES
 
+    spec = class_spec(cls, "shapenet-scene" if cls in KNOWN_CLASSES else "rgbd-scenes")
+    real = 7.5 if cls == "background" else spec.size  # a room: 6.5-8.5 m across (its manifest size is unused)
     for i in range(10):  # built near real-world size, in metres (the composer then scales exactly)
         size = np.ptp(a.load(cls, f"{cls}_{i:04d}").bounds, axis=0).max()
-        assert 0.4 * class_spec(cls).size < size < 2.5 * class_spec(cls).size
+        assert 0.4 * real < size < 2.5 * real
     assert lo[2] == pytest.approx(0.0, abs=1e-12)  # origin at the bottom centre
     np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, 0.0, atol=1e-12)
 

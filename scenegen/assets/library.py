@@ -107,7 +107,7 @@ def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = Fal
     chosen: dict[str, ClassAssets] = {}
     skipped: list[dict] = []
     for spec in specs:
-        if spec.name == "background":
+        if not spec.sources:  # background with nothing to draw (the table-top protocol)
             continue
         for source in spec.sources:
             if source == PROCEDURAL:

@@ -6,44 +6,26 @@ in metres near the real object; the composer rescales to the protocol size.
 """
 from __future__ import annotations
 
-import colorsys
 from typing import Callable
 
 import numpy as np
 import trimesh
 
-from ..manifest import KNOWN_CLASSES
+from ..manifest import KNOWN_CLASSES, ROOM_CLASSES
+from . import furniture
 from . import texture as tex
 from .base import Asset, AssetCache, Part, normalise_origin, pick_split, split_ids
+from .shapes import _SECTIONS, _box, _color, _grey, _lathe
 
 SOURCE = "procedural"
 
-#: Instances per class: the counts of ShapeNet models the paper used.
-INSTANCE_COUNTS = {"bottle": 110, "can": 25, "cap": 23, "keyboard": 36, "monitor": 95, "mug": 65, "table": 508}
-
-_SECTIONS = 32
-
-
-def _color(rng: np.random.Generator, sat=(0.3, 0.9), val=(0.3, 0.95)) -> tuple[float, float, float, float]:
-    r, g, b = colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(*sat), rng.uniform(*val))
-    return (r, g, b, 1.0)
-
-
-def _grey(rng: np.random.Generator, lo=0.05, hi=0.3) -> tuple[float, float, float, float]:
-    v = rng.uniform(lo, hi)
-    return (v, v, v, 1.0)
-
-
-def _lathe(profile: list[tuple[float, float]], sections: int = _SECTIONS) -> trimesh.Trimesh:
-    """Solid of revolution about +Z of a (radius, height) profile that starts and ends on the axis."""
-    return trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=sections)
-
-
-def _box(extents, centre) -> trimesh.Trimesh:
-    m = trimesh.creation.box(extents=extents)
-    m.apply_translation(centre)
-    return m
-
+#: Instances per class: the counts of ShapeNet models the paper used; for the room protocol's classes, its
+#: manifest's counts (the room itself is "background").
+INSTANCE_COUNTS = {"bottle": 110, "can": 25, "cap": 23, "keyboard": 36, "monitor": 95, "mug": 65, "table": 508,
+                   "background": 200, "bowl": 186, "cereal_box": 40, "coffee_mug": 214, "coffee_table": 100,
+                   "office_chair": 100, "soda_can": 108, "sofa": 100}
+#: The order that seeds each family's draws (never the manifest's ids, which differ between protocols).
+SEED_ORDER = KNOWN_CLASSES + tuple(c for c in ROOM_CLASSES if c not in KNOWN_CLASSES)
 
 def bottle(rng: np.random.Generator) -> list[Part]:
     r = rng.uniform(0.025, 0.045)
@@ -194,6 +176,10 @@ def table(rng: np.random.Generator) -> list[Part]:
 
 FAMILIES: dict[str, Callable[[np.random.Generator], list[Part]]] = {
     "bottle": bottle, "can": can, "cap": cap, "keyboard": keyboard, "monitor": monitor, "mug": mug, "table": table,
+    # the room protocol: its mugs and cans are the table-top families; a coffee table is a low table
+    "coffee_mug": mug, "soda_can": can, "background": furniture.room, "bowl": furniture.bowl,
+    "cereal_box": furniture.cereal_box, "coffee_table": furniture.coffee_table,
+    "office_chair": furniture.office_chair, "sofa": furniture.sofa,
 }
 
 
@@ -216,7 +202,7 @@ class ProceduralLibrary:
             raise KeyError(f"no procedural model {model_id!r} for class {class_name!r}")
 
         def make() -> Asset:
-            rng = np.random.default_rng([KNOWN_CLASSES.index(class_name), int(index)])  # not the manifest id
+            rng = np.random.default_rng([SEED_ORDER.index(class_name), int(index)])  # not the manifest id
             return Asset(class_name, model_id, SOURCE, normalise_origin(FAMILIES[class_name](rng)))
 
         return self._cache.get(model_id, make)

@@ -125,7 +125,8 @@ class NativeDataset(Dataset):
         from ..classes import classes
 
         try:
-            library = SelectedLibrary(Selection.from_dict(self.header["assets"]), {c.name: c for c in classes()})
+            protocol = self.header.get("config", {}).get("protocol", "shapenet-scene")
+            library = SelectedLibrary(Selection.from_dict(self.header["assets"]), {c.name: c for c in classes(protocol)})
         except (KeyError, TypeError) as e:
             raise DatasetError(f"{self.root / fmt.DATASET_FILE}: no usable asset selection ({e})") from None
         out = []
