@@ -186,10 +186,14 @@ def noise_preview_cmd(
     width: int = typer.Option(640),
     height: int = typer.Option(480),
     seed: int = typer.Option(0),
+    protocol: str = typer.Option("shapenet-scene", help="A table-top (shapenet-scene) or a room (rgbd-scenes)."),
     gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
 ) -> None:
     """One rendered frame's clean depth beside each --depth-noise model's, and where each lost or moved it."""
+    from .classes import PROTOCOLS
+
     check_positive(PROG, {"--width": width, "--height": height})
+    check_choice(PROG, "--protocol", protocol, PROTOCOLS)
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
     if out.suffix.lower() != ".png":
         fail(PROG, f"--out {out} must end in .png")
@@ -198,7 +202,7 @@ def noise_preview_cmd(
     gl.activate(gl.resolve(gl_platform))
     from .noise_preview import figure
 
-    typer.echo(f"wrote {figure(out, width, height, seed)}")
+    typer.echo(f"wrote {figure(out, width, height, seed, protocol=protocol)}")
 
 
 @app.command("validate")

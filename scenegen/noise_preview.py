@@ -10,17 +10,20 @@ from . import noise
 from .assets.library import SelectedLibrary, select_assets
 from .classes import classes
 from .compose import compose_scene
-from .config import GeneratorConfig, RenderConfig
+from .config import GeneratorConfig
 from .geometry import intrinsics_matrix
 from .render import FrameRenderer
 
 
-def render_frame(width: int, height: int, seed: int, scene: int = 0, frame: int = 0):
-    """(colour (H, W, 3) uint8, clean depth (H, W) metres, K) of one frame as ``scenegen render`` makes it."""
-    gen = GeneratorConfig(scenes=max(scene + 1, 2), frames=frame + 1, seed=seed,
-                          render=RenderConfig(width=width, height=height))
-    selection = select_assets(list(classes()), gen.assets, progress=False)
-    library = SelectedLibrary(selection, {c.name: c for c in classes()})
+def render_frame(width: int, height: int, seed: int, scene: int = 0, frame: int = 0,
+                 protocol: str = "shapenet-scene"):
+    """(colour (H, W, 3) uint8, clean depth (H, W) metres, K) of one frame as ``scenegen render --protocol``
+    makes it."""
+    gen = GeneratorConfig.for_protocol(protocol, scenes=max(scene + 1, 2), frames=frame + 1, seed=seed,
+                                       render_width=width,
+                                       render_height=height, render_depth_noise="none")
+    selection = select_assets(list(classes(protocol)), gen.assets, progress=False)
+    library = SelectedLibrary(selection, {c.name: c for c in classes(protocol)})
     spec = compose_scene(gen, scene, library)
     K = intrinsics_matrix(*gen.render.intrinsics())
     renderer = FrameRenderer(width, height, K, gen.render.znear, gen.render.zfar)
@@ -29,7 +32,8 @@ def render_frame(width: int, height: int, seed: int, scene: int = 0, frame: int 
     return passes.color, passes.depth, K
 
 
-def figure(out: Path, width: int = 640, height: int = 480, seed: int = 0, scene: int = 1) -> Path:
+def figure(out: Path, width: int = 640, height: int = 480, seed: int = 0, scene: int = 1,
+           protocol: str = "shapenet-scene") -> Path:
     """A PNG: the colour and clean depth, then per model its depth and its difference from the clean one
     (grey: no depth; red: missing where there was depth)."""
     import matplotlib
@@ -37,7 +41,7 @@ def figure(out: Path, width: int = 640, height: int = 480, seed: int = 0, scene:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colour, clean, K = render_frame(width, height, seed, scene)
+    colour, clean, K = render_frame(width, height, seed, scene, protocol=protocol)
     models = [m for m in noise.MODELS if m != "none"]
     fig, axes = plt.subplots(2, 1 + len(models), figsize=(4 * (1 + len(models)), 6.2), squeeze=False)
     valid = clean > 0
