@@ -22,6 +22,7 @@ from darnn.inference import recurrent_step
 from darnn.train import TrainConfig, build_model, clip_loss, sgd
 
 from .render import render
+from .timing import interleaved, round_ratios
 
 
 @dataclass
@@ -40,21 +41,6 @@ def _time(fn, steps: int) -> float:
     for _ in range(steps):
         fn()
     return (time.perf_counter() - t) / steps
-
-
-def _interleaved(fns: dict, steps: int) -> dict[str, list[float]]:
-    """Seconds per call of each function over ``steps`` rounds, the calls interleaved (one warm-up
-    each; the order reversed every other round) so that the shared machine's slow spells fall on all
-    of them alike."""
-    for fn in fns.values():
-        fn()
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for i in range(steps):
-        for k, fn in (list(fns.items()) if i % 2 == 0 else list(fns.items())[::-1]):
-            t = time.perf_counter()
-            fn()
-            times[k].append(time.perf_counter() - t)
-    return times
 
 
 def _train_step(model, opt, clip, K, device, recurrent: bool, precision: str = "fp32"):
@@ -94,14 +80,11 @@ def run(cfg: DarnnSpeedConfig, out: Path | None = None, progress: bool = True) -
                 models[kind] = build_model(tc, len(ds.classes)).to(device)
                 opt = sgd(models[kind].parameters(), 1e-4, 0.9, 0.0)  # as darnn.train steps
                 steps[kind] = _train_step(models[kind], opt, clip, K, device, kind == "darnn")
-            times = _interleaved(steps, cfg.steps)
+            times = interleaved(steps, cfg.steps)
             for kind, t in times.items():
                 row[f"{kind}_train_step_s"] = statistics.median(t)
-            # The ratio of each round's two adjacent steps, then the median: robust to the machine's
-            # speed drifting between rounds, which a ratio of medians is not.
-            row["train_step_ratio"] = statistics.median(d / f for d, f in zip(times["darnn"], times["fcn"]))
-            row["train_step_ratio_range"] = [min(d / f for d, f in zip(times["darnn"], times["fcn"])),
-                                             max(d / f for d, f in zip(times["darnn"], times["fcn"]))]
+            ratio = round_ratios(times["darnn"], times["fcn"])
+            row["train_step_ratio"], row["train_step_ratio_range"] = ratio["median"], ratio["range"]
             for kind, model in models.items():
                 model.eval()
                 recurrent = kind == "darnn"

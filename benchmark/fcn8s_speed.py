@@ -20,7 +20,8 @@ from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.train import TrainConfig, build_model, sgd
 
-from .darnn_speed import _interleaved, _train_step
+from .darnn_speed import _train_step
+from .timing import interleaved, round_ratios
 from .render import render
 
 
@@ -64,11 +65,11 @@ def run(cfg: Fcn8sSpeedConfig, out: Path | None = None) -> dict:
     steps = {"now": _train_step(now, sgd(now.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False),
              "before": _train_step(before, torch.optim.SGD(before.parameters(), lr=1e-4, momentum=0.9,
                                                            weight_decay=5e-4), frame, K, device, False)}
-    times = _interleaved(steps, cfg.steps)
-    ratios = [b / n for b, n in zip(times["before"], times["now"])]
+    times = interleaved(steps, cfg.steps)
+    ratio = round_ratios(times["before"], times["now"])
     result = {"config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(),
               "now_step_s": statistics.median(times["now"]), "before_step_s": statistics.median(times["before"]),
-              "speedup": statistics.median(ratios), "speedup_range": [min(ratios), max(ratios)],
+              "speedup": ratio["median"], "speedup_range": ratio["range"],
               "logits_max_abs_diff": logits_diff}
     if out is not None:
         (out / "fcn8s_speed.json").write_text(json.dumps(result, indent=1) + "\n")

@@ -29,7 +29,8 @@ from darnn.kinfu import KinFuConfig, VolumeConfig
 from darnn.system import fuse_scene
 from darnn.train import TrainConfig, build_model, sgd, train
 
-from .darnn_speed import _interleaved, _train_step
+from .darnn_speed import _train_step
+from .timing import interleaved, round_ratios
 from .render import render
 
 BOX_METRES = 1.28  # the volumes' side: 256 voxels of 5 mm (PROTOCOL.md), 512 of 2.5 mm
@@ -123,11 +124,11 @@ def _networks(cfg: GpuCheckConfig, ds: Dataset, device: torch.device) -> list[di
             with _Memory(device) as m:
                 steps[kind]()
             memory[kind] = m.peak
-        times = _interleaved(steps, cfg.steps)
-        ratios = [d / f for d, f in zip(times["darnn"], times["fcn"])]
+        times = interleaved(steps, cfg.steps)
+        ratio = round_ratios(times["darnn"], times["fcn"])
         row = {"precision": precision, "fcn_step_s": statistics.median(times["fcn"]),
-               "darnn_step_s": statistics.median(times["darnn"]), "darnn_over_fcn_step": statistics.median(ratios),
-               "darnn_over_fcn_step_range": [min(ratios), max(ratios)],
+               "darnn_step_s": statistics.median(times["darnn"]), "darnn_over_fcn_step": ratio["median"],
+               "darnn_over_fcn_step_range": ratio["range"],
                "fcn_step_peak_memory_bytes": memory["fcn"], "darnn_step_peak_memory_bytes": memory["darnn"],
                "darnn_step_busy_fraction": _busy_fraction(steps["darnn"], device)}
         for kind, model in models.items():

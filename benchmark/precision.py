@@ -21,7 +21,7 @@ from darnn.evaluate import evaluate
 from darnn.metrics import paired_bootstrap
 from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, sgd, train
 
-from .darnn_speed import _interleaved
+from .timing import interleaved, round_ratios
 from .render import render
 
 
@@ -77,16 +77,16 @@ def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = Tru
             evals[precision] = evaluate(out / precision / "checkpoint.pt", data, None, "test", False, cfg.device,
                                         progress, scenes=scenes, precision=precision)
         clip = TrainSampler(ds, cfg.input, 3 if cfg.model in RECURRENT else 1, 0, jitter=False).batch()[0]
-        times = _interleaved({p: _step(cfg, p, ds, clip, device) for p in ("fp32", "bf16")}, cfg.timing_steps)
+        times = interleaved({p: _step(cfg, p, ds, clip, device) for p in ("fp32", "bf16")}, cfg.timing_steps)
     mats = {p: [evals[p]["scene_confusion_matrices"][s] for s in scenes] for p in evals}
     diff = paired_bootstrap(np.asarray(mats["bf16"]), np.asarray(mats["fp32"]))
-    ratios = [f / b for f, b in zip(times["fp32"], times["bf16"])]
+    ratio = round_ratios(times["fp32"], times["bf16"])
     result = {
         "config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(),
         "mean_iou": {p: e["mean_iou"] for p, e in evals.items()}, "bf16_minus_fp32": diff,
         "within_1_point": abs(diff["difference"]) <= 0.01,
         "train_seconds": seconds, "step_seconds": {p: statistics.median(t) for p, t in times.items()},
-        "bf16_speedup": statistics.median(ratios), "bf16_speedup_range": [min(ratios), max(ratios)],
+        "bf16_speedup": ratio["median"], "bf16_speedup_range": ratio["range"],
         "eval_frames_per_second": {p: e["frames_per_second"] for p, e in evals.items()},
     }
     (out / "precision.json").write_text(json.dumps(result, indent=1) + "\n")

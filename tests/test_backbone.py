@@ -104,7 +104,9 @@ def test_every_stream_starts_from_the_backbone_and_the_checksum_is_recorded(tmp_
         assert len(stacks) == (2 if inp == "rgbd" else 1)
         for s in stacks:
             assert torch.equal(s.features[0].weight, first)
-    assert bb.resolve(str(path)).sha256 == bb.file_sha256(path)
+    import hashlib
+
+    assert bb.resolve(str(path)).sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def test_bad_backbone_files_are_clear_errors(tmp_path):

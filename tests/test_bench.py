@@ -1,4 +1,5 @@
-"""darnn-bench scenegen-speed runs end to end (its figures are for the README, not asserted here)."""
+"""The benchmarks run end to end and write their records (their figures are for the docs, not asserted here;
+the ratios' arithmetic is tested on known cases in tests/test_timing.py)."""
 import json
 
 import pytest
@@ -16,7 +17,6 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     assert "bare render loop" in proc.stdout and "ratio" in proc.stdout
     result = json.loads((tmp_path / "scenegen_speed.json").read_text())
     assert result["bare_fps"] > 0 and result["end_to_end_fps"] > 0
-    assert result["ratio"] == result["end_to_end_fps"] / result["bare_fps"]
     assert sum(len(r) for r in result["worker_rss_mib"]) == 2 and result["bytes_per_frame"] > 0
     enc = result["png_encoders"]
     assert enc["frames"] == 6 and enc["in_use"] == "ours-1" and "PNG encoding alone" in proc.stdout
@@ -25,6 +25,7 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     # the written dataset is our encoder at level 1: its PNG bytes per frame are what that encoder gives
     assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
     assert set(result["noise_fps"]) == {"kinect-v1", "azure"} and "with --depth-noise kinect-v1" in proc.stdout
+    assert result["rooms_fps"] > 0 and "--protocol rgbd-scenes (rooms)" in proc.stdout
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):
@@ -52,8 +53,6 @@ def test_darnn_speed_benchmark_reports_both_models(tmp_path):
     assert proc.returncode == 0, proc.stderr
     row = json.loads((tmp_path / "darnn_speed.json").read_text())["rows"][0]
     assert row["size"] == "64x48" and row["fcn_train_step_s"] > 0 and row["darnn_eval_fps"] > 0
-    low, high = row["train_step_ratio_range"]  # the median of the rounds' ratios lies within them
-    assert 0 < low <= row["train_step_ratio"] <= high
     bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed", "--sizes",
                           "160by128"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--sizes" in bad.stderr
@@ -67,7 +66,6 @@ def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
     r = json.loads((tmp_path / "fcn8s_speed.json").read_text())
     assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
     assert r["now_step_s"] > 0 and r["before_step_s"] > 0
-    assert r["speedup_range"][0] <= r["speedup"] <= r["speedup_range"][1]
     bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "fcn8s-speed", "--size",
                           "64"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--size" in bad.stderr
@@ -80,12 +78,10 @@ def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     r = json.loads((tmp_path / "precision.json").read_text())
-    d = r["bf16_minus_fp32"]
-    assert abs(d["difference"] - (r["mean_iou"]["bf16"] - r["mean_iou"]["fp32"])) < 1e-12
-    assert d["low"] <= d["difference"] <= d["high"] and d["videos"] == 1
+    assert r["bf16_minus_fp32"]["videos"] == 1  # the one test video of 2 scenes (the interval: tests/test_timing.py)
     for p in ("fp32", "bf16"):
         assert json.loads((tmp_path / p / "train_config.json").read_text())["precision"] == p
-    assert 0 < r["bf16_speedup_range"][0] <= r["bf16_speedup"] <= r["bf16_speedup_range"][1]
+    assert r["bf16_speedup"] > 0
 
 
 def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
@@ -98,8 +94,6 @@ def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
     assert r["device"] == "cpu" and [n["precision"] for n in r["networks"]] == ["fp32"]
     net = r["networks"][0]
     assert net["fcn_step_s"] > 0 and net["darnn_step_s"] > 0 and net["darnn_eval_fps"] > 0
-    low, high = net["darnn_over_fcn_step_range"]
-    assert low <= net["darnn_over_fcn_step"] <= high
     assert 0 < net["darnn_step_busy_fraction"] <= 1.5 and net["darnn_step_peak_memory_bytes"] > 0
     assert [k["volume"] for k in r["kinfu"]] == [32, 48] and all(k["fps"] > 0 for k in r["kinfu"])
     assert r["system"]["fps"] > 0 and r["system"]["volume"] == 32
@@ -119,7 +113,6 @@ def test_kinfu_vs_open3d_has_the_preloaded_and_the_command_rows(tiny_data, tmp_p
     assert row["frames"] == 6 and row["ours"]["fps"] > 0 and row["open3d"]["fps"] > 0
     cmd = row["command"]  # both sides reading the PNGs: ours through darnn-bench fuse's code
     assert cmd["ours"]["frames"] == 6 and cmd["ours"]["fps"] > 0 and cmd["open3d"]["fps"] > 0
-    assert cmd["fps_ratio"] == pytest.approx(cmd["ours"]["fps"] / cmd["open3d"]["fps"])
     assert "command (PNGs read" in report(r) and (tmp_path / "kinfu_vs_open3d.json").is_file()
 
 

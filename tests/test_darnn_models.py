@@ -62,22 +62,28 @@ def test_daru_zero_gate_is_running_mean_of_inputs():
 
 
 def test_daru_known_answer():
+    """Two steps of the paper's eqs. 2-5 worked by hand. Gate W = [[ln 3, 0 | 0, 0], [0, 0 | 0, ln 3 / 2]]
+    ([h~ | x] columns), b = 0.
+    Step 1, nothing carried: h = ReLU(x) = (1, 2); w = w_hat = sigmoid(W_x x) = (sigmoid(0), sigmoid(ln 3))
+    = (1/2, 3/4).
+    Step 2, x = (3, -6): w_hat = (sigmoid(ln 3 * 1), sigmoid(ln 3 / 2 * -6)) = (3/4, 1/28); w = w~ + w_hat =
+    (5/4, 11/14); h = ReLU((w~ h~ + w_hat x) / w) = ((1/2 + 9/4) / (5/4), (3/2 - 6/28) / (11/14)) = (11/5, 18/11).
+    """
     cell = DARU(2).double()
+    ln3 = float(np.log(3.0))
     with torch.no_grad():
-        cell.gate.weight.copy_(torch.tensor([[1.0, 0.0, -1.0, 0.0], [0.0, 2.0, 0.0, 1.0]]).reshape(2, 4, 1, 1))
-        cell.gate.bias.copy_(torch.tensor([0.5, -1.0]))
-    sig = lambda v: 1 / (1 + np.exp(-v))  # noqa: E731
-    h, w = np.zeros(2), np.zeros(2)
-    th, tw = torch.zeros(1, 2, 1, 1, dtype=torch.float64), torch.zeros(1, 2, 1, 1, dtype=torch.float64)
-    for x in ([1.0, -2.0], [3.0, 0.5], [-1.0, 4.0]):
-        x = np.array(x)
-        w_hat = sig(np.array([h[0] - x[0] + 0.5, 2 * h[1] + x[1] - 1.0]))
-        w_new = w + w_hat
-        h = np.maximum(0, (w * h + w_hat * x) / w_new)
-        w = w_new
-        th, tw = cell(torch.tensor(x).reshape(1, 2, 1, 1), th, tw)
-        np.testing.assert_allclose(th.detach().reshape(-1).numpy(), h, rtol=1e-12)
-        np.testing.assert_allclose(tw.detach().reshape(-1).numpy(), w, rtol=1e-12)
+        cell.gate.weight.copy_(torch.tensor([[ln3, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, ln3 / 2]],
+                                            dtype=torch.float64).reshape(2, 4, 1, 1))
+        cell.gate.bias.zero_()
+    col = lambda *v: torch.tensor(v, dtype=torch.float64).reshape(1, 2, 1, 1)  # noqa: E731
+    for fused in (None, False):  # the compiled kernels and the eager ops
+        cell.fused = fused
+        h, w = cell(col(1.0, 2.0), None, None)
+        torch.testing.assert_close(h, col(1.0, 2.0), rtol=1e-12, atol=0)
+        torch.testing.assert_close(w, col(0.5, 0.75), rtol=1e-12, atol=0)
+        h, w = cell(col(3.0, -6.0), h, w)
+        torch.testing.assert_close(w, col(5 / 4, 11 / 14), rtol=1e-12, atol=0)
+        torch.testing.assert_close(h, col(11 / 5, 18 / 11), rtol=1e-12, atol=0)
 
 
 def test_daru_first_step_with_nothing_carried_is_safe_and_is_relu_of_input():

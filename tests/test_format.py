@@ -37,9 +37,10 @@ def test_config_rejects_unknown_fields():
         GeneratorConfig.from_dict(data)
 
 
-def test_split_is_first_half_train():
-    assert GeneratorConfig(scenes=100).train_scenes == 50
-    assert GeneratorConfig(scenes=3).train_scenes == 2
+@pytest.mark.parametrize("scenes", [1, 2, 3, 7, 14, 99, 100])
+def test_split_is_first_half_train(scenes):
+    # the rule docs/commands.md states: the first half, rounded up, trains; the rest tests
+    assert GeneratorConfig(scenes=scenes).train_scenes == -(-scenes // 2)
 
 
 @pytest.mark.parametrize("shape,dtype", [((5, 7), np.uint8), ((5, 7, 3), np.uint8), ((6, 4), np.uint16),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, run_cli
+from conftest import ROOT, run_bench, run_cli
 from darnn.kinfu import KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
 from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex_map
 from darnn.system import fuse_scene
@@ -79,7 +79,7 @@ def test_bilateral_filter_keeps_holes_and_edges_and_the_pyramid_halves_K():
     d = torch.full((H, W), 1.0)
     d[:, W // 2:] = 1.5  # a depth edge
     d[10:14, 10:14] = 0  # a hole
-    noisy = d + 0.002 * torch.randn(H, W) * (d > 0)
+    noisy = d + 0.002 * torch.randn(H, W, generator=torch.Generator().manual_seed(0)) * (d > 0)
     f = bilateral_filter(noisy)
     assert (f[10:14, 10:14] == 0).all() and (f[d > 0] > 0).all()
     assert (f[:, W // 2 - 1] - 1.0).abs().max() < 0.01 and (f[:, W // 2] - 1.5).abs().max() < 0.01  # edge kept
@@ -166,10 +166,11 @@ def test_fusing_ground_truth_labels_gives_3d_points_above_95_percent(tmp_path, v
     assert (tmp_path / "gt" / "map.ply").stat().st_size > 1000
 
 
-def test_map_association_agrees_with_the_instances(video):
+@pytest.mark.parametrize("stride", [1, 2])
+def test_map_association_agrees_with_the_instances(video, stride):
     ds = open_dataset(video)
     scene = ds.scene("scene_0001")
-    kf = _fused(ds, scene, range(5), poses="icp")
+    kf = _fused(ds, scene, range(5), poses="icp", stride=stride)  # tracking's maps at 1/stride; association's full
     f = scene.frame(5)
     res = kf.track(torch.from_numpy(f.depth), torch.from_numpy(f.pose))
     a = kf.map_association(torch.from_numpy(f.depth), res.pose)
@@ -214,9 +215,96 @@ def test_fuse_cli_writes_its_files_and_rejects_bad_input(tmp_path, video):
     stats = json.loads((out / "stats.json").read_text())
     assert {"trajectory.txt", "map.ply", "stats.json", "fuse_config.json"} <= {p.name for p in out.iterdir()}
     assert set(stats["stage_fps"]) >= {"track", "integrate", "raycast"} and stats["peak_rss_bytes"] > 0
-    for args in (["--scene", "scene_9999"], ["--scene", "scene_0001", "--poses", "slam"],
-                 ["--scene", "scene_0001", "--labels", str(tmp_path / "missing.pt")]):
+    for args, want in ((["--scene", "scene_9999"], "has no scene 'scene_9999' (it has scene_0000, scene_0001)"),
+                       (["--scene", "scene_0001", "--poses", "slam"], "unknown --poses 'slam'; expected one of icp, gt"),
+                       (["--scene", "scene_0001", "--labels", str(tmp_path / "missing.pt")],
+                        "--labels must be gt, none or a checkpoint file"),
+                       (["--scene", "scene_0001", "--association", "graph"], "--association")):
         bad = bench("fuse", "--data", str(video), "--out", str(tmp_path / "bad"), "--no-progress", *args)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
-    with pytest.raises(UserError):
+        assert bad.stderr.startswith("darnn-bench: error: ") and want in bad.stderr, bad.stderr
+        assert not (tmp_path / "bad").exists()
+    with pytest.raises(UserError, match="nothing does not exist"):
         fuse_scene(tmp_path / "nothing", "scene_0001", tmp_path / "x", progress=False)
+
+
+def test_fuse_through_the_map_with_a_darnn_from_the_command_line(tmp_path, video):
+    """--labels CHECKPOINT --association map: DA-RNN's states carried through the map's raycast."""
+    from darnn.train import TrainConfig, train
+
+    cfg = TrainConfig(model="darnn", input="rgbd", width=0.125, dim=16, iterations=4, lr=0.01, checkpoint_every=4,
+                      device="cpu", jitter=False)
+    train(cfg, video, tmp_path / "net", progress=False)
+    stats = {}
+    for association in ("map", "frames"):
+        out = tmp_path / association
+        proc = run_bench("fuse", "--data", str(video), "--scene", "scene_0001", "--poses", "gt", "--labels",
+                         str(tmp_path / "net" / "checkpoint.pt"), "--association", association, "--volume", "sparse",
+                         "--out", str(out), "--no-progress")
+        assert proc.returncode == 0, proc.stderr
+        stats[association] = json.loads((out / "stats.json").read_text())
+        assert stats[association]["association"] == association and (out / "map.ply").stat().st_size > 1000
+        assert stats[association]["stage_seconds"]["association"] > 0
+    # the first frame has nothing carried either way; later frames differ in what they carry
+    assert stats["map"]["labels_sha256"] == stats["frames"]["labels_sha256"]
+    assert 0 <= stats["map"]["map_labels_2d"]["pixel_accuracy"] <= 1
+
+
+def test_tsdf_running_average_of_two_depths_and_the_weight_cap():
+    """A frontal plane at 1.00 m, then at 1.04 m, seen from the origin along +z (truncation 4 cm): along the
+    optical axis the stored TSDF is the mean of the two truncated distances min((d - z) / 0.04, 1): between
+    the planes (2.04 - 2z) / 0.08, in front of both ((1.00 - z) / 0.04 + 1) / 2 within the band, and the
+    second's alone, (1.04 - z) / 0.04, behind the first plane's band (z > 1.04)."""
+    vs = 0.01
+    vol = TSDFVolume(VolumeConfig(voxel_size=vs, dims=(16, 16, 32), max_weight=3.0), [-0.08, -0.08, 0.85])
+    Kt, pose = torch.tensor(K, dtype=torch.float32), torch.eye(4)
+    for d in (1.00, 1.04):
+        vol.integrate(torch.full((H, W), d), Kt, pose)
+    z = 0.85 + vs * np.arange(32)
+    t, w = vol.tsdf.numpy()[:, 8, 8].copy(), vol.weight.numpy()[:, 8, 8].copy()  # the column at x = y = 0
+    both, second = (z >= 0.96) & (z <= 1.04 + 1e-6), (z > 1.04 + 1e-6) & (z < 1.08 - 1e-6)  # 1.08: on the edge
+    between, front = both & (z >= 1.00 - 1e-6), both & (z < 1.00 - 1e-6)
+    np.testing.assert_allclose(t[between], (2.04 - 2 * z[between]) / 0.08, atol=1e-4)
+    np.testing.assert_allclose(t[front], ((1.00 - z[front]) / 0.04 + 1) / 2, atol=1e-4)
+    np.testing.assert_allclose(t[second], (1.04 - z[second]) / 0.04, atol=1e-4)
+    assert (w[both] == 2).all() and (w[second] == 1).all() and (w[z > 1.08 + 1e-6] == 0).all()
+    assert (t[z < 0.96 - 1e-6] == 1).all()  # free space in front: the truncated distance, +1
+    for _ in range(4):  # three more at 1.00 m: the weight stops at the cap, the average keeps moving
+        vol.integrate(torch.full((H, W), 1.00), Kt, pose)
+    w = vol.weight.numpy()[:, 8, 8]
+    assert (w[both] == 3).all()
+    # at z = 1.02 (0 after the two planes) the 1.00 m plane says -0.5 four times: (0 * 2 - 0.5) / 3 = -1/6 at
+    # weight 3, then at the cap each counts a quarter: -1/4, -5/16, -23/64
+    k = int(np.argmin(np.abs(z - 1.02)))
+    assert t[k] == pytest.approx(0.0, abs=1e-5)
+    assert vol.tsdf.numpy()[k, 8, 8] == pytest.approx(-23 / 64, abs=1e-5)
+
+
+def test_se3_exp_is_rodrigues_then_the_translation():
+    from scipy.spatial.transform import Rotation
+
+    from darnn.kinfu.icp import se3_exp
+
+    rng = np.random.default_rng(3)
+    for xi in [np.zeros(6), np.array([1e-9, 0, 0, 0.1, 0.2, 0.3]), *rng.normal(0, 0.5, (5, 6)),
+               np.array([np.pi - 1e-6, 0, 0, 0, 0, 0])]:
+        T = se3_exp(torch.tensor(xi, dtype=torch.float64)).numpy()
+        np.testing.assert_allclose(T[:3, :3], Rotation.from_rotvec(xi[:3]).as_matrix(), atol=1e-9)
+        np.testing.assert_allclose(T[:3, 3], xi[3:], atol=1e-12)  # not the SE(3) exponential's V t: documented
+        np.testing.assert_array_equal(T[3], [0, 0, 0, 1])
+
+
+def test_icp_on_a_lone_plane_is_ill_conditioned_and_too_far_is_lost():
+    """A plane constrains 3 of the 6 degrees of freedom: ICP says so instead of sliding along it. A frame
+    displaced beyond the correspondence distance finds no correspondences."""
+    cfg = KinFuConfig(poses="icp", volume=VolumeConfig(voxel_size=0.02, dims=(64, 64, 64)), box_centre=(0, 0, 1.0))
+    kf = KinectFusion(cfg, K, H, W)
+    pose = torch.eye(4)
+    kf.process(torch.full((H, W), 1.0), pose)
+    levels = pyramid(bilateral_filter(torch.full((H, W), 1.0)), kf.K)
+    res = track(levels, kf.maps, pose, pose)
+    assert res.lost and "ill-conditioned" in res.reason, res.reason
+    far = pose.clone()
+    far[2, 3] = -0.5  # half a metre back: every point beyond the correspondence distance
+    res = track(levels, kf.maps, pose, far)
+    assert res.lost and ("correspondences" in res.reason or "ill-conditioned" in res.reason), res.reason

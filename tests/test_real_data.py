@@ -14,14 +14,16 @@ from scenegen.layouts import open_dataset, tum
 
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
-    """A 4-scene render (2 train, 2 test) x 6 frames at 64x48, and it in the v2 and TUM layouts."""
+    """4-scene renders (2 train, 2 test) x 6 frames at 64x48: table-tops, in the TUM layout too, and rooms
+    of the room protocol (v2's classes, Kinect v1 noise) in the v2 layout, as RGB-D Scenes v2 would be."""
     root = tmp_path_factory.mktemp("real")
-    native = root / "native"
-    proc = run_cli("render", "--scenes", "4", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
-                   "--out", str(native))
-    assert proc.returncode == 0, proc.stderr
-    for to in ("rgbd-scenes-v2", "tum"):
-        proc = run_cli("convert", str(native), str(root / to), "--to", to, "--no-progress")
+    native, rooms = root / "native", root / "rooms"
+    for out, protocol in ((native, "shapenet-scene"), (rooms, "rgbd-scenes")):
+        proc = run_cli("render", "--protocol", protocol, "--scenes", "4", "--frames", "6", "--width", "64",
+                       "--height", "48", "--no-progress", "--out", str(out))
+        assert proc.returncode == 0, proc.stderr
+    for src, to in ((rooms, "rgbd-scenes-v2"), (native, "tum")):
+        proc = run_cli("convert", str(src), str(root / to), "--to", to, "--no-progress")
         assert proc.returncode == 0, proc.stderr
     return root
 

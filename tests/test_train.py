@@ -122,7 +122,8 @@ def test_training_records_the_backbone_checksum_and_the_precision(tmp_path, tiny
 
     import h5py
 
-    from darnn.models.backbone import file_sha256
+    import hashlib
+
     from darnn.models.vgg import VGG16_BLOCKS
 
     path, c = tmp_path / "vgg.weights.h5", 3
@@ -136,7 +137,8 @@ def test_training_records_the_backbone_checksum_and_the_precision(tmp_path, tiny
     r = train(tiny("fcn", width=1.0, iterations=2, backbone_weights=str(path), precision="fp32"), tiny_data,
               tmp_path / "run", progress=False)
     saved = json.loads((tmp_path / "run" / "train_config.json").read_text())
-    assert saved["backbone_sha256"] == r["backbone_sha256"] == file_sha256(path) and saved["precision"] == "fp32"
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert saved["backbone_sha256"] == r["backbone_sha256"] == sha and saved["precision"] == "fp32"
 
 
 def test_recurrent_model_started_from_a_trained_fcn(tmp_path, tiny_data):
@@ -245,7 +247,6 @@ def test_class_weights_known_answer():
 
 
 def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
-    from darnn.data import class_weights
     from scenegen.layouts import open_dataset
 
     plain = train(tiny("fcn", iterations=3), tiny_data, tmp_path / "plain", progress=False)
@@ -254,7 +255,21 @@ def test_class_weighted_training_records_its_weights(tmp_path, tiny_data):
     assert zero["losses"] == plain["losses"]  # power 0 is the paper's loss, bit for bit
     assert weighted["losses"][0] != plain["losses"][0]  # same weights and frame, another loss
     saved = json.loads((tmp_path / "w" / "train_config.json").read_text())
-    assert saved["class_weights"] == pytest.approx(class_weights(open_dataset(tiny_data), 1.0))
+    # the rule the docs state, counted here from the train split's label frames: median frequency over
+    # frequency, a class's frequency its pixels over the pixels of the frames it appears in
+    ds = open_dataset(tiny_data)
+    n = len(ds.classes)
+    pixels, seen = np.zeros(n), np.zeros(n)
+    for name in ds.scene_names("train"):
+        for i in range(len(ds.scene(name))):
+            label = ds.scene(name).label(i)
+            for c in np.unique(label):
+                pixels[c] += (label == c).sum()
+                seen[c] += label.size
+    freq = pixels[pixels > 0] / seen[pixels > 0]
+    want = np.ones(n)
+    want[pixels > 0] = np.median(freq) / freq
+    assert saved["class_weights"] == pytest.approx(want.tolist())
     assert max(saved["class_weights"]) > 1.5 * min(saved["class_weights"])
     with pytest.raises(UserError, match="class_weight_power must be >= 0"):
         train(tiny("fcn", class_weight_power=-1.0), tiny_data, tmp_path / "x", progress=False)
