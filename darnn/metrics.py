@@ -5,6 +5,8 @@ Classes absent from both prediction and ground truth have IoU NaN and are left o
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -40,7 +42,9 @@ class ConfusionMatrix:
 
 def _batched_mean_iou(m: np.ndarray) -> np.ndarray:
     """(..., n, n) confusion matrices -> (...) mean IoU over the classes present in each."""
-    return np.nanmean(class_iou(m), axis=-1)
+    with warnings.catch_warnings():  # a matrix with no class present has a NaN mean, said once by the caller
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(class_iou(m), axis=-1)
 
 
 def class_iou(m: np.ndarray) -> np.ndarray:
@@ -118,6 +122,8 @@ def mean_precision_recall(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.where((pred > 0) & (true > 0), correct / np.where(pred > 0, pred, 1), np.nan)
         r = np.where(true > 0, correct / np.where(true > 0, true, 1), np.nan)
+    with warnings.catch_warnings():  # no class present (or predicted): NaN, not a warning per resample
+        warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmean(p, axis=-1), np.nanmean(r, axis=-1)
 
 

@@ -132,3 +132,42 @@ def test_carry_matches_the_window_average_forward_and_backward():
     refs = torch.autograd.grad((hr * gh).sum() + (wr * gw).sum(), (h, w))
     assert all(torch.allclose(g, r) for g, r in zip(grads, refs))
     assert (grads[0] != 0).float().mean() > 0.5
+
+
+def _translated(tx, z=2.5):
+    """A fronto-parallel plane at depth z in both frames, the previous camera ``tx`` metres to the right."""
+    prev, cur = torch.eye(4, dtype=torch.float64), torch.eye(4, dtype=torch.float64)
+    prev[0, 3] = tx
+    d = torch.full((1, H, W), z, dtype=torch.float64)
+    return d, relative_pose(prev, cur)
+
+
+def test_a_sideways_step_shifts_every_pixel_by_f_t_over_z():
+    d, T = _translated(0.1)  # 50 px * 0.1 m / 2.5 m = 2 px to the left in the previous frame
+    a = associate(d, d, K, T)
+    v, u = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    assert torch.equal(a.u0[0], (u - 2).reshape(-1)) and torch.equal(a.v0[0], v.reshape(-1))
+    count = a.count[0].reshape(H, W)
+    assert (count[3:-3, 5:-3] == 49).all()  # a plane at one depth passes the depth test everywhere
+    assert (count[:, 0] < count[H // 2, W // 2]).all()  # the left edge's windows reach past the image
+
+
+def test_per_batch_intrinsics_and_poses_equal_one_by_one():
+    K2 = K.clone()
+    K2[0, 0] = K2[1, 1] = 100.0  # twice the focal length: twice the shift
+    (d1, T1), (d2, T2) = _translated(0.1), _translated(-0.05)
+    batch = associate(torch.cat([d1, d2]), torch.cat([d1, d2]), torch.stack([K, K2]), torch.stack([T1, T2]))
+    one, two = associate(d1, d1, K, T1), associate(d2, d2, K2, T2)
+    assert torch.equal(batch.u0[0], one.u0[0]) and torch.equal(batch.u0[1], two.u0[0])
+    assert torch.equal(batch.valid[1], two.valid[0])
+    u = torch.arange(W).repeat(H)
+    assert torch.equal(two.u0[0], u + 2)  # 100 px * 0.05 m / 2.5 m, to the right
+
+
+def test_the_depth_difference_guard_accepts_below_and_rejects_above():
+    cur = torch.full((1, H, W), 2.0, dtype=torch.float64)
+    eye = torch.eye(4, dtype=torch.float64)
+    inner = (slice(3, -3), slice(3, -3))
+    assert (associate(cur, cur + 0.019, K, eye).count[0].reshape(H, W)[inner] == 49).all()
+    assert (associate(cur, cur + 0.021, K, eye).count[0] == 0).all()
+    assert (associate(cur, cur + 0.021, K, eye, max_depth_diff=0.05).count[0].reshape(H, W)[inner] == 49).all()

@@ -86,3 +86,25 @@ def test_paired_bootstrap_of_one_class_and_of_unequal_seed_counts():
     # a with two identical seeds against b with one: the seeds' means are compared
     r2 = paired_bootstrap(np.stack([a, a]), b, samples=500, cls=1)
     assert r2["difference"] == pytest.approx(r["difference"]) and r2["seeds"] == 2
+
+
+def test_metrics_of_nothing_are_nan_not_errors():
+    from darnn.metrics import class_iou, mean_precision_recall, paired_bootstrap
+
+    cm = ConfusionMatrix(3)
+    cm.update(np.zeros(0, np.int64), np.zeros(0, np.int64))  # no pixels at all
+    assert np.isnan(cm.iou()).all() and np.isnan(cm.mean_iou()) and np.isnan(cm.pixel_accuracy())
+    cm.update(np.full(4, 255), np.zeros(4))  # only ignored pixels: still nothing counted
+    assert cm.matrix.sum() == 0
+    assert np.isnan(class_iou(np.zeros((3, 3), np.int64))).all()
+    p, r = mean_precision_recall(np.zeros((4, 3)))  # no class present: NaN precision and recall
+    assert np.isnan(p) and np.isnan(r)
+    # a class present in one video only: resamples without that video have no IoU for it and are left out
+    v0 = np.array([[5, 0], [0, 0]])  # class 1 absent
+    v1 = np.array([[5, 0], [0, 5]])
+    v1_bad = np.array([[5, 0], [5, 0]])
+    res = paired_bootstrap(np.stack([v0, v1]), np.stack([v0, v1_bad]), samples=400, cls=1)
+    assert res["difference"] == pytest.approx(1.0) and res["low"] == res["high"] == pytest.approx(1.0)
+    # absent from every video: no resample has it, the interval is NaN, not an error
+    none = paired_bootstrap(np.stack([v0, v0]), np.stack([v0, v0]), samples=50, cls=1)
+    assert np.isnan(none["difference"]) and np.isnan(none["low"]) and np.isnan(none["high"])
