@@ -79,7 +79,13 @@ def test_killed_run_resumes_to_identical_bytes(tmp_path):
         time.sleep(0.005)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    time.sleep(0.5)  # workers die with their parent (PR_SET_PDEATHSIG)
+    deadline = time.time() + 60  # the workers, in the same process group, are gone too: wait until none is left
+    while time.time() < deadline:
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
     assert (out / "scenes" / "scene_0000").is_dir() and not (out / "scenes" / "scene_0001").exists()
     assert not (out / "dataset.json").exists()
     resumed = run_cli(*args, "--out", str(out))

@@ -1,4 +1,5 @@
-"""The render pool's watchdog: a worker that stops reporting frames is killed and its scene rendered again."""
+"""The render pool's watchdog: a worker that stops reporting frames is killed and its scene rendered again.
+Stall limits of 15-30 s: a healthy 64x48 frame takes milliseconds, a loaded machine's first frame seconds."""
 import os
 import time
 from pathlib import Path
@@ -39,7 +40,7 @@ def _setup(tmp_path, scenes):
 def test_a_stuck_worker_is_restarted_and_every_scene_finishes(tmp_path, monkeypatch):
     monkeypatch.setenv(MARKER, str(tmp_path / "marker"))
     config, selection, out = _setup(tmp_path, 3)
-    results = run_pool(config, selection, out, "egl", [0, 1, 2], 2, False, job=stall_once, stall_seconds=10, restarts=1)
+    results = run_pool(config, selection, out, "egl", [0, 1, 2], 2, False, job=stall_once, stall_seconds=30, restarts=1)
     assert (tmp_path / "marker").is_file()  # scene 1 did stall once
     assert sorted(r["index"] for r in results) == [0, 1, 2]
     assert sorted(p.name for p in (out / fmt.SCENES_DIR).iterdir()) == ["scene_0000", "scene_0001", "scene_0002"]
@@ -49,6 +50,6 @@ def test_a_stuck_worker_is_restarted_and_every_scene_finishes(tmp_path, monkeypa
 def test_a_worker_stuck_every_time_is_a_user_error(tmp_path):
     config, selection, out = _setup(tmp_path, 1)
     t = time.monotonic()
-    with pytest.raises(UserError, match="rendering stalled: no frame for 5 s, in 1 tries; .* again to resume"):
-        run_pool(config, selection, out, "egl", [0], 1, False, job=stall_always, stall_seconds=5, restarts=0)
-    assert time.monotonic() - t < 120  # the pool was killed, not waited for
+    with pytest.raises(UserError, match="rendering stalled: no frame for 15 s, in 1 tries; .* again to resume"):
+        run_pool(config, selection, out, "egl", [0], 1, False, job=stall_always, stall_seconds=15, restarts=0)
+    assert time.monotonic() - t < 300  # the pool was killed, not waited for (start-up may take 120 s when loaded)

@@ -292,3 +292,36 @@ def test_fused_sgd_steps_equal_the_plain_optimiser_bit_for_bit():
         plain.step()
     assert all(torch.equal(pa, pb) for pa, pb in zip(a, b))
     assert not torch.equal(a[0], start)
+
+
+def test_evaluate_from_the_command_line_on_the_train_split_saves_its_predictions(tmp_path, tiny_data):
+    from conftest import run_bench
+    from scenegen import format as fmt
+    from scenegen.layouts import open_dataset
+
+    train(tiny("fcn", iterations=4), tiny_data, tmp_path / "run", progress=False)
+    out = tmp_path / "eval"
+    proc = run_bench("evaluate", "--checkpoint", str(tmp_path / "run" / "checkpoint.pt"), "--data", str(tiny_data),
+                     "--out", str(out), "--split", "train", "--save-predictions", "--device", "cpu", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    ds = open_dataset(tiny_data)
+    train_scenes = ds.scene_names("train")
+    assert sorted(p.name for p in (out / "predictions").iterdir()) == sorted(train_scenes)
+    # IoU counted here from the saved PNGs and the labels: TP / (TP + FP + FN) per class
+    n = len(ds.classes)
+    tp, fp, fn = np.zeros(n), np.zeros(n), np.zeros(n)
+    frames = 0
+    for name in train_scenes:
+        for i in range(len(ds.scene(name))):
+            truth, pred = ds.scene(name).label(i), fmt.read_png(out / "predictions" / name / f"{i:06d}.png")
+            frames += 1
+            for c in range(n):
+                tp[c] += ((truth == c) & (pred == c)).sum()
+                fp[c] += ((truth != c) & (pred == c)).sum()
+                fn[c] += ((truth == c) & (pred != c)).sum()
+    assert metrics["frames"] == frames
+    for c, cls in enumerate(ds.classes):
+        union = tp[c] + fp[c] + fn[c]
+        got = metrics["per_class_iou"][cls["name"]]
+        assert (got is None) if union == 0 else got == pytest.approx(tp[c] / union)
