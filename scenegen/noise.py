@@ -22,7 +22,6 @@ spans more than 0.8 m and on dark surfaces (grey level below 15 of 255).
 """
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 
@@ -38,46 +37,53 @@ CONSTANTS = {"none": {}, "kinect-v1": KINECT_V1, "azure": AZURE}
 
 
 def incidence(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) angle (radians) between each pixel's ray and the surface normal, from central differences of
-    the back-projected depth (H, W) metres (the border takes its inner neighbour's); pi/2 where the depth or a
-    neighbour's is missing."""
+    """(H, W) float32 angle (radians) between each pixel's ray and the surface normal, from central
+    differences of the back-projected depth (H, W) metres (the border takes its inner neighbour's); pi/2
+    where the depth or a neighbour's is missing. float32 planes, interior only: a render frame's budget."""
     h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    z = depth.astype(np.float64)
-    p = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], -1)
-    dx, dy = np.zeros_like(p), np.zeros_like(p)
-    dx[:, 1:-1] = p[:, 2:] - p[:, :-2]
-    dy[1:-1] = p[2:] - p[:-2]
-    n = np.cross(dx, dy)
-    norm = np.linalg.norm(n, axis=-1)
-    ray = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-12)
-    cos = np.abs((n * ray).sum(-1)) / np.maximum(norm, 1e-12)
-    ok = (z > 0) & (norm > 0)
-    ok[1:-1, 1:-1] &= (z[1:-1, 2:] > 0) & (z[1:-1, :-2] > 0) & (z[2:, 1:-1] > 0) & (z[:-2, 1:-1] > 0)
-    theta = np.where(ok, np.arccos(np.clip(cos, 0.0, 1.0)), np.pi / 2)
-    inner = np.pad(theta[1:-1, 1:-1], 1, mode="edge") if h > 2 and w > 2 else theta
-    return np.where(z > 0, inner, np.pi / 2)
+    z = depth.astype(np.float32)
+    if h < 3 or w < 3:
+        return np.full((h, w), np.float32(np.pi / 2))
+    a = ((np.arange(w, dtype=np.float32) - np.float32(K[0, 2])) / np.float32(K[0, 0]))[None, :]
+    b = ((np.arange(h, dtype=np.float32) - np.float32(K[1, 2])) / np.float32(K[1, 1]))[:, None]
+    p = (a * z, b * z, z)  # the back-projected points as three planes
+    dx = [c[1:-1, 2:] - c[1:-1, :-2] for c in p]  # central differences at the interior pixels
+    dy = [c[2:, 1:-1] - c[:-2, 1:-1] for c in p]
+    n = (dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0])
+    # the ray through a pixel is z (a, b, 1): z cancels from the cosine
+    ra, rb = a[:, 1:-1], b[1:-1, :]
+    dot = np.abs(n[0] * ra + n[1] * rb + n[2])
+    norms = np.sqrt((n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (ra * ra + rb * rb + 1))
+    zi = z[1:-1, 1:-1]
+    ok = (zi > 0) & (norms > 0) & (z[1:-1, 2:] > 0) & (z[1:-1, :-2] > 0) & (z[2:, 1:-1] > 0) & (z[:-2, 1:-1] > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        theta = np.where(ok, np.arccos(np.clip(dot / norms, 0.0, 1.0)), np.float32(np.pi / 2))
+    inner = np.pad(theta.astype(np.float32), 1, mode="edge")
+    return np.where(z > 0, inner, np.float32(np.pi / 2))
 
 
 def _shift(depth: np.ndarray, sigma: np.ndarray | float, rng: np.random.Generator) -> np.ndarray:
     """Each pixel takes the depth of the pixel at its position plus N(0, sigma) pixels (nearest, clamped)."""
     h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w]
-    du, dv = rng.normal(0.0, 1.0, (2, h, w)) * sigma
-    uu = np.clip(np.rint(u + du), 0, w - 1).astype(np.int64)
-    vv = np.clip(np.rint(v + dv), 0, h - 1).astype(np.int64)
-    return depth[vv, uu]
+    du, dv = rng.standard_normal((2, h, w), dtype=np.float32) * sigma
+    uu = np.clip(np.rint(np.arange(w, dtype=np.float32)[None, :] + du), 0, w - 1).astype(np.intp)
+    vv = np.clip(np.rint(np.arange(h, dtype=np.float32)[:, None] + dv), 0, h - 1).astype(np.intp)
+    return depth.ravel().take(vv * w + uu)
 
 
 def _span(depth: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest and farthest measured depth (H, W) in each pixel's (2 radius + 1)^2 window (0 counts as none)."""
-    d = np.where(depth > 0, depth, np.nan).astype(np.float64)
-    pad = np.pad(d, radius, constant_values=np.nan)
-    h, w = depth.shape
-    stack = np.stack([pad[i:i + h, j:j + w] for i in range(2 * radius + 1) for j in range(2 * radius + 1)])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows (no depth anywhere) give NaN
-        return np.nanmin(stack, 0), np.nanmax(stack, 0)
+    """Nearest and farthest measured depth (H, W) in each pixel's (2 radius + 1)^2 window (0 counts as none;
+    NaN where the window has no depth). Separable min and max filters: the nanmin/nanmax of the window."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    d = depth.astype(np.float32)
+    size = 2 * radius + 1
+    near = minimum_filter(np.where(d > 0, d, np.float32(np.inf)), size=size, mode="constant", cval=np.inf)
+    far = maximum_filter(np.where(d > 0, d, np.float32(-np.inf)), size=size, mode="constant", cval=-np.inf)
+    none = np.isinf(near)
+    near[none] = np.nan
+    far[none] = np.nan
+    return near, far
 
 
 def projector_shadow(depth: np.ndarray, K: np.ndarray, baseline: float, focal: float) -> np.ndarray:
@@ -97,19 +103,20 @@ def kinect_v1(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator, c: dic
     h, w = depth.shape
     scale = w / 640.0
     theta = incidence(depth, K)
-    t = np.minimum(theta, np.radians(89.0))
-    grazing = t ** 2 / (np.pi / 2 - t) ** 2
+    t = np.minimum(theta, np.float32(np.radians(89.0)))
+    rest = np.float32(np.pi / 2) - t
+    grazing = t * t / (rest * rest)
     a0, a1 = c["lateral_px"]
-    z = _shift(depth, (a0 + a1 * t / (np.pi / 2 - t)) * scale, rng).astype(np.float64)
-    s0, s1, z0, s2 = c["axial_m"]
+    z = _shift(depth.astype(np.float32), (np.float32(a0) + np.float32(a1) * t / rest) * np.float32(scale), rng)
+    s0, s1, z0, s2 = (np.float32(v) for v in c["axial_m"])
     with np.errstate(divide="ignore", invalid="ignore"):
-        sigma = s0 + s1 * (z - z0) ** 2 + s2 / np.sqrt(np.maximum(z, 1e-6)) * grazing
-        z = z + rng.normal(0.0, 1.0, (h, w)) * sigma
-        bf = c["baseline_m"] * c["ir_focal_px_at_640"] * scale  # pixel-metres
-        step = c["disparity_step_px"]
-        disparity = np.where(z > 0, bf / z, 0.0)
+        sigma = s0 + s1 * (z - z0) ** 2 + s2 / np.sqrt(np.maximum(z, np.float32(1e-6))) * grazing
+        z = z + rng.standard_normal((h, w), dtype=np.float32) * sigma
+        bf = np.float32(c["baseline_m"] * c["ir_focal_px_at_640"] * scale)  # pixel-metres
+        step = np.float32(c["disparity_step_px"])
+        disparity = np.where(z > 0, bf / z, np.float32(0))
         quantised = np.rint(disparity / step) * step
-        z = np.where(quantised > 0, bf / quantised, 0.0)
+        z = np.where(quantised > 0, bf / quantised, np.float32(0))
     lo, hi = c["range_m"]
     missing = (depth <= 0) | (z < lo) | (z > hi) | (theta > np.radians(c["max_angle_deg"]))
     missing |= projector_shadow(depth, K, c["baseline_m"], c["ir_focal_px_at_640"] * scale)
