@@ -40,6 +40,7 @@ from darnn import distributed
 from darnn.train import TrainConfig, config_as_today, train
 
 from .presets import Preset
+from .provenance import now, provenance
 from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all", "noise")
@@ -465,7 +466,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     if cfg.experiment not in EXPERIMENTS:
         raise UserError(f"unknown --experiment {cfg.experiment!r}; expected one of {', '.join(EXPERIMENTS)}")
     check_out(cfg.out)
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), now()
     revision = git_revision()  # the code the cells are made with (the tree may change while it runs)
     cfg = dataclasses.replace(cfg, revision=revision)
     backbone = backbone_record(cfg)  # a missing or wrong backbone file is an error now, not after rendering
@@ -482,23 +483,32 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     todo = cells_for(cfg)
     # ablation: the DA-RNNs' association also from KinectFusion's poses instead of the dataset's
     icp = icp_trajectories(cfg, ds, progress) if main and any(m == "darnn" for m, _ in todo) else None
+    cell_seconds = {}
     for model, inp in todo:
+        t = time.perf_counter()
         cells[f"{model}-{inp}"] = run_cell(cfg, ds, model, inp, progress, icp["poses"] if icp else None)
+        cell_seconds[f"{model}-{inp}"] = time.perf_counter() - t
     mapping, fold2 = results.get("mapping", {}), results.get("fold2_cells", {})
     if cfg.experiment in ("mapping", "all") and mapping_folds(cfg, ds) == 2:
         # Table 4's second fold: DA-RNN RGB-D (and the FCN it starts from) trained on the test videos, on
         # every rank under torchrun; run_mapping then finds them trained
         cfg2 = dataclasses.replace(cfg, fold=2)
+        t = time.perf_counter()
         run_cell(cfg2, open_dataset(cfg2.spec), "darnn", "rgbd", progress)
+        cell_seconds["darnn-rgbd-fold2"] = time.perf_counter() - t
     noise = results.get("noise")
     if cfg.experiment == "noise":  # trains on every rank under torchrun, like the cells above
         from .noise_experiment import run_noise
 
+        t = time.perf_counter()
         noise = run_noise(cfg, progress)
+        cell_seconds["noise"] = time.perf_counter() - t
     if not main:
         return {}
     if cfg.experiment in ("mapping", "all"):
+        t = time.perf_counter()
         mapping, fold2 = run_mapping(cfg, ds, progress)
+        cell_seconds["mapping"] = time.perf_counter() - t
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
         "backbone": backbone, "data": cfg.spec.to_dict(), "layout": ds.layout, "protocol": protocol_of(ds),
@@ -512,6 +522,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
         "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),
         "seconds_this_call": time.perf_counter() - t0,
+        "provenance": provenance(results.get("provenance"), started, time.perf_counter() - t0, cell_seconds),
     }
     fmt.write_json_atomic(results_path, results)
     fmt.write_json_atomic(cfg.out / "run_config.json", {"preset": cfg.preset.to_dict(), "inputs": list(cfg.inputs),

@@ -41,11 +41,13 @@ RUNS = [
 
 
 def _fuse(data: Path, scene: str, out: Path, options: list[str]) -> dict:
+    """fuse's stats.json, or {"error": its last line} when it failed (the other rows still run)."""
     cmd = [sys.executable, "-c", "from benchmark.cli import main; main()", "fuse", "--data", str(data), "--scene", scene,
            "--labels", "gt", "--poses", "icp", "--out", str(out), "--no-progress", *options]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[-400:]}")
+        lines = proc.stderr.strip().splitlines()
+        return {"error": lines[-1] if lines else f"exit code {proc.returncode}"}
     return json.loads((out / "stats.json").read_text())
 
 
@@ -59,15 +61,19 @@ def run(cfg: ScaleConfig, out: Path | None = None, progress: bool = True) -> dic
         for i, (name, video, options) in enumerate(RUNS):
             data, scene = videos[video]
             st = _fuse(data, scene, tmp / f"run{i}", options)
+            if "error" in st:
+                rows.append({"name": name, "video": video, "options": options, "error": st["error"]})
+                continue
             rows.append({"name": name, "video": video, "options": options, "map_bytes": st["map_bytes"],
                          "peak_rss_bytes": st["peak_rss_bytes"], "fps": st["fps"], "seconds": st["seconds"],
                          "frames": st["frames"], "ate_rmse": st["ate"]["rmse"],
                          "map_iou": st.get("map_labels_2d", {}).get("mean_iou")})
     by = {r["name"]: r for r in rows}
     dense, sparse = by[RUNS[0][0]], by[RUNS[1][0]]
+    both = "error" not in dense and "error" not in sparse
     result = {"config": asdict(cfg), "rows": rows,
-              "tabletop_sparse_over_dense_bytes": sparse["map_bytes"] / dense["map_bytes"],
-              "tabletop_ate_difference_m": sparse["ate_rmse"] - dense["ate_rmse"]}
+              "tabletop_sparse_over_dense_bytes": sparse["map_bytes"] / dense["map_bytes"] if both else None,
+              "tabletop_ate_difference_m": sparse["ate_rmse"] - dense["ate_rmse"] if both else None}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(out / "kinfu_scale.json", result)
@@ -78,9 +84,13 @@ def report(result: dict) -> str:
     c = result["config"]
     lines = [f"maps at {c['width']}x{c['height']}, {c['frames']} frames, --labels gt --poses icp, each its own process:"]
     for r in result["rows"]:
+        if "error" in r:
+            lines.append(f"  {r['name']:<34} failed: {r['error']}")
+            continue
         lines.append(f"  {r['name']:<34} map {r['map_bytes'] / 2 ** 20:8.1f} MiB, peak {r['peak_rss_bytes'] / 2 ** 30:5.2f} "
                      f"GiB, {r['fps']:5.2f} frames/s steady, {r['frames'] / r['seconds']:5.2f} whole, ATE "
                      f"{1000 * r['ate_rmse']:.2f} mm, map IoU {r['map_iou'] if r['map_iou'] is None else round(100 * r['map_iou'], 1)}")
-    lines.append(f"  table-top: sparse / dense map bytes {result['tabletop_sparse_over_dense_bytes']:.3f}, ATE sparse - "
-                 f"dense {1000 * result['tabletop_ate_difference_m']:+.3f} mm")
+    if result["tabletop_sparse_over_dense_bytes"] is not None:
+        lines.append(f"  table-top: sparse / dense map bytes {result['tabletop_sparse_over_dense_bytes']:.3f}, ATE "
+                     f"sparse - dense {1000 * result['tabletop_ate_difference_m']:+.3f} mm")
     return "\n".join(lines)

@@ -113,6 +113,20 @@ def _clear_of(points: np.ndarray, quads: list[np.ndarray], clearance: float) -> 
     return True
 
 
+def walk_loop(quads: list[np.ndarray], path_half: np.ndarray, walk, rng: np.random.Generator) -> np.ndarray:
+    """(N, 2) the loop a person walks: close around the furniture (its footprints' bounding box, the walk's
+    clearance beyond its corners even where the wobble pulls in), within ``path_half`` of the room centre
+    (the walls' clearance), so the camera stays about a metre from what it films, as on RGB-D Scenes."""
+    pts = np.concatenate(quads)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    # the rounded rectangle passes its diagonal at 2^(-1/4) of its half sizes: grow it so the box's corners
+    # keep the clearance there after the wobble's pull
+    half = np.minimum((hi - lo) / 2 + walk.furniture_clearance, path_half * (1 - walk.wobble))
+    half = np.minimum(half * 2 ** 0.25 / (1 - walk.wobble), path_half)
+    centre = np.clip((lo + hi) / 2, -(path_half - half), path_half - half)
+    return loop_points(half, centre, walk.wobble, rng.uniform(0, 2 * np.pi))
+
+
 def _lights(cfg: RoomConfig, interior: np.ndarray, ceiling: float, intensity_scale: float,
             rng: np.random.Generator) -> list[PointLightSpec]:
     out = []
@@ -151,7 +165,7 @@ def compose_room(config: GeneratorConfig, index: int, library: AssetLibrary) -> 
         if layout is None:
             continue
         poses, quads = layout
-        loop = loop_points(path_half, np.zeros(2), walk.wobble, rng.uniform(0, 2 * np.pi))
+        loop = walk_loop(quads, path_half, walk, rng)
         if _clear_of(loop, quads, walk.furniture_clearance):
             break
     else:

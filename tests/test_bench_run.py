@@ -19,6 +19,30 @@ def smoke(tmp_path_factory):
     return data, out
 
 
+def test_the_run_records_what_ran_where_and_how_long(smoke):
+    import datetime as dt
+    import os
+    import platform
+    import subprocess
+
+    import torch
+
+    from conftest import ROOT
+
+    _, out = smoke
+    prov = json.loads((out / "results.json").read_text())["provenance"]
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    assert prov["revision"] == head and isinstance(prov["dirty"], bool)
+    assert prov["command"].startswith("darnn-bench run --input depth --preset smoke --seeds 2")
+    assert prov["calls"] == 1 and prov["commands"] == [prov["command"]]
+    started, finished = dt.datetime.fromisoformat(prov["started"]), dt.datetime.fromisoformat(prov["finished"])
+    assert 0 < (finished - started).total_seconds() + 1 and prov["seconds"] <= (finished - started).total_seconds() + 1
+    assert set(prov["cell_seconds"]) == {"fcn-depth", "darnn-depth"} and all(v > 0 for v in prov["cell_seconds"].values())
+    assert sum(prov["cell_seconds"].values()) < prov["seconds"]
+    assert prov["cores"] == os.cpu_count() and prov["torch"] == torch.__version__
+    assert prov["python"] == platform.python_version() and prov["cpu"] and prov["peak_rss_bytes"] > 50 * 2**20
+
+
 def test_smoke_run_writes_every_output(smoke):
     data, out = smoke
     for name in ("results.json", "iou.csv", "iou.tex", "ablations.csv", "ablations.tex", "runtime.csv", "runtime.tex",

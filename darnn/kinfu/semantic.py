@@ -94,7 +94,10 @@ def semantic_mesh(volume, colours: np.ndarray | None = None) -> trimesh.Trimesh:
         observed = weight_t.cpu().numpy() > 0
         if not (observed.any() and tsdf[observed].min() < 0 < tsdf[observed].max()):
             continue
-        verts, faces, _, _ = marching_cubes(tsdf, level=0.0, mask=observed)
+        try:
+            verts, faces, _, _ = marching_cubes(tsdf, level=0.0, mask=observed)
+        except RuntimeError:  # the sign changes only next to unobserved voxels: no whole cube holds a surface
+            continue
         world = first.cpu().numpy() + volume.cfg.voxel_size * verts[:, ::-1]  # (z, y, x) -> x, y, z
         # skimage orders faces for increasing values outward; the TSDF grows towards free space, so flip
         parts.append(trimesh.Trimesh(world, faces[:, ::-1], process=False))
