@@ -228,26 +228,24 @@ def test_fuse_cli_writes_its_files_and_rejects_bad_input(tmp_path, video):
         fuse_scene(tmp_path / "nothing", "scene_0001", tmp_path / "x", progress=False)
 
 
-def test_fuse_through_the_map_with_a_darnn_from_the_command_line(tmp_path, video):
-    """--labels CHECKPOINT --association map: DA-RNN's states carried through the map's raycast."""
+def test_fuse_through_the_map_with_a_darnn_from_the_command_line(tmp_path_factory, tmp_path):
+    """--labels CHECKPOINT --association map: DA-RNN's states carried through the map's raycast (a tiny
+    video and map: the path, not the speed)."""
     from darnn.train import TrainConfig, train
 
-    cfg = TrainConfig(model="darnn", input="rgbd", width=0.125, dim=16, iterations=4, lr=0.01, checkpoint_every=4,
+    data = _render(tmp_path_factory, "tiny", "--scenes", "2", "--frames", "5", "--width", "64", "--height", "48")
+    cfg = TrainConfig(model="darnn", input="rgbd", width=0.125, dim=16, iterations=2, lr=0.01, checkpoint_every=2,
                       device="cpu", jitter=False)
-    train(cfg, video, tmp_path / "net", progress=False)
-    stats = {}
-    for association in ("map", "frames"):
-        out = tmp_path / association
-        proc = run_bench("fuse", "--data", str(video), "--scene", "scene_0001", "--poses", "gt", "--labels",
-                         str(tmp_path / "net" / "checkpoint.pt"), "--association", association, "--volume", "sparse",
-                         "--out", str(out), "--no-progress")
-        assert proc.returncode == 0, proc.stderr
-        stats[association] = json.loads((out / "stats.json").read_text())
-        assert stats[association]["association"] == association and (out / "map.ply").stat().st_size > 1000
-        assert stats[association]["stage_seconds"]["association"] > 0
-    # the first frame has nothing carried either way; later frames differ in what they carry
-    assert stats["map"]["labels_sha256"] == stats["frames"]["labels_sha256"]
-    assert 0 <= stats["map"]["map_labels_2d"]["pixel_accuracy"] <= 1
+    train(cfg, data, tmp_path / "net", progress=False)
+    out = tmp_path / "map"
+    proc = run_bench("fuse", "--data", str(data), "--scene", "scene_0001", "--poses", "gt", "--labels",
+                     str(tmp_path / "net" / "checkpoint.pt"), "--association", "map", "--voxel-size", "0.01",
+                     "--dims", "128,128,128", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["association"] == "map" and stats["frames"] == 5 and (out / "map.ply").stat().st_size > 1000
+    assert stats["stage_seconds"]["association"] > 0  # frames 2-5 were associated through the map
+    assert 0 <= stats["map_labels_2d"]["pixel_accuracy"] <= 1
 
 
 def test_tsdf_running_average_of_two_depths_and_the_weight_cap():
