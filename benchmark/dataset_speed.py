@@ -90,7 +90,7 @@ def run(cfg: DatasetSpeedConfig, out: Path | None = None, progress: bool = True)
                 os.environ.pop("SCENEGEN_CACHE", None)
             else:
                 os.environ["SCENEGEN_CACHE"] = cache
-    from .experiments import git_revision
+    from .provenance import git_revision
 
     result = {"config": asdict(cfg), "git_revision": git_revision(), "rows": rows}
     if out is not None:

@@ -17,7 +17,6 @@ import dataclasses
 import importlib.metadata
 import os
 import resource
-import subprocess
 import time
 from pathlib import Path
 
@@ -39,8 +38,9 @@ from darnn.metrics import paired_bootstrap
 from darnn import distributed
 from darnn.train import TrainConfig, config_as_today, train
 
+from .points import parse_source
 from .presets import Preset
-from .provenance import now, provenance
+from .provenance import git_revision, now, provenance
 from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all", "noise")
@@ -298,9 +298,20 @@ def kinfu_config(cfg: RunConfig, ds: Dataset, name: str, poses: str = "icp"):
     return KinFuConfig(volume=volume, poses=poses, box_centre=centre)
 
 
+def track_video(cfg: RunConfig, ds: Dataset, name: str) -> np.ndarray:
+    """KinectFusion's (icp) camera-to-world poses (N, 4, 4) of one video with the preset's map, depth only."""
+    from darnn.kinfu import KinectFusion
+
+    scene = ds.scene(name)
+    kf = KinectFusion(kinfu_config(cfg, ds, name), ds.K, ds.height, ds.width, device=pick_device(cfg.device))
+    for i in range(len(scene)):
+        pose = scene.poses[i]
+        kf.process(torch.from_numpy(scene.depth(i)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
+    return torch.stack(kf.poses).double().cpu().numpy()
+
+
 def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
     """KinectFusion (icp) poses of the test videos, computed once and kept in ``kinfu/<scene>.txt``."""
-    from darnn.kinfu import KinectFusion
     from darnn.kinfu.trajectory import ate, read_tum, write_tum
 
     out, stats = {}, {}
@@ -308,12 +319,8 @@ def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
         path = cfg.out / "kinfu" / f"{name}.txt"
         scene = ds.scene(name)
         if not path.is_file():
-            kf = KinectFusion(kinfu_config(cfg, ds, name), ds.K, ds.height, ds.width, device=pick_device(cfg.device))
-            for i in range(len(scene)):
-                pose = scene.poses[i]
-                kf.process(torch.from_numpy(scene.depth(i)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
             path.parent.mkdir(parents=True, exist_ok=True)
-            write_tum(path, torch.stack(kf.poses).double().cpu().numpy())
+            write_tum(path, track_video(cfg, ds, name))
         out[name] = read_tum(path)[1]
         stats[name] = ate(out[name], scene.poses)["rmse"]
     return {"poses": out, "ate_rmse": stats}
@@ -323,12 +330,6 @@ def mapping_sources(p: Preset) -> list[str]:
     """Table 4's maps: the dataset's poses and KinectFusion's, and the ablations on the dataset's poses: the
     Bayesian label fusion ("gt+bayes") and labels of every K-th frame only ("gt+everyK")."""
     return ["gt", "icp"] + (["gt+bayes"] if p.bayes_ablation else []) + [f"gt+every{k}" for k in p.label_every_ablation]
-
-
-def parse_source(source: str) -> tuple[str, str, int]:
-    """A map source as (poses, label fusion rule, label every K)."""
-    poses, _, option = source.partition("+")
-    return poses, "bayes" if option == "bayes" else "average", int(option[5:]) if option.startswith("every") else 1
 
 
 def mapping_folds(cfg: RunConfig, ds: Dataset) -> int:
@@ -440,15 +441,6 @@ def versions() -> dict:
     return out
 
 
-def git_revision() -> str | None:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, timeout=10)
-        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if rev.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
 def check_out(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -522,7 +514,8 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
         "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),
         "seconds_this_call": time.perf_counter() - t0,
-        "provenance": provenance(results.get("provenance"), started, time.perf_counter() - t0, cell_seconds),
+        "provenance": provenance(results.get("provenance"), revision, started, time.perf_counter() - t0,
+                                 cell_seconds),
     }
     fmt.write_json_atomic(results_path, results)
     fmt.write_json_atomic(cfg.out / "run_config.json", {"preset": cfg.preset.to_dict(), "inputs": list(cfg.inputs),

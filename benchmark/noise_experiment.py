@@ -11,7 +11,6 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from scenegen import format as fmt
 from scenegen.config import GeneratorConfig
@@ -105,23 +104,15 @@ def run_noise(cfg, progress: bool) -> dict:
 def kinfu_on_noise(cfg, ds: dict, scenes: list[str], progress: bool) -> dict:
     """ATE RMSE of KinectFusion (icp) on clean and noisy depth of the same videos, and Open3D's on the noisy
     depth where it is installed (its tensor SLAM pipeline, the same voxel size and depth range)."""
-    from darnn.device import pick_device
-    from darnn.kinfu import KinectFusion
     from darnn.kinfu.trajectory import ate
 
-    from .experiments import kinfu_config
+    from .experiments import track_video
     from .kinfu_vs_open3d import KinfuBenchConfig, _open3d
 
     has_o3d = importlib.util.find_spec("open3d") is not None
     out = {}
     for name in scenes:
-        row = {}
-        for src, d in ds.items():
-            scene = d.scene(name)
-            kf = KinectFusion(kinfu_config(cfg, d, name), d.K, d.height, d.width, device=pick_device(cfg.device))
-            for i in range(len(scene)):
-                kf.process(torch.from_numpy(scene.depth(i)), torch.from_numpy(scene.poses[i]))
-            row[f"ours_{src}"] = ate(torch.stack(kf.poses).double().cpu().numpy(), scene.poses)["rmse"]
+        row = {f"ours_{src}": ate(track_video(cfg, d, name), d.scene(name).poses)["rmse"] for src, d in ds.items()}
         if has_o3d:
             scene = ds["noisy"].scene(name)
             raw = [fmt.encode_depth(scene.depth(i)) for i in range(len(scene))]

@@ -50,14 +50,20 @@ def points_intervals(results: dict) -> dict:
     return {p: precision_recall_bootstrap(point_counts(scenes, classes)) for p, scenes in scored_mapping(results).items()}
 
 
+def parse_source(source: str) -> tuple[str, str, int]:
+    """A Table 4 map source ("gt", "icp", "gt+bayes", "gt+every4") as (poses, label fusion rule, label every K)."""
+    poses, _, option = source.partition("+")
+    return poses, "bayes" if option == "bayes" else "average", int(option[5:]) if option.startswith("every") else 1
+
+
 def source_text(source: str) -> str:
     """A Table 4 map source as words: "gt" -> "gt poses", "gt+bayes" -> "gt poses, Bayesian fusion",
     "gt+every4" -> "gt poses, labels every 4th frame"."""
-    poses, _, option = source.partition("+")
-    if option == "bayes":
+    poses, rule, every = parse_source(source)
+    if rule == "bayes":
         return f"{poses} poses, Bayesian fusion"
-    if option.startswith("every"):
-        return f"{poses} poses, labels every {_ordinal(int(option[5:]))} frame"
+    if every > 1:
+        return f"{poses} poses, labels every {_ordinal(every)} frame"
     return f"{poses} poses"
 
 

@@ -21,6 +21,12 @@ def _git(*args: str) -> str | None:
         return None
 
 
+def git_revision() -> str | None:
+    """The checkout's commit, with "-dirty" when the tree has changes; None outside git."""
+    rev, status = _git("rev-parse", "HEAD"), _git("status", "--porcelain")
+    return None if rev is None else rev + ("-dirty" if status else "")
+
+
 def cpu_model() -> str:
     """The CPU's model name (Linux's /proc/cpuinfo), else what the platform module says."""
     try:
@@ -36,20 +42,22 @@ def now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def provenance(previous: dict | None, started: str, seconds: float, cell_seconds: dict[str, float]) -> dict:
-    """This call's record merged with ``previous`` (the results.json's, when resumed). ``seconds`` and
-    ``cell_seconds`` are this call's; the record holds their sums over all calls."""
+def provenance(previous: dict | None, revision: str | None, started: str, seconds: float,
+               cell_seconds: dict[str, float]) -> dict:
+    """This call's record merged with ``previous`` (the results.json's, when resumed). ``revision`` is
+    ``git_revision()`` as the call began (the code its cells were made with); ``seconds`` and ``cell_seconds``
+    are this call's; the record holds their sums over all calls."""
     import torch
 
     prev = previous or {}
     cells = dict(prev.get("cell_seconds", {}))
     for name, s in cell_seconds.items():
         cells[name] = cells.get(name, 0.0) + s
-    status = _git("status", "--porcelain")
+    command = " ".join(["darnn-bench", *sys.argv[1:]])
     return {
-        "revision": _git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None,
-        "command": " ".join(["darnn-bench", *sys.argv[1:]]) if sys.argv and sys.argv[0] else None,
-        "commands": prev.get("commands", []) + [" ".join(["darnn-bench", *sys.argv[1:]])],
+        "revision": revision and revision.removesuffix("-dirty"),
+        "dirty": None if revision is None else revision.endswith("-dirty"),
+        "command": command, "commands": prev.get("commands", []) + [command],
         "started": prev.get("started", started), "finished": now(),
         "seconds": prev.get("seconds", 0.0) + seconds, "cell_seconds": cells, "calls": prev.get("calls", 0) + 1,
         "cpu": cpu_model(), "cores": os.cpu_count(), "torch": torch.__version__,

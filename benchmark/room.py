@@ -1,8 +1,9 @@
 """A room-scale test video for the maps: a 4 x 4 x 3 m room (floor, four walls, ceiling) with a table, a
 sofa-sized block and a coffee table, seen by a camera walking a circle inside it and looking at the walls.
 Depth, labels and a shaded colour are ray-cast analytically (numpy, no renderer) and written as a native
-dataset, so ``darnn-bench fuse`` reads it like any other. It stands in for the room generator of
-``scenegen render --protocol rgbd-scenes`` until that exists."""
+dataset, so ``darnn-bench fuse`` reads it like any other. ``kinfu-scale`` keeps it beside the room protocol of
+``scenegen render --protocol rgbd-scenes``: its depth is exact and its size fixed, so the memory rows
+compare one video from run to run."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -26,7 +26,7 @@ from scenegen import format as fmt
 from scenegen import gl
 from scenegen.assets.library import select_assets
 from scenegen.classes import classes
-from scenegen.config import GeneratorConfig, RenderConfig
+from scenegen.config import GeneratorConfig
 from scenegen.generate import default_workers, render_dataset, run_pool
 
 
@@ -86,13 +86,18 @@ def compare_encoders(frames: list[dict], levels: tuple[int, ...] = (1, 3), round
                    "seconds_rounds": t} for name, t in seconds.items()}
 
 
+def _config(cfg: SpeedConfig, protocol: str, noise: str) -> GeneratorConfig:
+    """The generator of one side of the comparison: the same scenes, frames, seed and size on every side."""
+    return GeneratorConfig.for_protocol(protocol, scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
+                                        render_width=cfg.width, render_height=cfg.height, render_depth_noise=noise)
+
+
 def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)  # fail before the minutes of rendering, not after
     platform = gl.resolve(cfg.gl)
     workers = cfg.workers or default_workers()
-    gen = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
-                          render=RenderConfig(width=cfg.width, height=cfg.height))
+    gen = _config(cfg, "shapenet-scene", "none")
     with tempfile.TemporaryDirectory(prefix="scenegen-bench-") as tmp:
         t0 = time.perf_counter()
         selection = select_assets(list(classes()), gen.assets)
@@ -106,15 +111,12 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         encoders = compare_encoders(frames)
         noisy = {}
         for model in cfg.noise_models:  # the same scenes again, the depth pass with the sensor's noise
-            ng = GeneratorConfig(scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
-                                 render=RenderConfig(width=cfg.width, height=cfg.height, depth_noise=model))
-            noisy[model] = render_dataset(ng, Path(tmp) / f"noise-{model}", platform, workers, progress).fps
+            noisy[model] = render_dataset(_config(cfg, "shapenet-scene", model), Path(tmp) / f"noise-{model}",
+                                          platform, workers, progress).fps
         rooms = None
         if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
-            rg = GeneratorConfig.for_protocol("rgbd-scenes", scenes=cfg.scenes, frames=cfg.frames, seed=cfg.seed,
-                                              render_width=cfg.width, render_height=cfg.height,
-                                              render_depth_noise="none")
-            rooms = render_dataset(rg, Path(tmp) / "rooms", platform, workers, progress).fps
+            rooms = render_dataset(_config(cfg, "rgbd-scenes", "none"), Path(tmp) / "rooms", platform, workers,
+                                   progress).fps
     bare_fps = sum(r["frames"] for r in bare) / bare_s
     per_worker: dict[int, list[float]] = {}
     for r in bare:  # results arrive in completion order, so per worker they are in time order

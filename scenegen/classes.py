@@ -12,8 +12,7 @@ from .manifest import PROTOCOL_CLASSES, ClassSpec, Manifest, load_manifest
 PROTOCOLS: tuple[str, ...] = tuple(PROTOCOL_CLASSES)
 #: The six classes that stand on the table (the table itself is class "table"); their roles are fixed.
 TABLETOP_CLASSES: tuple[str, ...] = ("bottle", "can", "cap", "keyboard", "monitor", "mug")
-#: The room protocol's furniture and the small objects that stand on its tables.
-ROOM_FURNITURE: tuple[str, ...] = ("coffee_table", "office_chair", "sofa", "table")
+#: The small objects that stand on the room protocol's tables.
 ROOM_OBJECTS: tuple[str, ...] = ("bowl", "cap", "cereal_box", "coffee_mug", "soda_can")
 
 

@@ -121,8 +121,7 @@ def walk_loop(quads: list[np.ndarray], path_half: np.ndarray, walk, rng: np.rand
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     # the rounded rectangle passes its diagonal at 2^(-1/4) of its half sizes: grow it so the box's corners
     # keep the clearance there after the wobble's pull
-    half = np.minimum((hi - lo) / 2 + walk.furniture_clearance, path_half * (1 - walk.wobble))
-    half = np.minimum(half * 2 ** 0.25 / (1 - walk.wobble), path_half)
+    half = np.minimum(((hi - lo) / 2 + walk.furniture_clearance) * 2 ** 0.25 / (1 - walk.wobble), path_half)
     centre = np.clip((lo + hi) / 2, -(path_half - half), path_half - half)
     return loop_points(half, centre, walk.wobble, rng.uniform(0, 2 * np.pi))
 

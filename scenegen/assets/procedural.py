@@ -19,13 +19,14 @@ from .shapes import _SECTIONS, _box, _color, _grey, _lathe
 
 SOURCE = "procedural"
 
-#: Instances per class: the counts of ShapeNet models the paper used; for the room protocol's classes, its
-#: manifest's counts (the room itself is "background").
+#: Instances per class: the counts of ShapeNet models the paper used; for the room protocol's own classes
+#: its manifest's counts (the room itself is "background"); cap and table, shared, keep the table-top's.
 INSTANCE_COUNTS = {"bottle": 110, "can": 25, "cap": 23, "keyboard": 36, "monitor": 95, "mug": 65, "table": 508,
                    "background": 200, "bowl": 186, "cereal_box": 40, "coffee_mug": 214, "coffee_table": 100,
                    "office_chair": 100, "soda_can": 108, "sofa": 100}
 #: The order that seeds each family's draws (never the manifest's ids, which differ between protocols).
 SEED_ORDER = KNOWN_CLASSES + tuple(c for c in ROOM_CLASSES if c not in KNOWN_CLASSES)
+
 
 def bottle(rng: np.random.Generator) -> list[Part]:
     r = rng.uniform(0.025, 0.045)

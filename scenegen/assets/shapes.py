@@ -28,5 +28,3 @@ def _box(extents, centre) -> trimesh.Trimesh:
     m = trimesh.creation.box(extents=extents)
     m.apply_translation(centre)
     return m
-
-
