@@ -39,6 +39,11 @@ def _quad(asset: Asset, scale: float, xy: np.ndarray, yaw: float, grow: float = 
     return footprint(*half, centre, yaw)
 
 
+def _scale(asset: Asset) -> float:
+    """The asset's own factor to its class's size (each chair its own: models differ in their extent)."""
+    return scale_to_size(asset, PROTOCOL)
+
+
 def _half(asset: Asset, scale: float) -> np.ndarray:
     b = asset.bounds * scale
     return (b[1, :2] - b[0, :2]) / 2
@@ -50,7 +55,7 @@ def _inside(quad: np.ndarray, half: np.ndarray) -> bool:
     return bool((((np.abs(quad) / half) ** 4).sum(axis=1) <= 1.0).all())
 
 
-def layout_furniture(sofa: Asset, coffee: Asset, table: Asset, chairs: list[Asset], scales: dict, region: np.ndarray,
+def layout_furniture(sofa: Asset, coffee: Asset, table: Asset, chairs: list[Asset], region: np.ndarray,
                      cfg: RoomConfig, rng: np.random.Generator, tries: int = 50):
     """Poses (x, y, yaw) for sofa, coffee table, table and chairs (in that order) and their footprints, all
     inside the rounded rectangle of ``region`` (2,) half sizes about the room centre (``_inside``) and ``furniture_margin`` apart; None when this
@@ -70,27 +75,27 @@ def layout_furniture(sofa: Asset, coffee: Asset, table: Asset, chairs: list[Asse
         return not any(rectangles_overlap(g, o) for g in grown for o in others)
 
     yaw = np.radians(90.0 * int(rng.integers(4)) + rng.uniform(-10, 10))
-    sofa_xy = somewhere(_half(sofa, scales["sofa"]), yaw)
+    sofa_xy = somewhere(_half(sofa, _scale(sofa)), yaw)
     ahead = rotation_z(yaw)[:2, :2] @ np.array([0.0, 1.0])
-    gap = _half(sofa, scales["sofa"])[1] + cfg.coffee_table_gap + _half(coffee, scales["coffee_table"])[1]
-    lounge = [(sofa_xy, yaw, sofa, scales["sofa"]),
-              (sofa_xy + gap * ahead + rng.uniform(-0.1, 0.1, 2), yaw, coffee, scales["coffee_table"])]
+    gap = _half(sofa, _scale(sofa))[1] + cfg.coffee_table_gap + _half(coffee, _scale(coffee))[1]
+    lounge = [(sofa_xy, yaw, sofa, _scale(sofa)),
+              (sofa_xy + gap * ahead + rng.uniform(-0.1, 0.1, 2), yaw, coffee, _scale(coffee))]
     if not fits(lounge, []):
         return None
     taken = [_quad(a, sc, xy, w, m / 2) for xy, w, a, sc in lounge]
-    t_half = _half(table, scales["table"])
-    c_depth = 2 * _half(chairs[0], scales["office_chair"])[1] if chairs else 0.0
+    t_half = _half(table, _scale(table))
+    c_depth = max((2 * _half(c, _scale(c))[1] for c in chairs), default=0.0)  # room for the deepest chair
     for _ in range(tries):
         t_yaw = rng.uniform(0, 2 * np.pi)
         t_xy = somewhere(t_half + c_depth, t_yaw)
-        desk = [(t_xy, t_yaw, table, scales["table"])]
+        desk = [(t_xy, t_yaw, table, _scale(table))]
         for chair, side in zip(chairs, rng.permutation(4)):
             normal = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]][side], dtype=np.float64)
-            reach = t_half @ np.abs(normal) + _half(chair, scales["office_chair"])[1] + 0.05  # clear of the top
+            reach = t_half @ np.abs(normal) + _half(chair, _scale(chair))[1] + 0.05  # clear of the top
             local = normal * reach + np.array([normal[1], normal[0]]) * rng.uniform(-0.15, 0.15)
             towards = -rotation_z(t_yaw)[:2, :2] @ normal
             facing = np.arctan2(-towards[0], towards[1])  # the yaw that turns the chair's +Y towards the table
-            desk.append((t_xy + rotation_z(t_yaw)[:2, :2] @ local, facing, chair, scales["office_chair"]))
+            desk.append((t_xy + rotation_z(t_yaw)[:2, :2] @ local, facing, chair, _scale(chair)))
         chairs_apart = all(not rectangles_overlap(_quad(a, sc, xy, w, m / 2), _quad(b, sb, xb, wb, m / 2))
                            for i, (xy, w, a, sc) in enumerate(desk[1:]) for xb, wb, b, sb in desk[2 + i:])
         if chairs_apart and fits(desk, taken):
@@ -149,9 +154,6 @@ def compose_room(config: GeneratorConfig, index: int, library: AssetLibrary) -> 
     interior, floor_top, ceiling = room_interior(room)
     sofa, coffee, table = pick("sofa"), pick("coffee_table"), pick("table")
     chairs = [pick("office_chair") for _ in range(int(rng.integers(cfg.chairs_min, cfg.chairs_max + 1)))]
-    scales = {c: scale_to_size(a, PROTOCOL) for c, a in (("sofa", sofa), ("coffee_table", coffee), ("table", table))}
-    if chairs:
-        scales["office_chair"] = scale_to_size(chairs[0], PROTOCOL)
     path_half = interior - walk.wall_clearance
     # the loop pulled in by its wobble and the clearance (close to the offset curve; checked point by point below)
     region = path_half * (1 - walk.wobble) - walk.furniture_clearance
@@ -160,7 +162,7 @@ def compose_room(config: GeneratorConfig, index: int, library: AssetLibrary) -> 
     for attempt in range(cfg.layout_attempts):
         if attempt == cfg.layout_attempts // 2 and len(chairs) > cfg.chairs_min:
             chairs = chairs[:cfg.chairs_min]  # a small room: fewer chairs
-        layout = layout_furniture(sofa, coffee, table, chairs, scales, region, cfg, rng)
+        layout = layout_furniture(sofa, coffee, table, chairs, region, cfg, rng)
         if layout is None:
             continue
         poses, quads = layout
@@ -174,7 +176,7 @@ def compose_room(config: GeneratorConfig, index: int, library: AssetLibrary) -> 
     objects = [PlacedObject(0, room, 1.0, room_pose, PROTOCOL)]
     furniture = [sofa, coffee, table] + chairs
     for k, ((xy, yaw), asset) in enumerate(zip(poses, furniture)):
-        objects.append(PlacedObject(1 + k, asset, scales[asset.class_name], make_pose(rotation_z(yaw), [*xy, 0.0]),
+        objects.append(PlacedObject(1 + k, asset, _scale(asset), make_pose(rotation_z(yaw), [*xy, 0.0]),
                                     PROTOCOL))
     tops = []
     for holder in objects[2:4]:  # the coffee table and the table: objects in its frame, then to the world

@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 from conftest import mesh_in_world, run_cli
 from scenegen.assets import ProceduralLibrary
 from scenegen.assets.furniture import WALL
+from scenegen.classes import class_spec
 from scenegen.compose import compose_scene
 from scenegen.config import GeneratorConfig
 from scenegen.room import room_interior
@@ -46,6 +47,8 @@ def test_furniture_stands_on_the_floor_inside_the_room_apart(rooms):
         inner = (room.bounds[1, :2] - room.bounds[0, :2]) / 2 - WALL
         furniture = [o for o in s.objects if o.class_name in ("sofa", "coffee_table", "table", "office_chair")]
         meshes = [mesh_in_world(o) for o in furniture]
+        for o in furniture:  # each piece at its class's size, whichever model it is (two chairs alike)
+            assert np.ptp(o.asset.bounds, axis=0).max() * o.scale == pytest.approx(class_spec(o.class_name, "rgbd-scenes").size)
         for m in meshes:
             assert m.bounds[0, 2] == pytest.approx(0.0, abs=1e-9)
             assert (np.abs(m.vertices[:, :2]) < inner).all()
