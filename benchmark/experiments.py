@@ -79,7 +79,7 @@ class RunConfig:
         """How the cells read the dataset: its layout and options, at the preset's size and frame step."""
         p = self.preset
         return DataSpec(str(self.data), self.data_format, self.intrinsics, self.depth_scale, (p.width, p.height),
-                        p.frame_step, swap_splits=self.fold == 2)
+                        p.frame_step, swap_splits=self.fold == 2, val_from_train=p.val_scenes if p.val_every else 0)
 
     def cell_name(self, model: str, inp: str) -> str:
         return f"{model}-{inp}" + ("-fold2" if self.fold == 2 else "") + (f"-{self.tag}" if self.tag else "")
@@ -127,13 +127,17 @@ def ensure_data(cfg: RunConfig, progress: bool) -> Dataset:
         state = "does not exist" if not cfg.data.exists() else "is partly rendered"
         print(f"{cfg.data} {state}: rendering {p.scenes} scenes x {p.frames} frames at {p.width}x{p.height} "
               f"(preset {p.name}) with scenegen")
-        render(cfg.data, p.scenes, p.frames, (p.width, p.height), cfg.seed, progress)
+        render(cfg.data, p.scenes, p.frames, (p.width, p.height), cfg.seed, progress, val_scenes=p.val_scenes)
     try:
         ds = open_dataset(cfg.spec)
         if not ds.has_labels:
             raise DatasetError(f"{cfg.data} ({ds.layout}) has no labels to train and score on")
         if not ds.scene_names("train") or not ds.scene_names("test"):
             raise DatasetError(f"{cfg.data} needs scenes in both the train and the test split")
+        if ds.source.get("val_from_train"):
+            held = ds.source["val_from_train"]
+            print(f"{cfg.data} has no val split: its last {len(held)} training videos ({', '.join(held)}) are held "
+                  f"out of training for the validation curve")
     except (KeyError, TypeError, ValueError) as e:
         raise UserError(f"{cfg.data} is not a usable dataset: {e}") from None
     return ds

@@ -21,8 +21,10 @@ class Preset:
     lr: float = 1e-4
     lrs: dict = field(default_factory=dict)  # per-model lr where it differs from ``lr``
     backbone: str | None = None  # VGG16 weights every stream starts from (darnn.models.backbone), None: scratch
-    val_every: int = 0  # validation curve: test-split mean IoU every this many iterations (0: none)
-    val_scenes: int = 3  # on the first this many test videos
+    val_every: int = 0  # validation curve: mean IoU on the val split every this many iterations (0: none)
+    # validation videos: rendered with the dataset (splits.val, instances of their own), or, on a dataset
+    # without a val split (a real layout), the last this many training videos held out of training
+    val_scenes: int = 3
     # Where DA-RNN and GRU-RNN start: "backbone" (the VGG16 above, like the FCN: the paper) or "fcn" (the
     # trained FCN of the same input and seed, then ``iterations`` of fine-tuning at ``lr_for``: a variant)
     recurrent_start: str = "backbone"
@@ -83,6 +85,7 @@ PRESETS = {
     # seconds: for the tests
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
+                    val_every=6, val_scenes=1,
                     recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
                     gru_scale=20.0, gru_start="identity",
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),

@@ -305,7 +305,7 @@ def plot_losses(results: dict, path: Path) -> None:
     ax.set_yscale("log")
     ax.legend(fontsize=7)
     vax.set_xlabel("iteration")
-    vax.set_ylabel("mean IoU (%), first test videos")
+    vax.set_ylabel("mean IoU (%), validation videos")
     vax.set_title("validation", fontsize=9)
     if vax.lines:
         vax.legend(fontsize=7)
@@ -561,6 +561,17 @@ def claims(results: dict) -> list[str]:
     return out or ["no comparison in this run"]
 
 
+def validation_videos(results: dict) -> str:
+    """Which videos the validation curves ran on, as the cells' training configs recorded them; a run from
+    before the val split ran them on the first test videos."""
+    for c in results.get("cells", {}).values():
+        tc = c.get("train_config") or {}
+        if tc.get("validation_scenes"):
+            names = tc["validation_scenes"]
+            return f"the {len(names)} {tc.get('validation_split', 'val')} video(s) ({', '.join(names)})"
+    return f"the first {results.get('preset', {}).get('val_scenes')} test videos (a run from before the val split)"
+
+
 def build(root: Path | str, data=None) -> list[Path]:
     """Write every table (CSV, LaTeX), plot and report.md into ``root`` from its results.json (``data``: a
     DataSpec for the dataset where it has moved since the run, for the qualitative figure)."""
@@ -636,8 +647,8 @@ def build(root: Path | str, data=None) -> list[Path]:
         its = sorted({v["iteration"] for val in curves.values() for v in val})
         rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]
                 for k, val in curves.items()]
-        md += ["## Validation curves", "", f"Mean IoU (%) on the first {p.get('val_scenes')} test videos during "
-               "training (the first seed); a curve that falls while the loss keeps falling is overfitting.", "",
+        md += ["## Validation curves", "", f"Mean IoU (%) on {validation_videos(results)} during training (the first "
+               "seed); a curve that falls while the loss keeps falling is overfitting.", "",
                Table("validation", ["cell"] + [str(i) for i in its], rows).markdown()]
     md += ["## The paper's claims", "", *[f"- {line}" for line in claims(results)], ""]
     for pl in plots:

@@ -62,8 +62,10 @@ class TrainConfig:
     backbone_weights: str | None = None  # "hed", a .weights.h5 or a torchvision .pth: every stream starts from it
     backbone_sha256: str | None = None  # of that file, filled in by train()
     precision: str = "auto"  # auto | fp32 | bf16 (the network's convolutions; train() records the one used)
-    val_every: int = 0  # test-split mean IoU every this many iterations (0: no validation curve)
-    val_scenes: int = 3  # on the first this many test videos
+    val_every: int = 0  # validation mean IoU every this many iterations (0: no validation curve)
+    val_scenes: int = 3  # on the first this many videos of the validation split
+    validation_split: str = "val"  # never the test split: choices made on the curve would be made on test
+    validation_scenes: list | None = None  # the videos the curve ran on, filled in by train()
     # DA-RNN / GRU-RNN only: start the FCN part (encoder, embedding, classifier) from this trained FCN
     # checkpoint of the same input instead of the backbone alone (a variant; the paper starts from VGG16)
     init_from: str | None = None
@@ -95,6 +97,8 @@ class TrainConfig:
             raise UserError(f"class_weight_power must be >= 0, got {self.class_weight_power}")
         if self.val_every < 0:
             raise UserError(f"val_every must be >= 0, got {self.val_every}")
+        if self.validation_split == "test":
+            raise UserError("the validation curve runs on a split of its own, never on test")
         if not self.width > 0 or not self.lr > 0:
             raise UserError("width and lr must be positive")
         if self.gru_start not in GRU_STARTS:
@@ -210,6 +214,11 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
     ds = open_dataset(data)
     if not ds.has_labels:
         raise UserError(f"{ds.root} ({ds.layout}) has no labels to train on")
+    if cfg.val_every and cfg.validation_split not in ds.splits:
+        raise UserError(f"{ds.root} has no {cfg.validation_split} split for the validation curve (it has "
+                        f"{', '.join(ds.splits)}): render with --val-scenes, or hold training videos out "
+                        f"(DataSpec val_from_train)")
+    val_names = ds.scene_names(cfg.validation_split)[:cfg.val_scenes] if cfg.val_every else []
     device = pick_device(cfg.device)
     world = distributed.init(device)
     if cfg.init_from and not Path(cfg.init_from).is_file():
@@ -219,7 +228,7 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
                   backbone_sha256=backbone_lib.resolve(cfg.backbone_weights).sha256 if cfg.backbone_weights else None,
                   init_sha256=backbone_lib.file_sha256(Path(cfg.init_from)) if cfg.init_from else None,
                   class_weights=class_weights(ds, cfg.class_weight_power) if cfg.class_weight_power else None,
-                  ranks=world.size, effective_batch=world.size * cfg.batch)
+                  ranks=world.size, effective_batch=world.size * cfg.batch, validation_scenes=val_names)
     if device.type == "cpu":
         retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
@@ -231,9 +240,8 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
     slots = list(range(world.rank * cfg.batch, (world.rank + 1) * cfg.batch))
     sampler = TrainSampler(ds, cfg.input, cfg.clip_length if recurrent else 1, cfg.seed, cfg.jitter, slots)
     losses: list[float] = []
-    validation: list[dict] = []  # {"iteration", "mean_iou"} on the first val_scenes test videos
+    validation: list[dict] = []  # {"iteration", "mean_iou"} on the first val_scenes validation videos
     digests: list[dict] = []  # data-parallel runs: {"iteration", "digests"} of every rank's weights
-    val_names = ds.scene_names("test")[:cfg.val_scenes]
     start = 0
     ckpt_path = out / CHECKPOINT
     if resume and ckpt_path.exists():  # every rank reads the one checkpoint rank 0 wrote
@@ -261,7 +269,8 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
         out.mkdir(parents=True, exist_ok=True)
         (out / "train_config.json").write_text(json.dumps(asdict(cfg), indent=1) + "\n")
     log = TrainLog(out, enabled=world.main, purge_step=start + 1 if start else None)
-    picture_scene = ds.scene_names("test")[:1]  # the frames whose predicted labels go to TensorBoard
+    # the frames whose predicted labels go to TensorBoard: a validation video's, else a training video's
+    picture_scene = val_names[:1] or ds.scene_names("train")[:1]
 
     def checkpoint(iteration: int) -> None:
         states = {j: st for part in distributed.gather_objects(sampler.state()) for j, st in part.items()}

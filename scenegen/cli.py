@@ -45,6 +45,9 @@ def render(
                                       "shapenet-scene 100, rgbd-scenes 14)."),
     frames: int | None = typer.Option(None, help="Frames per scene (default: shapenet-scene 100, rgbd-scenes 600: "
                                       "20 s at 30 frames/s)."),
+    val_scenes: int = typer.Option(0, help="Validation scenes, rendered after the train and test scenes with object "
+                                   "instances of their own (splits.val): for choosing iterations, rates and "
+                                   "checkpoints without looking at the test videos."),
     width: int = typer.Option(640, help="Image width; the intrinsics scale with it."),
     height: int = typer.Option(480, help="Image height; the intrinsics scale with it."),
     out: Path = typer.Option(Path("data/shapenet_scene"), help="Output folder (resumed if it holds the same dataset)."),
@@ -69,7 +72,10 @@ def render(
     check_choice(PROG, "--protocol", protocol, PROTOCOLS)
     given = {k: v for k, v in (("scenes", scenes), ("frames", frames), ("render_depth_noise", depth_noise))
              if v is not None}
-    config = GeneratorConfig.for_protocol(protocol, seed=seed, render_width=width, render_height=height,
+    if val_scenes < 0:
+        fail(PROG, f"--val-scenes must be >= 0, got {val_scenes}")
+    config = GeneratorConfig.for_protocol(protocol, seed=seed, val_scenes=val_scenes, render_width=width,
+                                          render_height=height,
                                           render_keep_clean_depth=keep_clean_depth, **given,
                                           assets=_asset_config(shapenet_root, assets_dir, assets_up))
     scenes, frames, depth_noise = config.scenes, config.frames, config.render.depth_noise
@@ -98,10 +104,11 @@ def render(
         _merge_hint(out, part)
     if summary.scenes_rendered == 0:
         return
-    sources = ", ".join(f"{name} {c.source} ({len(c.train)}+{len(c.test)})"
+    sources = ", ".join(f"{name} {c.source} ({'+'.join(str(len(p)) for p in (c.train, c.test, c.val) if p)})"
                         for name, c in summary.selection.classes.items())
     bad = summary.selection.skipped
-    typer.echo(f"shapes (train+test): {sources}" + (f"; {len(bad)} unusable mesh files skipped" if bad else ""))
+    pools = "train+test+val" if config.val_scenes else "train+test"
+    typer.echo(f"shapes ({pools}): {sources}" + (f"; {len(bad)} unusable mesh files skipped" if bad else ""))
     skipped = f", {summary.scenes_skipped} already there" if summary.scenes_skipped else ""
     typer.echo(f"wrote {summary.frames_written} frames ({summary.scenes_rendered} scenes{skipped}) "
                f"in {summary.seconds:.1f} s, {summary.fps:.1f} frames/s, {gb:.2f} GB in {out} "

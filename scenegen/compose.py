@@ -173,7 +173,7 @@ def compose_scene(config: GeneratorConfig, index: int, library: AssetLibrary) ->
 
         return compose_room(config, index, library)
     rng = scene_rng(config.seed, index)
-    split = "train" if index < config.train_scenes else "test"
+    split = config.split_of(index)
 
     table_asset = library.load("table", choose(library.model_ids("table", split), rng))
     t_scale = scale_to_size(table_asset)

@@ -132,9 +132,10 @@ class AssetConfig:
 class GeneratorConfig:
     """Everything that determines the bytes of a dataset."""
 
-    scenes: int = 100
+    scenes: int = 100  # train + test
     frames: int = 100
     seed: int = 0
+    val_scenes: int = 0  # rendered after the test scenes, with object instances of their own
     protocol: str = "shapenet-scene"  # or "rgbd-scenes": rooms along handheld paths (scenegen.room)
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -147,6 +148,15 @@ class GeneratorConfig:
     def train_scenes(self) -> int:
         """The first half of the scenes (rounded up) train, the rest test."""
         return (self.scenes + 1) // 2
+
+    @property
+    def total_scenes(self) -> int:
+        """Every scene rendered: train, test, then val."""
+        return self.scenes + self.val_scenes
+
+    def split_of(self, index: int) -> str:
+        """The split of scene ``index``: ``train`` below train_scenes, ``test`` below scenes, ``val`` after."""
+        return "train" if index < self.train_scenes else "test" if index < self.scenes else "val"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

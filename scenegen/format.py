@@ -158,9 +158,10 @@ def _matrix(m: np.ndarray) -> list[list[float]]:
     return [[float(v) for v in row] for row in np.asarray(m)]
 
 
-def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], test: list[str]) -> dict:
+def dataset_header(config: dict, assets: dict, K: np.ndarray, splits: dict[str, list[str]]) -> dict:
     """The content of dataset.json; ``config`` is ``GeneratorConfig.to_dict()``, ``assets`` a
-    ``Selection.to_dict()`` (per class: source, root, train and test model ids; skipped files)."""
+    ``Selection.to_dict()`` (per class: source, root, train, test and, with val scenes, val model ids;
+    skipped files), ``splits`` {train, test[, val]: scene names}."""
     render = config["render"]
     return {
         "format": FORMAT_NAME,
@@ -171,7 +172,7 @@ def dataset_header(config: dict, assets: dict, K: np.ndarray, train: list[str], 
         "intrinsics": _matrix(K),
         "depth_scale": DEPTH_SCALE,
         "passes": list(PASSES),
-        "splits": {"train": train, "test": test},
+        "splits": {k: list(v) for k, v in splits.items()},
         "seed": config["seed"],
         "config": config,
         "assets": assets,

@@ -115,11 +115,11 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
     out = Path(out)
     check_output(out)
     # A broken manifest or asset folder fails here, before anything is written.
-    selection = select_assets(list(classes(config.protocol)), config.assets, progress)
+    selection = select_assets(list(classes(config.protocol)), config.assets, progress, val=config.val_scenes > 0)
     wanted = {"config": config.to_dict(), "assets": selection.to_dict()}
     _check_recipe(out, _stored_recipe(out), wanted)
-    names = [scene_name(i) for i in range(config.scenes)]
-    mine = shard.scenes(config.scenes) if shard else list(range(config.scenes))
+    names = [scene_name(i) for i in range(config.total_scenes)]
+    mine = shard.scenes(config.total_scenes) if shard else list(range(config.total_scenes))
     todo = [i for i in mine if not fmt.scene_dir(out, names[i]).is_dir()]
     start = time.perf_counter()
     results = []
@@ -155,11 +155,11 @@ def _check_recipe(out: Path, stored: dict | None, wanted: dict) -> None:
 
 def _write_header(out: Path, config: GeneratorConfig, recipe: dict) -> None:
     """dataset.json for ``out`` whose scenes are all there; the run's bookkeeping files go."""
-    names = [scene_name(i) for i in range(config.scenes)]
+    splits: dict[str, list[str]] = {"train": [], "test": []}
+    for i in range(config.total_scenes):
+        splits.setdefault(config.split_of(i), []).append(scene_name(i))
     K = intrinsics_matrix(*config.render.intrinsics())
-    n_train = config.train_scenes
-    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(recipe["config"], recipe["assets"], K,
-                                                                     names[:n_train], names[n_train:]))
+    fmt.write_json_atomic(out / fmt.DATASET_FILE, fmt.dataset_header(recipe["config"], recipe["assets"], K, splits))
     (out / RUN_FILE).unlink(missing_ok=True)
     clear_markers(out)
 
@@ -197,7 +197,7 @@ def merge_shards(out: Path, sources: list[Path], progress: bool = True) -> Merge
     if resolved_out not in sources:
         check_output(out)
         _check_recipe(out, _stored_recipe(out), wanted)
-    found = locate_scenes(config.scenes, sources, resolved_out)
+    found = locate_scenes(config.total_scenes, sources, resolved_out)
     to_copy = {i: src for i, src in found.items() if src != resolved_out}
     out.mkdir(parents=True, exist_ok=True)
     fmt.write_json_atomic(out / RUN_FILE, wanted)
@@ -205,7 +205,7 @@ def merge_shards(out: Path, sources: list[Path], progress: bool = True) -> Merge
     for i, src in tqdm(sorted(to_copy.items()), desc="merge", unit="scene", disable=not progress):
         copy_scene(src, out, scene_name(i))
     _write_header(out, config, wanted)
-    return MergeSummary(config.scenes, len(to_copy), len(sources))
+    return MergeSummary(config.total_scenes, len(to_copy), len(sources))
 
 
 STALL_SECONDS = 300.0  # no frame from any worker for this long: a worker is stuck (seen once in Mesa)
@@ -228,7 +228,7 @@ def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform:
     frames_q = ctx.Queue()
     bar = tqdm(total=len(todo) * config.frames, unit="frame", desc="render", disable=not progress, smoothing=0.05)
     results: list[dict] = []
-    bar.set_postfix_str(f"scenes {config.scenes - len(todo)}/{config.scenes}")
+    bar.set_postfix_str(f"scenes {config.total_scenes - len(todo)}/{config.total_scenes}")
     env_before = os.environ.get("LP_NUM_THREADS")
     # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
     os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
@@ -265,7 +265,7 @@ def _pool_pass(ctx, config, selection, out, platform, todo, workers, write, job,
             try:
                 results.append(pending.next(timeout=0.2))
                 got, last = got + 1, time.monotonic()
-                bar.set_postfix_str(f"scenes {config.scenes - total + len(results)}/{config.scenes}")
+                bar.set_postfix_str(f"scenes {config.total_scenes - total + len(results)}/{config.total_scenes}")
             except mp.TimeoutError:
                 pass
             if _drain(frames_q, bar):

@@ -145,7 +145,7 @@ def compose_room(config: GeneratorConfig, index: int, library: AssetLibrary) -> 
     """The complete, deterministic description of room ``index`` of a dataset."""
     rng = scene_rng(config.seed, index)
     cfg, walk = config.room, config.room.walk
-    split = "train" if index < config.train_scenes else "test"
+    split = config.split_of(index)
 
     def pick(cls: str) -> Asset:
         return library.load(cls, choose(library.model_ids(cls, split), rng))

@@ -23,11 +23,11 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory) -> Path:
-    """A rendered 2-scene (one train, one test) x 6-frame dataset at 64x48, shared by the training tests;
-    read-only (copy it to change it)."""
+    """A rendered 3-scene (one train, one test, one val) x 6-frame dataset at 64x48, shared by the training
+    tests; read-only (copy it to change it)."""
     out = tmp_path_factory.mktemp("data") / "ds"
-    proc = run_cli("render", "--scenes", "2", "--frames", "6", "--width", "64", "--height", "48", "--no-progress",
-                   "--out", str(out))
+    proc = run_cli("render", "--scenes", "2", "--val-scenes", "1", "--frames", "6", "--width", "64", "--height", "48",
+                   "--no-progress", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out
 

@@ -103,15 +103,15 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
     assert proc.returncode == 2 and "none does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_validation_curve_is_the_test_videos_mean_iou_and_is_saved(tmp_path, tiny_data):
+def test_validation_curve_is_the_val_videos_mean_iou_and_is_saved(tmp_path, tiny_data):
     import json
 
     r = train(tiny("darnn", iterations=10, val_every=5, val_scenes=1), tiny_data, tmp_path / "run", progress=False)
     assert [v["iteration"] for v in r["validation"]] == [5, 10]
     saved = json.loads((tmp_path / "run" / "losses.json").read_text())
     assert saved == {"loss": r["losses"], "validation": r["validation"]}
-    # the last point is the final network on the first test video: what evaluate says of it
-    first = [s for s in json.loads((tiny_data / "dataset.json").read_text())["splits"]["test"]][:1]
+    # the last point is the final network on the first val video: what evaluate says of it
+    first = [s for s in json.loads((tiny_data / "dataset.json").read_text())["splits"]["val"]][:1]
     ev = evaluate(tmp_path / "run" / "checkpoint.pt", tiny_data, device="cpu", progress=False, scenes=first)
     assert r["validation"][-1]["mean_iou"] == pytest.approx(ev["mean_iou"], abs=1e-12)
     assert list(ev["scene_confusion_matrices"]) == first and np.sum(ev["scene_confusion_matrices"][first[0]]) == 6 * 64 * 48

@@ -3,7 +3,7 @@
 A library hands out :class:`Asset` objects by class name and model id. Meshes
 are Z-up with the origin at the centre of the bottom face of their bounding
 box, in the source's own units; the scene composer scales them to the class's
-real-world size. Train and test scenes draw from disjoint model-id pools.
+real-world size. Train, test and val scenes draw from disjoint model-id pools.
 """
 from __future__ import annotations
 
@@ -14,20 +14,23 @@ from typing import Callable, Hashable, Protocol, Sequence
 import numpy as np
 import trimesh
 
-SPLITS = ("train", "test")
+SPLITS = ("train", "test", "val")
 
 
-def split_ids(ids: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Sorted ids, the first half (rounded up) train, the rest test: no model is in both."""
+def split_ids(ids: Sequence[str], val: bool = False) -> tuple[list[str], list[str], list[str]]:
+    """Sorted ids as (train, test, val): the first half (rounded up) train, the rest test; with ``val`` the
+    rest is halved again, its first half (rounded up) test and the others val. No model is in two pools."""
     ids = sorted(ids)
     n_train = (len(ids) + 1) // 2
-    return ids[:n_train], ids[n_train:]
+    rest = ids[n_train:]
+    n_test = (len(rest) + 1) // 2 if val else len(rest)
+    return ids[:n_train], rest[:n_test], rest[n_test:]
 
 
-def pick_split(train: Sequence[str], test: Sequence[str], split: str) -> list[str]:
+def pick_split(train: Sequence[str], test: Sequence[str], val: Sequence[str], split: str) -> list[str]:
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
-    return list(train if split == "train" else test)
+    return list({"train": train, "test": test, "val": val}[split])
 
 
 class AssetCache:

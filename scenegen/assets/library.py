@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..config import AssetConfig
 from ..errors import UserError
 from ..manifest import ClassSpec
-from .base import Asset, AssetCache, pick_split, split_ids
+from .base import SPLITS, Asset, AssetCache, pick_split, split_ids
 from .meshfile import MESH_SUFFIXES, AssetLoadError, load_parts
 from .procedural import SOURCE as PROCEDURAL, ProceduralLibrary
 
@@ -39,6 +39,7 @@ class ClassAssets:
     up: str
     train: list[str]  # model ids (for file sources: paths relative to root)
     test: list[str]
+    val: list[str] = field(default_factory=list)  # only when the dataset has val scenes
 
 
 @dataclass
@@ -47,7 +48,9 @@ class Selection:
     skipped: list[dict] = field(default_factory=list)  # {class, source, model_id, reason}
 
     def to_dict(self) -> dict:
-        return {"classes": {k: asdict(v) for k, v in self.classes.items()}, "skipped": self.skipped}
+        # an empty val pool is left out: a dataset without val scenes records what it always did
+        return {"classes": {k: {f: ids for f, ids in asdict(v).items() if f != "val" or ids}
+                            for k, v in self.classes.items()}, "skipped": self.skipped}
 
     @classmethod
     def from_dict(cls, data: dict) -> "Selection":
@@ -96,9 +99,9 @@ def _scan(source: str, root: str, up: str, spec: ClassSpec, skipped: list[dict],
     return good
 
 
-def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = False) -> Selection:
+def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = False, val: bool = False) -> Selection:
     """For each class, the first source of its manifest list that yields at least two usable models
-    (one per split), with its train and test model ids."""
+    (one per split; three with ``val``), with its train and test (and val) model ids."""
     roots = {"shapenet": (cfg.shapenet_root, "y"), "folder": (cfg.assets_dir, cfg.assets_up)}
     for name, (root, _) in roots.items():
         if root is not None and not Path(root).is_dir():
@@ -111,19 +114,20 @@ def select_assets(specs: list[ClassSpec], cfg: AssetConfig, progress: bool = Fal
             continue
         for source in spec.sources:
             if source == PROCEDURAL:
-                train = ProceduralLibrary().model_ids(spec.name, "train")
-                test = ProceduralLibrary().model_ids(spec.name, "test")
-                chosen[spec.name] = ClassAssets(PROCEDURAL, None, "z", train, test)
+                pools = [ProceduralLibrary().model_ids(spec.name, s) for s in SPLITS if val or s != "val"]
+                chosen[spec.name] = ClassAssets(PROCEDURAL, None, "z", *pools)
                 break
             root, up = roots[source]
             if root is None:
                 continue
             good = _scan(source, root, up, spec, skipped, progress)
-            if len(good) >= 2:
-                chosen[spec.name] = ClassAssets(source, str(root), up, *split_ids(good))
+            need = 3 if val else 2
+            if len(good) >= need:
+                chosen[spec.name] = ClassAssets(source, str(root), up, *split_ids(good, val))
                 break
             if good:
-                log.warning("%s has only one usable %s model; a train/test split needs two", source, spec.name)
+                log.warning("%s has only %d usable %s model(s); splits %s need %d", source, len(good), spec.name,
+                            "/".join(SPLITS[:need]), need)
         else:
             raise AssetSelectionError(f"class {spec.name} has no usable shapes from its sources "
                                       f"({', '.join(spec.sources)}); add models or allow 'procedural' in the manifest")
@@ -141,7 +145,7 @@ class SelectedLibrary:
 
     def model_ids(self, class_name: str, split: str) -> list[str]:
         chosen = self.selection.classes[class_name]
-        return pick_split(chosen.train, chosen.test, split)
+        return pick_split(chosen.train, chosen.test, chosen.val, split)
 
     def load(self, class_name: str, model_id: str) -> Asset:
         chosen = self.selection.classes[class_name]

@@ -185,7 +185,9 @@ FAMILIES: dict[str, Callable[[np.random.Generator], list[Part]]] = {
 
 
 class ProceduralLibrary:
-    """Asset library of procedural instances; ids ``<class>_<index>``, the first half train, the rest test."""
+    """Asset library of procedural instances; ids ``<class>_<index>``: of the class's count the first half
+    train, the rest test; val instances are made past the count (as many as test), so asking for a val split
+    leaves the train and test pools as they were."""
 
     source = SOURCE
 
@@ -194,8 +196,10 @@ class ProceduralLibrary:
         self._cache = AssetCache()
 
     def model_ids(self, class_name: str, split: str) -> list[str]:
-        ids = [f"{class_name}_{i:04d}" for i in range(self.counts[class_name])]
-        return pick_split(*split_ids(ids), split)
+        n = self.counts[class_name]
+        train, test, _ = split_ids([f"{class_name}_{i:04d}" for i in range(n)])
+        val = [f"{class_name}_{i:04d}" for i in range(n, n + len(test))]
+        return pick_split(train, test, val, split)
 
     def load(self, class_name: str, model_id: str) -> Asset:
         prefix, _, index = model_id.rpartition("_")

@@ -36,7 +36,8 @@ class DataSpec:
     format: a layout name (None: detected); intrinsics (fx, fy, cx, cy) and depth_scale (raw units per
     metre) for layouts that do not carry them; size (width, height): frames resampled to it (K scaled);
     frame_step: every this many-th frame of each video; swap_splits: train and test exchanged (the second
-    fold of a two-fold cross-validation)."""
+    fold of a two-fold cross-validation); val_from_train: for a dataset without a val split, the last this
+    many training videos (after any swap) become it."""
 
     path: str
     format: str | None = None
@@ -45,6 +46,7 @@ class DataSpec:
     size: tuple[int, int] | None = None
     frame_step: int = 1
     swap_splits: bool = False
+    val_from_train: int = 0
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -108,10 +110,12 @@ def open_dataset(data, format: str | None = None, intrinsics=None, depth_scale: 
     if spec.format and not mod.detect(root):
         raise DatasetError(f"{root} is not in the {name} layout: it needs {mod.NEEDS}")
     ds = mod.open(root, spec)
-    from .views import FrameStep, Resized, SwappedSplits
+    from .views import FrameStep, Resized, SwappedSplits, ValFromTrain
 
     if spec.swap_splits:
         ds = SwappedSplits(ds)
+    if spec.val_from_train and "val" not in ds.splits:
+        ds = ValFromTrain(ds, spec.val_from_train)
     if spec.frame_step != 1:
         ds = FrameStep(ds, spec.frame_step)
     if spec.size is not None and tuple(spec.size) != (ds.width, ds.height):

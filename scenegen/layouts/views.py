@@ -1,13 +1,15 @@
-"""Views over any dataset: its frames resampled to another size, or every k-th frame of each video.
+"""Views over any dataset: its frames resampled to another size, every k-th frame of each video, train and
+test exchanged, or a val split held out of train.
 
 A preset that trains at 160x120 on 640x480 Kinect video reads it through ``Resized``; one that takes
-every 5th frame of a 30 frames/s video through ``FrameStep``. Both keep the interface, so nothing
-downstream knows."""
+every 5th frame of a 30 frames/s video through ``FrameStep``; one that chooses on validation videos reads
+a layout without them (RGB-D Scenes v2, the authors' releases) through ``ValFromTrain``. All keep the
+interface, so nothing downstream knows."""
 from __future__ import annotations
 
 import numpy as np
 
-from ..dataset import Dataset, Scene
+from ..dataset import Dataset, DatasetError, Scene
 
 
 def _centre_indices(n_out: int, n_in: int) -> np.ndarray:
@@ -99,6 +101,28 @@ class SwappedSplits(_View):
     def scene(self, name: str) -> Scene:
         s = self.base.scene(name)
         return _SteppedScene(s, np.arange(len(s)), split=next(k for k, v in self.splits.items() if name in v))
+
+
+class ValFromTrain(_View):
+    """The last ``n`` training videos held out as the ``val`` split, for a dataset that has none (a real
+    dataset's layout has train and test only); a dataset with a val split is left as it is."""
+
+    def __init__(self, base: Dataset, n: int):
+        super().__init__(base)
+        train = list(base.splits.get("train", []))
+        if "val" in base.splits or n <= 0:
+            self.held_out = []
+            return
+        if n >= len(train):
+            raise DatasetError(f"{base.root}: {n} validation videos from {len(train)} training videos would leave "
+                               f"none to train on; ask for fewer")
+        self.held_out = train[-n:]
+        self.splits = {**{k: list(v) for k, v in base.splits.items()}, "train": train[:-n], "val": self.held_out}
+        self.source = {**base.source, "val_from_train": self.held_out}
+
+    def scene(self, name: str) -> Scene:
+        s = self.base.scene(name)
+        return _SteppedScene(s, np.arange(len(s)), split="val") if name in self.held_out else s
 
 
 class _ResizedScene(_SceneView):
