@@ -19,13 +19,13 @@ test: install
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=15
 
 bench-scenegen: install
-	$(BIN)/darnn-bench scenegen-speed
+	$(BIN)/darnn-bench bench scenegen-speed
 
 # This KinectFusion against Open3D's (an optional extra; Open3D needs Debian's libusb-1.0-0).
 bench-kinfu: install
 	$(MAKE) system-deps APT_PACKAGES=libusb-1.0-0
 	$(BIN)/python -m pip install -q -e '.[test,tensorboard,open3d]'
-	$(BIN)/darnn-bench kinfu-vs-open3d
+	$(BIN)/darnn-bench bench kinfu-vs-open3d
 
 install: $(VENV)/.installed weights
 

@@ -35,7 +35,25 @@ def _spec(data: Path, format_: str | None, intrinsics: str | None, depth_scale: 
 
     return DataSpec.from_options(data, format_, intrinsics, depth_scale)
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Benchmarks and the DA-RNN paper's experiments.")
+                  help="The DA-RNN paper's experiments: train, evaluate and fuse networks, make and compare the "
+                       "tables; `bench` holds the speed, memory and scale benchmarks.")
+bench_app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                        help="Speed, memory and scale benchmarks, each measured against a baseline in the same run.")
+#: The commands a user of the toolkit reaches for, in the order ``--help`` lists them (then ``bench``)
+USER_COMMANDS = ("run", "train", "evaluate", "fuse", "tables", "compare")
+
+
+BENCH_COMMANDS: list[str] = []  # filled by bench_command
+
+
+def bench_command(name: str):
+    """A benchmark: ``darnn-bench bench NAME`` (``darnn-bench NAME``, its name before the benchmarks had a
+    group of their own, still runs it: ``_old_names``)."""
+    def register(fn):
+        BENCH_COMMANDS.append(name)
+        return bench_app.command(name)(fn)
+
+    return register
 
 
 def _run_and_report(job, report, written: Path) -> None:
@@ -58,7 +76,7 @@ def _size(option: str, value: str) -> tuple[int, int]:
     return w, h
 
 
-@app.command("darnn-speed")
+@bench_command("darnn-speed")
 def darnn_speed(
     sizes: str = typer.Option("160x128,320x240", help="Image sizes, WxH, comma-separated."),
     width: float = typer.Option(1.0, help="VGG channel multiplier."),
@@ -68,7 +86,7 @@ def darnn_speed(
     out: Path = typer.Option(Path("results/bench"), help="Folder for darnn_speed.json."),
 ) -> None:
     """DA-RNN training-step time against the FCN's on the same 3 frames, and evaluation frames/s."""
-    from .darnn_speed import DarnnSpeedConfig, report, run
+    from .speed.darnn_speed import DarnnSpeedConfig, report, run
 
     parsed = tuple(_size("--sizes", s) for s in sizes.split(","))
     check_positive(PROG, {"--steps": steps})
@@ -76,7 +94,7 @@ def darnn_speed(
                     out / "darnn_speed.json")
 
 
-@app.command("fcn8s-speed")
+@bench_command("fcn8s-speed")
 def fcn8s_speed(
     size: str = typer.Option("160x120", help="Image size WxH."),
     width: float = typer.Option(1.0, help="VGG channel multiplier."),
@@ -85,7 +103,7 @@ def fcn8s_speed(
     out: Path = typer.Option(Path("results/bench"), help="Folder for fcn8s_speed.json."),
 ) -> None:
     """FCN-8s's training step against the step before fc6 became a matrix product and SGD fused."""
-    from .fcn8s_speed import Fcn8sSpeedConfig, report, run
+    from .speed.fcn8s_speed import Fcn8sSpeedConfig, report, run
 
     w, h = _size("--size", size)
     check_positive(PROG, {"--steps": steps})
@@ -94,7 +112,7 @@ def fcn8s_speed(
     _run_and_report(lambda: run(Fcn8sSpeedConfig(w, h, width, steps, device), out), report, out / "fcn8s_speed.json")
 
 
-@app.command("gpu-check")
+@bench_command("gpu-check")
 def gpu_check_cmd(
     size: str = typer.Option("640x480", help="Image size WxH."),
     frames: int = typer.Option(12, help="Frames per rendered video (the fused one and the system's training one)."),
@@ -108,7 +126,7 @@ def gpu_check_cmd(
     """The CUDA path in one run: network step times and frames/s (fp32, bf16), KinectFusion, the whole system."""
     from darnn.device import PRECISIONS
 
-    from .gpu_check import GpuCheckConfig, report, run
+    from .speed.gpu_check import GpuCheckConfig, report, run
 
     w, h = _size("--size", size)
     try:
@@ -124,7 +142,7 @@ def gpu_check_cmd(
     _run_and_report(lambda: run(cfg, out), report, out / "gpu_check.json")
 
 
-@app.command("precision")
+@bench_command("precision")
 def precision_cmd(
     data: Path | None = typer.Option(None, help="A scenegen dataset (default: render --scenes x --frames)."),
     scenes: int = typer.Option(20),
@@ -142,7 +160,7 @@ def precision_cmd(
     progress: bool = typer.Option(True),
 ) -> None:
     """bf16 against fp32 on the same schedule: test mean IoU (paired bootstrap) and training-step time."""
-    from .precision import PrecisionConfig, report, run
+    from .speed.precision import PrecisionConfig, report, run
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--iterations": iterations, "--steps": steps})
     w, h = _size("--size", size)
@@ -308,7 +326,7 @@ def fuse_cmd(
     typer.echo(f"written {out / 'stats.json'}")
 
 
-@app.command("kinfu-vs-open3d")
+@bench_command("kinfu-vs-open3d")
 def kinfu_vs_open3d(
     data: Path | None = typer.Option(None, help="A scenegen dataset at 640x480 (default: render --scenes test videos)."),
     scenes: int = typer.Option(2, help="Test videos to run."),
@@ -318,14 +336,14 @@ def kinfu_vs_open3d(
     progress: bool = typer.Option(True),
 ) -> None:
     """This KinectFusion against Open3D's tensor SLAM pipeline on the same videos: fps and ATE RMSE."""
-    from .kinfu_vs_open3d import KinfuBenchConfig, report, run
+    from .speed.kinfu_vs_open3d import KinfuBenchConfig, report, run
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--voxel-size": voxel_size})
     _run_and_report(lambda: run(KinfuBenchConfig(scenes, frames, voxel_size), data, out, progress), report,
                     out / "kinfu_vs_open3d.json")
 
 
-@app.command("kinfu-scale")
+@bench_command("kinfu-scale")
 def kinfu_scale(
     frames: int = typer.Option(60, help="Frames of each video."),
     size: str = typer.Option("640x480", help="Image size WxH."),
@@ -333,7 +351,7 @@ def kinfu_scale(
     progress: bool = typer.Option(True),
 ) -> None:
     """The dense and sparse maps' memory, speed and ATE on a table-top and a room, each run in its own process."""
-    from .kinfu_scale import ScaleConfig, report, run
+    from .speed.kinfu_scale import ScaleConfig, report, run
 
     w, h = _size("--size", size)
     check_positive(PROG, {"--frames": frames})
@@ -438,20 +456,27 @@ def tables_cmd(
     format_: str | None = _format_option(),
     intrinsics: str | None = _intrinsics_option(),
     depth_scale: float | None = _depth_scale_option(),
+    docs: bool = typer.Option(False, help="Also rewrite the sections of README.md and docs/ marked with this "
+                              "folder (<!-- results: FOLDER NAME -->) from its results.json."),
 ) -> None:
     """Rebuild every table, plot and report.md from results.json, without training."""
     from .tables import build
 
     written = build(results, _spec(data, format_, intrinsics, depth_scale) if data else None)
     typer.echo(f"written {len(written)} files in {results}")
+    if docs:
+        from .published import rewrite
+
+        changed = rewrite(results)
+        typer.echo(f"rewrote {len(changed)} marked sections" + "".join(f"\n  {s.file.name}: {s.name}" for s in changed))
 
 
 @app.callback()
 def _root() -> None:
-    """Benchmarks and the DA-RNN paper's experiments."""
+    """The DA-RNN paper's experiments (train, evaluate, fuse, tables, compare) and, under `bench`, the benchmarks."""
 
 
-@app.command("scenegen-speed")
+@bench_command("scenegen-speed")
 def scenegen_speed(
     scenes: int = typer.Option(10, help="Scenes to render on each side."),
     frames: int = typer.Option(100, help="Frames per scene."),
@@ -463,7 +488,7 @@ def scenegen_speed(
     progress: bool = typer.Option(True),
 ) -> None:
     """`scenegen render` frames/s against a bare pyrender loop over the same scenes, in one run."""
-    from .scenegen_speed import SpeedConfig, report, run
+    from .speed.scenegen_speed import SpeedConfig, report, run
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
@@ -471,7 +496,7 @@ def scenegen_speed(
                     report, out / "scenegen_speed.json")
 
 
-@app.command("dataset-speed")
+@bench_command("dataset-speed")
 def dataset_speed(
     frames: int = typer.Option(10000, help="Frames of the one video, in every layout."),
     rendered: int = typer.Option(20, help="Frames rendered (repeated to --frames)."),
@@ -480,7 +505,7 @@ def dataset_speed(
     progress: bool = typer.Option(True),
 ) -> None:
     """Seconds to open and to read a long video in each dataset layout (written by scenegen convert)."""
-    from .dataset_speed import DatasetSpeedConfig, report, run
+    from .speed.dataset_speed import DatasetSpeedConfig, report, run
 
     w, h = _size("--size", size)
     check_positive(PROG, {"--frames": frames, "--rendered": rendered})
@@ -488,7 +513,7 @@ def dataset_speed(
                     out / "dataset_speed.json")
 
 
-@app.command("scenegen-memory")
+@bench_command("scenegen-memory")
 def scenegen_memory(
     frames: int = typer.Option(3000, help="Frames of one scene."),
     scenes: int = typer.Option(300, help="Scenes, each rendered for --frames-per-scene frames."),
@@ -499,7 +524,7 @@ def scenegen_memory(
     out: Path = typer.Option(Path("results/bench"), help="Folder for scenegen_memory.json."),
 ) -> None:
     """A render worker's resident memory over many frames and over many scenes."""
-    from .scenegen_memory import MemoryConfig, report, run
+    from .speed.scenegen_memory import MemoryConfig, report, run
 
     check_positive(PROG, {"--frames": frames, "--scenes": scenes, "--frames-per-scene": frames_per_scene,
                           "--width": width, "--height": height})
@@ -508,7 +533,26 @@ def scenegen_memory(
                     report, out / "scenegen_memory.json")
 
 
-main = run_app(app, PROG)
+def _order_commands() -> None:
+    """--help lists the user's commands first, in USER_COMMANDS order, then the bench group."""
+    def key(info):
+        name = info.name or info.callback.__name__
+        return USER_COMMANDS.index(name) if name in USER_COMMANDS else len(USER_COMMANDS)
+
+    app.registered_commands.sort(key=key)
+    app.add_typer(bench_app, name="bench")
+
+
+def _old_names() -> None:
+    """``darnn-bench darnn-speed ...`` as ``darnn-bench bench darnn-speed ...``: scripts from before the group."""
+    import sys
+
+    if len(sys.argv) > 1 and sys.argv[1] in BENCH_COMMANDS:
+        sys.argv.insert(1, "bench")
+
+
+_order_commands()
+main = run_app(app, PROG, setup=_old_names)
 
 if __name__ == "__main__":  # python -m benchmark.cli: how torchrun --module starts it
     main()

@@ -107,7 +107,7 @@ def kinfu_on_noise(cfg, ds: dict, scenes: list[str], progress: bool) -> dict:
     from darnn.kinfu.trajectory import ate
 
     from .experiments import track_video
-    from .kinfu_vs_open3d import KinfuBenchConfig, _open3d
+    from .speed.kinfu_vs_open3d import KinfuBenchConfig, _open3d
 
     has_o3d = importlib.util.find_spec("open3d") is not None
     out = {}

@@ -572,6 +572,44 @@ def validation_videos(results: dict) -> str:
     return f"the first {results.get('preset', {}).get('val_scenes')} test videos (a run from before the val split)"
 
 
+def sections(results: dict, tables: list[Table] | None = None) -> dict[str, str]:
+    """The run's published pieces as markdown, by name: each table (``iou``, ``architectures``, ``points``,
+    ``ablations``, ``runtime``, ``noise``), the paper's numbers beside ours (``iou-paper``; on RGB-D Scenes
+    ``iou-paper-classes`` and ``architectures-paper-classes``) and ``provenance`` (what ran, where, how long).
+    report.md and the marked sections of README and docs/ (benchmark.published) are made from these."""
+    tables = build_tables(results) if tables is None else tables
+    real = results.get("protocol") == "rgbd-scenes"
+    inputs_name, inputs_numbers = paper.inputs_table(results.get("protocol", "shapenet-scene"))
+    out = {t.name: t.markdown() for t in tables}
+    pt = _paper_iou_table(results) if "iou" in out else None
+    if pt:
+        out["iou-paper"] = pt.markdown()
+    if real and "iou" in out:
+        pc = _paper_class_table(results, [c for c in results["cells"] if results["cells"][c]["model"] in ("fcn", "darnn")],
+                                inputs_numbers, inputs_name)
+        if pc:
+            out["iou-paper-classes"] = pc.markdown()
+    if real and "architectures" in out:
+        pc = _paper_class_table(results, ["fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb"], paper.TABLE1, "Table 1")
+        if pc:
+            out["architectures-paper-classes"] = pc.markdown()
+    out["provenance"] = provenance_text(results)
+    return out
+
+
+def provenance_text(results: dict) -> str:
+    """One paragraph from results.json's ``provenance``: the revision, command, when, where, how long."""
+    pv = results.get("provenance")
+    if not pv:
+        return "(this run recorded no provenance)\n"
+    hours = pv["seconds"] / 3600
+    dirty = " (with uncommitted changes)" if pv.get("dirty") else ""
+    calls = f" in {pv['calls']} calls" if pv.get("calls", 1) > 1 else ""
+    return (f"`{pv['command']}` at {str(pv.get('revision'))[:7]}{dirty}, {pv['started']} to {pv['finished']}: "
+            f"{hours:.2f} h{calls} on {pv['cores']} cores of {pv['cpu']}, peak memory "
+            f"{pv['peak_rss_bytes'] / 2**30:.1f} GiB; torch {pv['torch']}, Python {pv['python']}.\n")
+
+
 def build(root: Path | str, data=None) -> list[Path]:
     """Write every table (CSV, LaTeX), plot and report.md into ``root`` from its results.json (``data``: a
     DataSpec for the dataset where it has moved since the run, for the qualitative figure)."""
@@ -616,26 +654,19 @@ def build(root: Path | str, data=None) -> list[Path]:
     if len(made) > 1 or results.get("git_revision") and str(results["git_revision"])[:12] not in made:
         md += ["Cells made at (git revision: cells): " + "; ".join(f"{r}: {', '.join(ks)}" for r, ks in made.items())
                + ".", ""]
-    real = results.get("protocol") == "rgbd-scenes"
-    inputs_name, inputs_numbers = paper.inputs_table(results.get("protocol", "shapenet-scene"))
+    inputs_name = paper.inputs_table(results.get("protocol", "shapenet-scene"))[0]
     titles = {"iou": f"Pixel IoU by network input (the paper's {inputs_name})", "architectures":
               "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
               "ablations": "Ablations", "runtime": "Runtime",
               "noise": "Sensor noise: trained and tested on clean and on noisy depth (beyond the paper)"}
+    blocks = sections(results, tables)
     for t in tables:
-        md += [f"## {titles.get(t.name, t.name)}", "", t.markdown()]
-        if t.name == "iou":
-            pt = _paper_iou_table(results)
-            if pt:
-                md += ["Mean IoU beside the paper's:", "", pt.markdown()]
-            pc = _paper_class_table(results, [c for c in results["cells"] if results["cells"][c]["model"] in ("fcn", "darnn")],
-                                    inputs_numbers, inputs_name) if real else None
-            if pc:
-                md += [f"Per class beside the paper's {inputs_name} (classes both have):", "", pc.markdown()]
-        if t.name == "architectures" and real:
-            pc = _paper_class_table(results, ["fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb"], paper.TABLE1, "Table 1")
-            if pc:
-                md += ["Per class beside the paper's Table 1 (classes both have):", "", pc.markdown()]
+        md += [f"## {titles.get(t.name, t.name)}", "", blocks[t.name]]
+        if "iou-paper" in blocks and t.name == "iou":
+            md += ["Mean IoU beside the paper's:", "", blocks["iou-paper"]]
+        if f"{t.name}-paper-classes" in blocks:
+            which = inputs_name if t.name == "iou" else "Table 1"
+            md += [f"Per class beside the paper's {which} (classes both have):", "", blocks[f"{t.name}-paper-classes"]]
         if t.note:
             md += [t.note, ""]
         if t.name in paras:

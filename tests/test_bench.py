@@ -10,7 +10,7 @@ from conftest import ROOT
 
 
 def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-speed",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-speed",
                            "--scenes", "2", "--frames", "3", "--width", "64", "--height", "48", "--no-progress",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -29,14 +29,14 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-speed",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-speed",
                            "--frames", "0", "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip() == "darnn-bench: error: --frames must be a positive integer, got 0"
     assert not (tmp_path / "x").exists()
 
 
 def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "scenegen-memory",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-memory",
                            "--frames", "20", "--scenes", "3", "--frames-per-scene", "2", "--width", "64", "--height",
                            "48", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -47,32 +47,32 @@ def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
 
 
 def test_darnn_speed_benchmark_reports_both_models(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "darnn-speed",
                            "--sizes", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     row = json.loads((tmp_path / "darnn_speed.json").read_text())["rows"][0]
     assert row["size"] == "64x48" and row["fcn_train_step_s"] > 0 and row["darnn_eval_fps"] > 0
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "darnn-speed", "--sizes",
+    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "darnn-speed", "--sizes",
                           "160by128"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--sizes" in bad.stderr
 
 
 def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "fcn8s-speed",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "fcn8s-speed",
                            "--size", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     r = json.loads((tmp_path / "fcn8s_speed.json").read_text())
     assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
     assert r["now_step_s"] > 0 and r["before_step_s"] > 0
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "fcn8s-speed", "--size",
+    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "fcn8s-speed", "--size",
                           "64"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--size" in bad.stderr
 
 
 def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "precision",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "precision",
                            "--scenes", "2", "--frames", "4", "--size", "64x48", "--width", "0.125", "--iterations", "3",
                            "--backbone-weights", "none", "--steps", "2", "--device", "cpu", "--no-progress",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -85,7 +85,7 @@ def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
 
 
 def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "gpu-check",
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "gpu-check",
                            "--size", "64x48", "--frames", "3", "--volumes", "32,48", "--steps", "1", "--width", "0.125",
                            "--precisions", "fp32", "--device", "cpu", "--out", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -99,14 +99,14 @@ def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
     assert r["system"]["fps"] > 0 and r["system"]["volume"] == 32
     assert r["targets"]["judged"] is False and "system_fps_met" not in r["targets"]
     assert "targets not judged" in proc.stdout
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "gpu-check",
+    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "gpu-check",
                           "--precisions", "fp16"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--precisions" in bad.stderr
 
 
 def test_kinfu_vs_open3d_has_the_preloaded_and_the_command_rows(tiny_data, tmp_path):
     pytest.importorskip("open3d", reason="open3d (the optional extra, make bench-kinfu) is not installed")
-    from benchmark.kinfu_vs_open3d import KinfuBenchConfig, report, run
+    from benchmark.speed.kinfu_vs_open3d import KinfuBenchConfig, report, run
 
     r = run(KinfuBenchConfig(scenes=1, frames=6, dims=(64, 64, 64), voxel_size=0.02), tiny_data, tmp_path, False)
     row = r["rows"][0]
@@ -132,3 +132,27 @@ def test_benchmark_render_helper_is_sized_seeded_and_resumable(tmp_path):
     before = frame.stat().st_mtime_ns
     again = render(tmp_path / "a", 2, 2, (64, 48), seed=3)  # a finished dataset's frames are kept, not re-rendered
     assert frame.stat().st_mtime_ns == before and again.scene_names() == a.scene_names()
+
+
+def test_help_lists_the_users_commands_first_and_the_benchmarks_in_their_group():
+    def bench_cli(*args):
+        return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=120, env={**__import__("os").environ,
+                                                                                 "COLUMNS": "200"})
+
+    import typer
+
+    from benchmark.cli import app
+
+    def visible(group):
+        return [n for n, c in group.commands.items() if not c.hidden]
+
+    top = typer.main.get_command(app)
+    assert visible(top) == ["run", "train", "evaluate", "fuse", "tables", "compare", "bench"]
+    assert sorted(visible(top.commands["bench"])) == sorted(
+        ["darnn-speed", "fcn8s-speed", "precision", "gpu-check", "kinfu-vs-open3d", "kinfu-scale", "scenegen-speed",
+         "scenegen-memory", "dataset-speed"])
+    assert "bench" in bench_cli("--help").stdout and "darnn-speed" not in bench_cli("--help").stdout
+    # the old top-level name still runs the same command: the same one-line refusal
+    old, new = bench_cli("darnn-speed", "--sizes", "1x"), bench_cli("bench", "darnn-speed", "--sizes", "1x")
+    assert old.returncode == new.returncode == 2 and old.stderr == new.stderr and "--sizes '1x'" in old.stderr

@@ -155,7 +155,7 @@ def test_label_fusion_rules_on_known_answers():
 
 
 def test_the_room_video_lands_on_its_walls_and_furniture(tmp_path):
-    from benchmark.room import BOXES, ROOM, write_room
+    from benchmark.speed.room import BOXES, ROOM, write_room
     from scenegen.layouts import open_dataset
 
     ds = open_dataset(write_room(tmp_path / "room", frames=4, width=80, height=60))

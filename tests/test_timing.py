@@ -1,9 +1,9 @@
-"""The benchmarks' timing helpers on cases with a known answer (benchmark.timing)."""
+"""The benchmarks' timing helpers on cases with a known answer (benchmark.speed.timing)."""
 import time
 
 import pytest
 
-from benchmark.timing import interleaved, round_ratios
+from benchmark.speed.timing import interleaved, round_ratios
 
 
 def test_round_ratios_of_hand_made_rounds():

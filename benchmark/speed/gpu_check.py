@@ -1,4 +1,4 @@
-"""``darnn-bench gpu-check``: the CUDA path in one prepared run (minutes), written to ``gpu_check.json``.
+"""``darnn-bench bench gpu-check``: the CUDA path in one prepared run (minutes), written to ``gpu_check.json``.
 
 On one device, at one image size (640x480 by default): FCN and DA-RNN training-step time on the same 3
 frames (steps interleaved, as in ``darnn_speed``) and evaluation frames/s, in fp32 and bf16; KinectFusion
@@ -31,7 +31,7 @@ from darnn.train import TrainConfig, build_model, sgd, train
 
 from .darnn_speed import _train_step
 from .timing import interleaved, round_ratios
-from .render import render
+from ..render import render
 
 BOX_METRES = 1.28  # the volumes' side: 256 voxels of 5 mm (PROTOCOL.md), 512 of 2.5 mm
 TARGETS = {"system_fps": 30.0, "darnn_over_fcn_step": 1.2}  # on one H100-class GPU (issue 12)

@@ -1,4 +1,4 @@
-"""How fast a long video opens and reads in each layout (``darnn-bench dataset-speed``).
+"""How fast a long video opens and reads in each layout (``darnn-bench bench dataset-speed``).
 
 One tiny rendered scene's frames, repeated to ``frames`` frames, are a native video (hard links to the
 rendered PNGs); ``scenegen convert`` writes it in every other layout. Per layout: seconds to open the
@@ -18,7 +18,7 @@ from scenegen import format as fmt
 from scenegen.convert import convert
 from scenegen.layouts import LAYOUT_NAMES, DataSpec, open_dataset
 
-from .render import render
+from ..render import render
 
 
 @dataclass
@@ -90,7 +90,7 @@ def run(cfg: DatasetSpeedConfig, out: Path | None = None, progress: bool = True)
                 os.environ.pop("SCENEGEN_CACHE", None)
             else:
                 os.environ["SCENEGEN_CACHE"] = cache
-    from .provenance import git_revision
+    from ..provenance import git_revision
 
     result = {"config": asdict(cfg), "git_revision": git_revision(), "rows": rows}
     if out is not None:

@@ -22,7 +22,7 @@ from darnn.train import TrainConfig, build_model, sgd
 
 from .darnn_speed import _train_step
 from .timing import interleaved, round_ratios
-from .render import render
+from ..render import render
 
 
 @dataclass

@@ -21,7 +21,7 @@ from darnn.device import pick_device
 from darnn.inference import recurrent_step
 from darnn.train import TrainConfig, build_model, clip_loss, sgd
 
-from .render import render
+from ..render import render
 from .timing import interleaved, round_ratios
 
 

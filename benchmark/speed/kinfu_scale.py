@@ -1,4 +1,4 @@
-"""Memory and speed of the two map volumes as the scene grows (``darnn-bench kinfu-scale``).
+"""Memory and speed of the two map volumes as the scene grows (``darnn-bench bench kinfu-scale``).
 
 Videos: a rendered table-top (one ShapeNet Scene test video) and a 4 x 4 x 3 m room (``benchmark.room``),
 640x480. Each configuration runs as ``darnn-bench fuse --labels gt --poses icp`` in a process of its own,
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from scenegen import format as fmt
 
-from .render import render
+from ..render import render
 from .room import write_room
 
 

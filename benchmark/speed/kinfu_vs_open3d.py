@@ -29,7 +29,7 @@ from darnn.allocator import retain_freed_memory
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
 from darnn.kinfu.trajectory import ate
 
-from .render import render
+from ..render import render
 
 
 @dataclass

@@ -22,7 +22,7 @@ from darnn.metrics import paired_bootstrap
 from darnn.train import RECURRENT, TrainConfig, build_model, clip_loss, sgd, train
 
 from .timing import interleaved, round_ratios
-from .render import render
+from ..render import render
 
 
 @dataclass
