@@ -382,6 +382,22 @@ def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3, dat
     return True
 
 
+def plot_map(results: dict, root: Path) -> bool:
+    """map.png: the first ground-truth-pose map of Table 4 (``mapping/gt/<scene>/map.ply``) rendered
+    offscreen (benchmark.map_figure); without the map (a folder of committed outputs only) an earlier
+    map.png stays. Whether there is one."""
+    scenes = sorted(results.get("mapping", {}).get("gt", {}))
+    folder = root / "mapping" / "gt" / scenes[0] if scenes else None
+    if folder is not None and (folder / "map.ply").is_file() and (folder / "trajectory.txt").is_file():
+        from .map_figure import render_map
+
+        try:
+            render_map(folder / "map.ply", folder / "trajectory.txt", root / "map.png")
+        except (ValueError, RuntimeError, ImportError, OSError) as e:  # no GL here, or an empty map
+            print(f"map.png not drawn: {e}")
+    return (root / "map.png").is_file()
+
+
 def _paper_iou_table(results: dict) -> Table | None:
     keys = [(c["model"], c["input"]) for c in results["cells"].values() if c["model"] in ("fcn", "darnn")]
     keys = sorted(set(keys), key=lambda k: (k[0] != "fcn", list(INPUT_NAMES).index(k[1])))
@@ -637,6 +653,8 @@ def build(root: Path | str, data=None) -> list[Path]:
         plots += ["loss.png", "iou_bars.png"]
         if plot_qualitative(results, root / "qualitative.png", root, data=data):
             plots.append("qualitative.png")
+    if plot_map(results, root):
+        plots.append("map.png")
     written += [root / p for p in plots]
     paras = _paragraphs(results)
     p = results["preset"]

@@ -292,3 +292,48 @@ def test_report_says_when_the_preset_weights_the_loss(smoke):
     assert "class-balanced cross-entropy, class weights (median frequency / frequency) ** 0.5 over" in _paragraphs(results)["iou"]
     results["preset"]["class_weight_powers"] = {"rgbd": 1.0, "depth": 0.5}  # only the one that differs is named
     assert "(median frequency / frequency) ** 0.5, rgbd ** 1 over" in _paragraphs(results)["iou"]
+
+
+def test_the_validation_curve_ran_on_the_rendered_val_split_never_on_test(smoke):
+    data, out = smoke
+    splits = json.loads((data / "dataset.json").read_text())["splits"]
+    assert splits["val"] and not set(splits["val"]) & set(splits["train"] + splits["test"])
+    for s in (0, 1):
+        run = json.loads((out / "cells" / f"fcn-depth-seed{s}.json").read_text())
+        assert run["train_config"]["validation_split"] == "val"
+        assert run["train_config"]["validation_scenes"] == splits["val"][:1] and run["train"]["validation"]
+    assert f"the 1 val video(s) ({splits['val'][0]})" in (out / "report.md").read_text()
+
+
+def test_marked_doc_sections_are_rewritten_from_a_run_and_stale_ones_found(smoke, tmp_path):
+    import shutil
+
+    from benchmark.published import rewrite, stale_sections
+    from benchmark.tables import sections
+    from scenegen.errors import UserError
+
+    _, out = smoke
+    root = tmp_path / "checkout"
+    shutil.copytree(out, root / "results" / "smoke", ignore=shutil.ignore_patterns("train", "predictions", "maps"))
+    (root / "docs").mkdir()
+    opening = "<!-- results: results/smoke {} -->\nold text\n<!-- /results -->\n"
+    (root / "README.md").write_text("# Title\n\n" + opening.format("iou") + "\nbetween\n\n" + opening.format("provenance"))
+    (root / "docs" / "page.md").write_text("intro\n" + opening.format("ablations") + "end\n")
+    assert len(stale_sections(root)) == 3
+    changed = rewrite(root / "results" / "smoke", root)
+    assert sorted(s.name for s in changed) == ["ablations", "iou", "provenance"]
+    blocks = sections(json.loads((out / "results.json").read_text()))
+    readme = (root / "README.md").read_text()
+    assert blocks["iou"] in readme and blocks["provenance"] in readme and "old text" not in readme
+    assert readme.startswith("# Title\n\n") and "\nbetween\n" in readme
+    assert "darnn-bench run --input depth --preset smoke" in blocks["provenance"]
+    assert stale_sections(root) == [] and rewrite(root / "results" / "smoke", root) == []  # idempotent
+    # a number changed by hand is found
+    (root / "docs" / "page.md").write_text((root / "docs" / "page.md").read_text().replace("|", "!", 1))
+    assert [s.name for s in stale_sections(root)] == ["ablations"]
+    (root / "docs" / "page.md").write_text("intro\n" + opening.format("no-such-table"))
+    with pytest.raises(UserError, match="'no-such-table' of results/smoke: that run has no such piece"):
+        stale_sections(root)
+    (root / "docs" / "page.md").write_text("intro\n" + opening.format("iou").replace("smoke", "gone"))
+    with pytest.raises(UserError, match="gone has no results.json"):
+        stale_sections(root)

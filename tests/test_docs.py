@@ -1,5 +1,6 @@
 """The documentation cannot drift: the CLI reference pages equal what the typer apps generate now, the
-README's and the docs' links resolve, and the site builds strictly where mkdocs is installed."""
+README's and the docs' links resolve, the published result sections equal their committed runs, and the site
+builds strictly where mkdocs is installed."""
 import re
 import shutil
 import subprocess
@@ -40,3 +41,16 @@ def test_the_site_builds_strictly(tmp_path):
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "site" / "cli" / "darnn-bench" / "index.html").is_file()
+
+
+def test_every_published_section_is_what_its_committed_run_gives_today():
+    """README's and docs/'s marked result sections (<!-- results: FOLDER NAME -->) equal what FOLDER's committed
+    results.json gives: regenerate them with `darnn-bench tables FOLDER --docs` when the run or the code that
+    formats it changes."""
+    from benchmark.published import doc_files, find_sections, stale_sections
+
+    stale = stale_sections()
+    assert not stale, [f"{s.file.name}: {s.folder} {s.name}" for s in stale]
+    for s in find_sections(doc_files()):  # each named run is committed, not only on this machine
+        assert not subprocess.run(["git", "ls-files", "--error-unmatch", f"{s.folder}/results.json"], cwd=ROOT,
+                                  capture_output=True).returncode, s.folder

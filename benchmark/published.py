@@ -1,0 +1,95 @@
+"""Published figures made from a committed run: the marked sections of README.md and docs/*.md.
+
+A section is opened by ``<!-- results: FOLDER NAME -->`` and closed by ``<!-- /results -->``; FOLDER is a
+results folder relative to the checkout (its results.json committed), NAME one of ``tables.sections``
+(a table, the paper's numbers beside it, or ``provenance``). ``darnn-bench tables FOLDER --docs``
+rewrites every section naming FOLDER; ``stale_sections`` lists the sections that differ from what their
+folder gives today (a test fails on any), so a table in the docs cannot drift from its run.
+"""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from scenegen import format as fmt
+from scenegen.errors import UserError
+
+from .tables import sections
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTION = re.compile(r"(<!-- results: (?P<folder>\S+) (?P<name>\S+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.S)
+
+
+@dataclass(frozen=True)
+class Section:
+    file: Path
+    folder: str
+    name: str
+    body: str
+
+
+def doc_files(root: Path = ROOT) -> list[Path]:
+    """README.md and every page under docs/ (the generated CLI pages left out)."""
+    return [root / "README.md"] + sorted(p for p in (root / "docs").rglob("*.md") if "cli" not in p.parts)
+
+
+def find_sections(files: list[Path]) -> list[Section]:
+    found = []
+    for f in files:
+        for m in SECTION.finditer(f.read_text()):
+            found.append(Section(f, m["folder"], m["name"], m["body"]))
+    return found
+
+
+def _blocks(folder: Path, cache: dict) -> dict[str, str]:
+    if folder not in cache:
+        path = folder / "results.json"
+        if not path.is_file():
+            raise UserError(f"{folder} has no results.json: a marked section names a run that is not there")
+        cache[folder] = sections(fmt.read_json(path))
+    return cache[folder]
+
+
+def _body(blocks: dict[str, str], sec: Section) -> str:
+    if sec.name not in blocks:
+        raise UserError(f"{sec.file}: section {sec.name!r} of {sec.folder}: that run has no such piece (it has "
+                        f"{', '.join(blocks)})")
+    return "\n" + blocks[sec.name].rstrip("\n") + "\n\n"
+
+
+def stale_sections(root: Path = ROOT) -> list[Section]:
+    """The marked sections whose text is not what their folder's results.json gives today."""
+    cache: dict = {}
+    return [s for s in find_sections(doc_files(root)) if s.body != _body(_blocks(root / s.folder, cache), s)]
+
+
+def rewrite(folder: Path, root: Path = ROOT) -> list[Section]:
+    """Every section naming ``folder`` rewritten from its results.json (files replaced atomically); returns
+    the sections whose text changed."""
+    folder = Path(folder).resolve()
+    try:
+        rel = str(folder.relative_to(root.resolve()))
+    except ValueError:
+        raise UserError(f"{folder} is outside the checkout {root}: published runs live in it") from None
+    blocks = _blocks(folder, {})
+    changed = []
+    for f in doc_files(root):
+        text = f.read_text()
+
+        def replace(m: re.Match) -> str:
+            if m["folder"] != rel:
+                return m[0]
+            sec = Section(f, m["folder"], m["name"], m["body"])
+            body = _body(blocks, sec)
+            if body != m["body"]:
+                changed.append(sec)
+            return m[1] + body + m[5]
+
+        new = SECTION.sub(replace, text)
+        if new != text:
+            tmp = f.with_name(f".{f.name}.tmp-{os.getpid()}")
+            tmp.write_text(new)
+            os.replace(tmp, f)
+    return changed
