@@ -62,9 +62,12 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
 
     a, b: (S, V, n, n) per-video confusion matrices of S seeds (or (V, n, n) for one) on the same V
     videos (a and b may have different seed counts). Each of ``samples`` resamples draws V videos with
-    replacement (the same draw for a and b and every seed), sums each seed's matrices, and takes the
-    difference of the two seed means; the interval is the resamples' central ``level`` percentile range
-    (resamples where the class is absent from both are left out).
+    replacement (the same draw for a and b and every seed) and, with several seeds, S seeds with
+    replacement (the same draw for a and b when their seed counts agree: seed s of each is paired, as a
+    DA-RNN fine-tuned from the FCN of its seed is), sums each drawn seed's matrices, and takes the
+    difference of the two means over the drawn seeds; so the interval holds the seed-to-seed spread as well
+    as the videos'. It is the resamples' central ``level`` percentile range (resamples where the class is
+    absent from both are left out).
     Returns {"difference", "low", "high", "level", "samples", "videos", "seeds"}.
     """
     out = contrast_bootstrap([(1.0, a), (-1.0, b)], samples, level, seed, cls)
@@ -75,7 +78,7 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, samples: int = 2000, level: f
 def contrast_bootstrap(terms: list[tuple[float, np.ndarray]], samples: int = 2000, level: float = 0.95,
                        seed: int = 0, cls: int | None = None) -> dict:
     """sum_i w_i x mean IoU (or class ``cls``'s IoU) of method i, with a paired bootstrap interval over the
-    test videos: ``paired_bootstrap`` for any number of methods. terms: [(w_i, (S_i, V, n, n) or (V, n, n)
+    test videos and the seeds: ``paired_bootstrap`` for any number of methods. terms: [(w_i, (S_i, V, n, n) or (V, n, n)
     per-video confusion matrices)], all on the same V videos; e.g. [(1, a1), (-1, b1), (-1, a2), (1, b2)] is
     a's margin over b on one test set minus it on another set of the same videos.
     Returns {"value", "low", "high", "level", "samples", "videos", "seeds"}."""
@@ -91,12 +94,22 @@ def contrast_bootstrap(terms: list[tuple[float, np.ndarray]], samples: int = 200
     with np.errstate(invalid="ignore"):
         point = float(sum(w * np.mean(stat(m.sum(1))) for w, m in zip(weights, mats)))
     rng = np.random.default_rng(seed)
+    seeds = [m.shape[0] for m in mats]
+    paired = len(set(seeds)) == 1
     values = np.empty(samples)
     for start in range(0, samples, 256):  # chunks bound the (chunk, S, n, n) sums' memory
         counts = _draw_counts(rng, min(256, samples - start), v)
-        with np.errstate(invalid="ignore"):
-            values[start:start + len(counts)] = sum(w * stat(np.einsum("kv,svij->ksij", counts, m)).mean(1)
-                                                    for w, m in zip(weights, mats))
+        # seeds drawn with replacement (none drawn for a single seed: the one-seed intervals are as before)
+        shared = rng.integers(seeds[0], size=(len(counts), seeds[0])) if paired and seeds[0] > 1 else None
+        total = 0.0
+        for w, m in zip(weights, mats):
+            with np.errstate(invalid="ignore"):
+                per = stat(np.einsum("kv,svij->ksij", counts, m))  # (k, S): each seed's IoU in each resample
+            if m.shape[0] > 1:
+                idx = shared if shared is not None else rng.integers(m.shape[0], size=(len(counts), m.shape[0]))
+                per = np.take_along_axis(per, idx, axis=1)
+            total = total + w * per.mean(1)
+        values[start:start + len(counts)] = total
     low, high = _percentile_interval(values, level)
     return {"value": point, "low": low, "high": high, "level": level, "samples": samples, "videos": int(v),
             "seeds": int(max(m.shape[0] for m in mats))}

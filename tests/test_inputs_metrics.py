@@ -75,6 +75,30 @@ def test_paired_bootstrap_of_two_videos_has_the_known_interval():
         paired_bootstrap(a, b[:1])
 
 
+def test_the_interval_holds_the_seed_to_seed_spread():
+    """Two paired seeds whose differences are d0 on every video and d1 on every video: resampling videos alone
+    changes nothing, resampling seeds gives d0, (d0 + d1) / 2 or d1 (1/4, 1/2, 1/4): the interval is [d0, d1]."""
+    from darnn.metrics import paired_bootstrap
+
+    def miou(m):
+        cm = ConfusionMatrix(2)
+        cm.matrix += m
+        return cm.mean_iou()
+
+    perfect, half = np.array([[50, 0], [0, 50]]), np.array([[50, 0], [25, 25]])
+    base = np.array([[50, 0], [40, 10]])
+    videos = 6
+    a = np.stack([np.stack([perfect] * videos), np.stack([half] * videos)])  # (2 seeds, 6 videos, 2, 2)
+    b = np.stack([np.stack([base] * videos)] * 2)
+    d0, d1 = miou(perfect) - miou(base), miou(half) - miou(base)
+    r = paired_bootstrap(a, b, samples=4000, seed=0)
+    assert r["difference"] == pytest.approx((d0 + d1) / 2) and r["seeds"] == 2
+    assert r["low"] == pytest.approx(min(d0, d1)) and r["high"] == pytest.approx(max(d0, d1))
+    # with one seed nothing is drawn over seeds: the interval is the videos' alone (here of zero width)
+    one = paired_bootstrap(a[0], b[0], samples=500)
+    assert one["low"] == one["high"] == pytest.approx(d0)
+
+
 def test_paired_bootstrap_of_one_class_and_of_unequal_seed_counts():
     # class 1's IoU: video 0 perfect in both; video 1 perfect in a, class 1 all missed in b
     good = np.array([[5, 0], [0, 5]])
