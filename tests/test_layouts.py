@@ -242,6 +242,30 @@ def test_cloud_labels_known_answer():
     assert cloud.fit_fraction(pts, np.eye(4), K, depth * 10, spacing) == 0.0  # a wrong depth unit meets nothing
 
 
+def test_a_cloud_fused_from_noisy_depth_meets_the_measured_surface_not_its_front():
+    """A Kinect-like shell: the wall at 3 m spread over +-6 cm (as voxels of noisy back-projected depth are).
+    Its front-most point lies 6 cm before the measured wall, beyond the 4 cm tolerance; the point of the
+    front band nearest the measured depth agrees. A surface measured far behind the cloud's front (the
+    cloud says something stands before it) stays unlabelled rather than taking a point from the back."""
+    K = np.array([[50.0, 0, 19.5], [0, 50.0, 14.5], [0, 0, 1]])
+    h, w = 30, 40
+    rng = np.random.default_rng(0)
+    n = 120_000
+    shell = np.stack([rng.uniform(-1.6, 1.6, n), rng.uniform(-1.2, 1.2, n), 3.0 + rng.uniform(-0.06, 0.06, n)], 1)
+    behind = np.stack([rng.uniform(-1.6, 1.6, n), rng.uniform(-1.2, 1.2, n), np.full(n, 3.6)], 1)
+    pts, labels = np.concatenate([shell, behind]), np.concatenate([np.full(n, 1), np.full(n, 2)])
+    depth = np.full((h, w), 3.0, np.float32)
+    spacing = cloud.cloud_spacing(shell)
+    out = cloud.frame_labels(pts, labels, np.eye(4), K, depth, spacing)
+    assert (out == 1).mean() > 0.97
+    assert cloud.fit_fraction(pts, np.eye(4), K, depth, spacing) > 0.97
+    zb, _ = cloud.zbuffer(pts, labels, K, h, w, spacing)  # without the frame: the front-most point
+    assert np.median(zb) < 2.945  # the front of the shell, 5.5+ cm before the wall: outside the tolerance
+    depth[:, :20] = 3.6  # the left half measured at the back surface
+    out = cloud.frame_labels(pts, labels, np.eye(4), K, depth, spacing)
+    assert (out[:, :20] == IGNORE).mean() > 0.97 and (out[:, 20:] == 1).mean() > 0.97
+
+
 # -- TUM RGB-D --
 
 def test_tum_association_greedy_with_jitter_and_an_unmatched_frame():

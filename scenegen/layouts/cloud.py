@@ -34,12 +34,16 @@ def cloud_spacing(points: np.ndarray, sample: int = 20000, seed: int = 0) -> flo
 
 
 def zbuffer(cam: np.ndarray, values: np.ndarray, K: np.ndarray, height: int, width: int,
-            spacing: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+            spacing: float = 0.0, measured: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Nearest cloud point per pixel. cam (P, 3) camera-frame points, values (P,) ints; K (3, 3).
 
     Each point covers a square of radius round(0.5 * fx * spacing / z) pixels (at most MAX_SPLAT), so a
-    cloud of that spacing leaves no holes in a surface. Returns depth (H, W) float32 (inf where no point)
-    and the nearest point's value (H, W) int64 (-1 where none)."""
+    cloud of that spacing leaves no holes in a surface. With ``measured`` (H, W) metres, a frame's depth:
+    of a pixel's points in the front band (within twice ``depth_tolerance`` of the nearest), the one
+    closest to the measured depth, because a cloud fused from noisy depth is a shell centimetres thick
+    whose front-most point lies in front of the measured surface (by 3-4 cm at 3 m in a Kinect v1 room);
+    the band keeps a surface behind the front one from counting. Returns depth (H, W) float32 (inf where
+    no point) and the chosen point's value (H, W) int64 (-1 where none)."""
     z = cam[:, 2]
     front = z > 1e-6
     cam, values, z = cam[front], values[front], z[front]
@@ -60,9 +64,18 @@ def zbuffer(cam: np.ndarray, values: np.ndarray, K: np.ndarray, height: int, wid
     pix = (v[inside] * width + u[inside]).astype(np.int64)
     z, lab = z[inside], lab[inside]
     order = np.lexsort((z, pix))  # by pixel, nearest first
+    ps = pix[order]
     first = np.ones(len(order), dtype=bool)
-    first[1:] = pix[order][1:] != pix[order][:-1]
+    first[1:] = ps[1:] != ps[:-1]
     keep = order[first]
+    if measured is not None and len(order):
+        zs = z[order]
+        front = zs[first][np.cumsum(first) - 1]  # each entry's pixel's nearest depth
+        m = np.asarray(measured, dtype=np.float64).reshape(-1)[ps]
+        in_band = zs <= front + 2 * depth_tolerance(front)
+        err = np.where(in_band, np.where(m > 0, np.abs(zs - m), zs - front), np.inf)
+        again = np.lexsort((err, ps))  # by pixel, the best first (a stable sort: ties keep the nearest)
+        keep = order[again[first]]  # each pixel's first entry: ``first`` marks group starts in both orders
     depth = np.full(height * width, np.inf, dtype=np.float32)
     out = np.full(height * width, -1, dtype=np.int64)
     depth[pix[keep]] = z[keep]
@@ -77,7 +90,7 @@ def frame_labels(points: np.ndarray, labels: np.ndarray, pose: np.ndarray, K: np
     cloud point agrees. points (P, 3) world, labels (P,) class ids, pose (4, 4), depth (H, W) metres.
     Returns (H, W) uint8."""
     h, w = depth.shape
-    zb, lab = zbuffer(to_camera(points, pose), labels, K, h, w, spacing)
+    zb, lab = zbuffer(to_camera(points, pose), labels, K, h, w, spacing, measured=depth)
     agree = (depth > 0) & (lab >= 0) & (np.abs(zb - depth) < depth_tolerance(depth))
     return np.where(agree, lab, IGNORE).astype(np.uint8)
 
@@ -87,7 +100,7 @@ def fit_fraction(points: np.ndarray, pose: np.ndarray, K: np.ndarray, depth: np.
     ``pose`` and z-buffered, lies within ``depth_tolerance`` of the measured depth: near 1 when scale,
     intrinsics and pose convention are right (less the cloud's holes), near 0 when one is wrong."""
     h, w = depth.shape
-    zb, _ = zbuffer(to_camera(points, pose), np.zeros(len(points), dtype=np.int64), K, h, w, spacing)
+    zb, _ = zbuffer(to_camera(points, pose), np.zeros(len(points), dtype=np.int64), K, h, w, spacing, measured=depth)
     measured = depth > 0
     if not measured.any():
         return 0.0
