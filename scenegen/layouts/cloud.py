@@ -107,6 +107,12 @@ def fit_fraction(points: np.ndarray, pose: np.ndarray, K: np.ndarray, depth: np.
     return float(np.count_nonzero(measured & (np.abs(zb - depth) < depth_tolerance(depth))) / measured.sum())
 
 
+def _sum_rows(index: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
+    """(size, C) float64: the rows of values (N, C) summed by index (N,) in [0, size); a bincount per column
+    (np.add.at took 5x as long on 300k rows). Counts stay exact below 2^53."""
+    return np.stack([np.bincount(index, weights=values[:, c], minlength=size) for c in range(values.shape[1])], 1)
+
+
 class CloudFuser:
     """A labelled, coloured cloud fused from frames: their back-projected pixels (with labels other than
     IGNORE) gathered into voxels of ``voxel`` metres, each voxel's point the mean of its pixels, its colour
@@ -126,10 +132,9 @@ class CloudFuser:
         world = cam @ pose[:3, :3].T + pose[:3, 3]
         keys, inv = np.unique(self._keys(world), return_inverse=True)
         inv = inv.reshape(-1)
-        sums = np.zeros((len(keys), 6))
-        np.add.at(sums, inv, np.concatenate([world, color[ok].astype(np.float64)], 1))
-        counts = np.zeros((len(keys), self.n), dtype=np.int64)
-        np.add.at(counts, (inv, label[ok].astype(np.int64)), 1)
+        sums = _sum_rows(inv, np.concatenate([world, color[ok].astype(np.float64)], 1), len(keys))
+        counts = np.bincount(inv * self.n + label[ok].astype(np.int64),
+                             minlength=len(keys) * self.n).reshape(len(keys), self.n)
         self.parts.append((keys, sums, counts))
         if sum(len(p[0]) for p in self.parts) > self.MERGE_ROWS:  # bounded memory over long videos
             self._merge()
@@ -149,10 +154,8 @@ class CloudFuser:
         keys = np.concatenate([p[0] for p in self.parts])
         uniq, inv = np.unique(keys, return_inverse=True)
         inv = inv.reshape(-1)
-        sums = np.zeros((len(uniq), 6))
-        np.add.at(sums, inv, np.concatenate([p[1] for p in self.parts]))
-        counts = np.zeros((len(uniq), self.n), dtype=np.int64)
-        np.add.at(counts, inv, np.concatenate([p[2] for p in self.parts]))
+        sums = _sum_rows(inv, np.concatenate([p[1] for p in self.parts]), len(uniq))
+        counts = _sum_rows(inv, np.concatenate([p[2] for p in self.parts]), len(uniq)).astype(np.int64)
         self.parts = [(uniq, sums, counts)]
 
     def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
