@@ -266,6 +266,43 @@ def test_a_cloud_fused_from_noisy_depth_meets_the_measured_surface_not_its_front
     assert (out[:, :20] == IGNORE).mean() > 0.97 and (out[:, 20:] == 1).mean() > 0.97
 
 
+def test_cloud_fuser_known_answer(monkeypatch):
+    """Four frames of a wall at z = 1 m seen straight on, three labelling it 1 in red 100, one labelling it 2
+    in red 200: each 5 cm voxel's point is the mean of its pixels, its colour their mean and its label the
+    most frequent; IGNORE pixels and pixels without depth add nothing; merging in parts (as long videos do)
+    gives the same cloud as merging once."""
+    K = np.array([[10.0, 0, 1.5], [0, 10.0, 1.5], [0, 0, 1]])  # 4x4 pixels: x, y = (u - 1.5) / 10 at z = 1
+    depth = np.ones((4, 4), np.float32)
+    depth[0, 0] = 0.0
+    colour = np.zeros((4, 4, 3), np.uint8)
+    colour[..., 0] = 100
+    lab1, lab2 = np.ones((4, 4), np.uint8), np.full((4, 4), 2, np.uint8)
+    lab1[3, 3] = IGNORE
+
+    def fuse(merge_rows):
+        monkeypatch.setattr(cloud.CloudFuser, "MERGE_ROWS", merge_rows)
+        f = cloud.CloudFuser(0.05, 3)
+        for lab, red in ((lab1, 100), (lab1, 100), (lab1, 100), (lab2, 200)):
+            colour[..., 0] = red
+            f.add(depth, colour, lab, np.eye(4), K)
+        return f.result()
+
+    pts, cols, labels = fuse(10**9)
+    # pixel centres x = -0.15, -0.05, 0.05, 0.15 fall in voxels [-0.2,-0.15), [-0.1,-0.05), [0.05, 0.1), [0.15, 0.2)
+    # (floor(-0.15 / 0.05) = -3 etc.): one pixel per voxel column and row, so 16 voxels less the one without depth
+    assert len(pts) == 15
+    assert np.allclose(np.sort(np.unique(np.round(pts[:, 0], 6))), [-0.15, -0.05, 0.05, 0.15])
+    assert np.allclose(pts[:, 2], 1.0)
+    corner = np.isclose(pts[:, 0], 0.15) & np.isclose(pts[:, 1], 0.15)  # pixel (3, 3): IGNORE in frame 1
+    assert labels[corner].tolist() == [2] and cols[corner, 0].tolist() == [200]
+    assert set(labels[~corner].tolist()) == {1}
+    assert np.all(cols[~corner, 0] == 125)  # (3 x 100 + 200) / 4
+    merged = fuse(20)  # a merge after every frame or two
+    order_a, order_b = np.lexsort(pts.T), np.lexsort(merged[0].T)
+    for a, b in zip((pts, cols, labels), merged):
+        assert np.array_equal(a[order_a], b[order_b])
+
+
 # -- TUM RGB-D --
 
 def test_tum_association_greedy_with_jitter_and_an_unmatched_frame():
