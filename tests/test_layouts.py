@@ -303,6 +303,23 @@ def test_cloud_fuser_known_answer(monkeypatch):
         assert np.array_equal(a[order_a], b[order_b])
 
 
+def test_cloud_fuser_merges_a_growing_cloud_a_logarithmic_number_of_times(monkeypatch):
+    """A video whose cloud outgrows MERGE_ROWS (a room): merged when the parts reach twice the merged cloud,
+    not on every frame once the cloud alone passes the bar (which made a 150-frame room 6x slower)."""
+    monkeypatch.setattr(cloud.CloudFuser, "MERGE_ROWS", 100)
+    merges = []
+    real = cloud.CloudFuser._merge
+    monkeypatch.setattr(cloud.CloudFuser, "_merge", lambda self: (merges.append(1), real(self)))
+    K = np.array([[10.0, 0, 1.5], [0, 10.0, 1.5], [0, 0, 1]])
+    f = cloud.CloudFuser(0.05, 2)
+    for i in range(200):  # 16 new voxels a frame: the wall moves 1 m sideways each frame
+        pose = np.eye(4)
+        pose[0, 3] = float(i)
+        f.add(np.ones((4, 4), np.float32), np.zeros((4, 4, 3), np.uint8), np.ones((4, 4), np.uint8), pose, K)
+    assert len(merges) <= 8  # 100 rows, then doublings to 3200 rows
+    assert len(f.result()[0]) == 200 * 16
+
+
 # -- TUM RGB-D --
 
 def test_tum_association_greedy_with_jitter_and_an_unmatched_frame():

@@ -136,7 +136,9 @@ class CloudFuser:
         counts = np.bincount(inv * self.n + label[ok].astype(np.int64),
                              minlength=len(keys) * self.n).reshape(len(keys), self.n)
         self.parts.append((keys, sums, counts))
-        if sum(len(p[0]) for p in self.parts) > self.MERGE_ROWS:  # bounded memory over long videos
+        # bounded memory over long videos; the bar doubles with the merged cloud, so that a cloud larger than
+        # MERGE_ROWS is not merged again on every frame (amortised linear, memory at most ~2x the cloud)
+        if sum(len(p[0]) for p in self.parts) > max(self.MERGE_ROWS, 2 * len(self.parts[0][0])):
             self._merge()
 
     MERGE_ROWS = 4_000_000
