@@ -1,24 +1,107 @@
-"""Fused kernels: pure torch functions compiled by ``torch.compile`` (inductor) on first use.
+"""Fused kernels: pure torch functions compiled by ``torch.compile`` (inductor), kept precompiled on disk.
 
 On a CPU, per-pixel and per-voxel work written as eager torch ops is memory bound: every op is one
 pass over arrays of 10^5-10^7 elements. Compiled, a function's elementwise ops, gathers and
-reductions become a few fused loops. ``Fused(fn)`` calls the compiled ``fn`` (dynamic shapes: one
-compilation serves every image and batch size; inductor caches it on disk, so later processes start
-in about a second) and falls back to calling ``fn`` eagerly, with one warning, where compilation is
-unavailable or fails (no C++ compiler, an unsupported device). ``DARNN_FUSED=0`` switches every
-fused kernel off (eager ops, same results to float rounding).
+reductions become a few fused loops. ``Fused(fn)`` calls the compiled ``fn`` with dynamic shapes (one
+compilation serves every image and batch size).
+
+Compiling is slow: inductor's own disk cache skips code generation in later processes, but every process
+still traces each kernel again (about 40 s for KinectFusion's nine on two loaded cores, 3-4 minutes cold),
+which dominated a short video. So each kernel is also compiled ahead of time
+(``torch.compile(...).aot_compile``) on its first call and saved, guards and bytecode included, under
+``kernel_cache_dir()``: a later process loads it in milliseconds, after a one-time import of inductor's
+runtime. An artifact is keyed by what its guards depend on (the darnn package's source, torch and Python
+versions, the CPU's instruction-set flags, grad mode, each tensor argument's dtype, device, rank,
+contiguity and which sizes are 0 or 1, and the other arguments' values; sizes that happen to be equal in
+the first call are not assumed equal), so a call whose arguments fit
+no saved artifact makes its own. Where an artifact cannot be made (a graph break) or its guards reject a
+call, the call runs the just-in-time compiled kernel as before; where compilation is unavailable or
+fails (no C++ compiler, an unsupported device), ``fn`` runs eagerly, with one warning.
+``DARNN_FUSED=0`` switches every fused kernel off (eager ops, same results to float rounding);
+``DARNN_PRECOMPILED=0`` keeps them compiled just in time only; ``DARNN_KERNEL_CACHE`` moves the cache.
 """
 from __future__ import annotations
 
 import functools
+import hashlib
+import logging
 import os
+import platform
+import re
+import sys
 import warnings
+from pathlib import Path
 
 import torch
+
+log = logging.getLogger("darnn.compiled")
+ARTIFACT_VERSION = 1  # bump when the key or the saved form changes
+_MISSING = object()
 
 
 def enabled() -> bool:
     return os.environ.get("DARNN_FUSED", "1") != "0"
+
+
+def precompiled_enabled() -> bool:
+    return os.environ.get("DARNN_PRECOMPILED", "1") != "0"
+
+
+@functools.cache
+def _cpu_flags() -> str:
+    """The CPU's instruction-set flags (inductor's C++ is built for them: an artifact from another CPU model
+    could use instructions this one lacks)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return " ".join(sorted(line.split(":", 1)[1].split()))
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def kernel_cache_dir() -> Path:
+    """Where precompiled kernels are kept: ``DARNN_KERNEL_CACHE``, else ~/.cache/darnn/kernels, one folder per
+    torch version, Python version and CPU."""
+    root = Path(os.environ.get("DARNN_KERNEL_CACHE") or Path.home() / ".cache" / "darnn" / "kernels")
+    machine = hashlib.sha256(f"{platform.machine()} {_cpu_flags()}".encode()).hexdigest()[:12]
+    return root / f"torch{torch.__version__}-py{sys.version_info[0]}{sys.version_info[1]}-{machine}"
+
+
+def _describe(value) -> str | None:
+    """What a compiled kernel's guards may depend on in one argument; None for a kind not described."""
+    if isinstance(value, torch.Tensor):
+        sizes = "".join("0" if s == 0 else "1" if s == 1 else "n" for s in value.shape)
+        return f"T{value.dtype}:{value.device.type}:{sizes}:{int(value.is_contiguous())}:{int(value.requires_grad)}"
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return repr(value)
+    if isinstance(value, (tuple, list)):
+        parts = [_describe(v) for v in value]
+        return None if any(p is None for p in parts) else f"{type(value).__name__}({','.join(parts)})"
+    return None
+
+
+@functools.cache
+def package_digest() -> str:
+    """sha256 of every module of the darnn package: a kernel calls helpers in other functions and modules,
+    so any change to the package's code retires every artifact (they are made again on first use)."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def call_key(fn, args: tuple, kwargs: dict) -> str | None:
+    """A short hash naming the artifact that serves this call of ``fn``; None where an argument is of a kind
+    the key cannot describe (then the call is compiled just in time)."""
+    described = [_describe(a) for a in args] + [_describe(v) for _, v in sorted(kwargs.items())]
+    if any(d is None for d in described):
+        return None
+    parts = described[:len(args)] + [f"{k}={d}" for k, d in zip(sorted(kwargs), described[len(args):])]
+    text = "|".join([str(ARTIFACT_VERSION), fn.__module__, fn.__qualname__, package_digest(), torch.__version__,
+                     str(torch.is_grad_enabled()), *parts])
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 class Fused:
@@ -26,6 +109,7 @@ class Fused:
         self.fn = fn
         self._compiled = None
         self._failed = False
+        self._precompiled: dict[str, object] = {}  # key -> loaded artifact (None: none can be made)
         functools.update_wrapper(self, fn)
 
     @property
@@ -35,6 +119,10 @@ class Fused:
 
     def __call__(self, *args, **kwargs):
         if self.available:
+            if precompiled_enabled():
+                out = self._call_precompiled(args, kwargs)
+                if out is not _MISSING:
+                    return out
             try:
                 if self._compiled is None:
                     self._compiled = torch.compile(self.fn, dynamic=True)
@@ -44,3 +132,55 @@ class Fused:
                 warnings.warn(f"{self.fn.__qualname__}: compiled kernel unavailable ({type(e).__name__}: "
                               f"{str(e)[:200]}); running eager torch ops", RuntimeWarning, stacklevel=2)
         return self.fn(*args, **kwargs)
+
+    def artifact_path(self, key: str) -> Path:
+        name = re.sub(r"[^A-Za-z0-9_.]", "_", f"{self.fn.__module__}.{self.fn.__qualname__}")
+        return kernel_cache_dir() / f"{name}-{key}.bin"
+
+    def _call_precompiled(self, args: tuple, kwargs: dict):
+        key = call_key(self.fn, args, kwargs)
+        if key is None:
+            return _MISSING
+        if key not in self._precompiled:
+            self._precompiled[key] = self._load_or_build(key, args, kwargs)
+        compiled = self._precompiled[key]
+        if compiled is None:
+            return _MISSING
+        try:
+            return compiled(*args, **kwargs)
+        except RuntimeError as e:
+            if "GuardManager check failed" not in str(e):
+                raise
+            # the artifact's guards reject this call (a relation between sizes it assumed): just in time
+            log.debug("%s: precompiled kernel's guards reject this call; compiling it just in time (%s)",
+                      self.fn.__qualname__, str(e)[:200])
+            return _MISSING
+
+    def _load_or_build(self, key: str, args: tuple, kwargs: dict):
+        path = self.artifact_path(key)
+        if path.is_file():
+            try:
+                with open(path, "rb") as f:
+                    return torch.compiler.load_compiled_function(f, f_globals=self.fn.__globals__)
+            except Exception as e:  # a torn or foreign file: made again
+                log.warning("%s: unreadable precompiled kernel %s (%s); compiling it again", self.fn.__qualname__,
+                            path, type(e).__name__)
+        try:
+            # floats specialised: an ahead-of-time compilation cannot restart its analysis on a float; no duck
+            # sizing: two sizes equal by chance in this call must not become a guard every later call fails
+            from torch.fx.experimental import _config as fx_config
+
+            with torch._dynamo.config.patch(specialize_float=True), fx_config.patch(use_duck_shape=False):
+                compiled = torch.compile(self.fn, dynamic=True, fullgraph=True).aot_compile((args, kwargs))
+        except Exception as e:  # a graph break, or no compiler: the just-in-time path decides
+            log.debug("%s: no precompiled kernel (%s: %s)", self.fn.__qualname__, type(e).__name__, str(e)[:200])
+            return None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            compiled.save_compiled_function(str(tmp))
+            os.replace(tmp, path)
+        except Exception as e:  # a read-only home: this process keeps the artifact in memory
+            log.warning("%s: precompiled kernel not saved to %s (%s: %s)", self.fn.__qualname__, path,
+                        type(e).__name__, str(e)[:200])
+        return compiled

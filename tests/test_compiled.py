@@ -93,3 +93,79 @@ def test_darnn_fused_0_switches_compilation_off(monkeypatch):
     monkeypatch.setattr(torch, "compile", lambda *a, **k: pytest.fail("compiled although DARNN_FUSED=0"))
     double = Fused(lambda x: 2 * x)
     assert not double.available and torch.equal(double(torch.ones(2)), torch.full((2,), 2.0))
+
+
+PROBE = """
+import hashlib, json, sys, torch
+from torch._dynamo.utils import counters
+from darnn.kinfu.preprocess import _bilateral
+torch.manual_seed(0)
+depth = torch.where(torch.rand(30, 40) > 0.2, 0.5 + 0.1 * torch.rand(30, 40), torch.zeros(30, 40))
+out = _bilateral(torch.nn.functional.pad(depth, (2,) * 4), 2, 4.5, 0.03)
+eager = _bilateral.fn(torch.nn.functional.pad(depth, (2,) * 4), 2, 4.5, 0.03)
+print(json.dumps({"traced": counters["stats"]["unique_graphs"], "sha": hashlib.sha256(out.numpy().tobytes()).hexdigest(),
+                  "eager_diff": float((out - eager).abs().max())}))
+"""
+
+
+def _probe(cache):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    proc = subprocess.run([sys.executable, "-c", PROBE], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "DARNN_KERNEL_CACHE": str(cache)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
+
+
+def test_a_kernel_is_precompiled_once_and_a_later_process_loads_it_without_tracing(tmp_path):
+    first, _ = _probe(tmp_path)
+    saved = list(tmp_path.rglob("darnn.kinfu.preprocess._bilateral-*.bin"))
+    assert first["traced"] == 1 and len(saved) == 1 and first["eager_diff"] < 1e-5
+    second, _ = _probe(tmp_path)
+    assert second["traced"] == 0  # loaded: nothing traced or compiled in this process
+    assert second["sha"] == first["sha"] and second["eager_diff"] < 1e-5
+    saved[0].write_bytes(b"not an artifact")  # a torn file is made again, with a warning
+    third, err = _probe(tmp_path)
+    assert third["traced"] == 1 and third["sha"] == first["sha"] and "unreadable precompiled kernel" in err
+    assert saved[0].stat().st_size > 100
+
+
+def test_a_call_the_artifact_does_not_fit_is_compiled_just_in_time(tmp_path, monkeypatch):
+    import darnn.compiled as dc
+
+    monkeypatch.setenv("DARNN_KERNEL_CACHE", str(tmp_path))
+    monkeypatch.setattr(dc, "call_key", lambda fn, args, kwargs: "one-key-for-all")  # a key too coarse
+    fused = Fused(_bilateral.fn)
+    depth = 0.5 + 0.1 * torch.rand(20, 24)
+    two = torch.nn.functional.pad(depth, (2,) * 4)
+    close(fused(two, 2, 4.5, 0.03), _bilateral.fn(two, 2, 4.5, 0.03))
+    one = torch.nn.functional.pad(depth, (1,) * 4)  # radius 1: the radius-2 artifact's guards reject it
+    close(fused(one, 1, 4.5, 0.03), _bilateral.fn(one, 1, 4.5, 0.03))
+    assert fused._compiled is not None and fused.available  # the just-in-time kernel served it
+
+
+def test_the_key_follows_arguments_and_code():
+    import darnn.compiled as dc
+
+    x = torch.zeros(4, 5)
+    k = dc.call_key(_bilateral.fn, (x, 2, 4.5, 0.03), {})
+    assert k == dc.call_key(_bilateral.fn, (torch.ones(7, 9), 2, 4.5, 0.03), {})  # sizes are dynamic
+    for other in [(x, 3, 4.5, 0.03), (x, 2, 5.0, 0.03), (x.double(), 2, 4.5, 0.03), (torch.zeros(1, 5), 2, 4.5, 0.03),
+                  (x.T, 2, 4.5, 0.03), (torch.zeros(4), 2, 4.5, 0.03)]:
+        assert dc.call_key(_bilateral.fn, other, {}) != k
+    assert dc.call_key(_bilateral.fn, (x, object()), {}) is None  # not describable: just in time
+    dc.package_digest.cache_clear()
+    try:
+        real = dc.package_digest()
+        dc.package_digest.cache_clear()
+        import unittest.mock as um
+
+        with um.patch.object(dc.Path, "read_bytes", lambda self: b"edited"):
+            assert dc.package_digest() != real
+    finally:
+        dc.package_digest.cache_clear()
