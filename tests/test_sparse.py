@@ -6,7 +6,7 @@ import torch
 
 from darnn.kinfu import MapFullError, SparseTSDFVolume, TSDFVolume, VolumeConfig, raycast
 from darnn.kinfu.semantic import semantic_mesh
-from darnn.kinfu.sparse import BLOCK, BlockIndex, pack, unpack
+from darnn.kinfu.sparse import BLOCK, BlockIndex, pack, sparse_trilinear, unpack
 from scenegen.errors import UserError
 from scenegen.geometry import look_at
 from test_kinfu import H, K, W, sphere_depth
@@ -52,6 +52,14 @@ def test_sparse_and_dense_hold_the_same_tsdf_on_shared_voxels():
     labelled = (dense.label_weight[tuple(idx.T)] > 0) & ((p[1] - p[0]).abs() > 0.05)
     assert labelled.sum() > 5000
     torch.testing.assert_close(sparse.labels_at(pts[labelled]), dense.labels_at(pts[labelled]))
+    # every class's probability, interpolated between voxels (off-centre points), as the dense grid has it
+    # (but at the silhouettes' label band, as for the TSDF); all classes at once as one class at a time
+    off = pts[labelled] + 0.3 * VS
+    probs = sparse.sample(off, "probs")
+    assert ((probs - dense.sample(off, "probs")).abs() < 2e-3).all(1).float().mean() > 0.99
+    k, s = sparse.index.keys, sparse.index.slots
+    for c in range(2):
+        assert torch.equal(probs[:, c], sparse_trilinear(k, s, sparse.probs[c], VS, list(off.T), 0.0))
     assert sparse.sample(pts, "weight").gt(0).all() and len(idx) > 10000
     # both render the same surface from a new view, and their meshes agree
     pose = torch.tensor(look_at(np.array([0.4, 1.0, 0.6]), CENTRE))

@@ -86,21 +86,32 @@ def _voxel_address(keys, slots, ix, iy, iz):
 
 
 def sparse_trilinear(keys, slots, flat, vs: float, p: list[torch.Tensor], outside: float = 1.0) -> torch.Tensor:
-    """Values of ``flat`` (slots x 512,) trilinear between voxel centres at world points p = [x, y, z] (each of
-    one shape), unallocated corners counting as ``outside`` (1: unobserved TSDF)."""
+    """Values of ``flat`` (slots x 512,), or of each row of ``flat`` (C, slots x 512), trilinear between voxel
+    centres at world points p = [x, y, z] (each of one shape S): S, or (C, *S); unallocated corners count
+    as ``outside`` (1: unobserved TSDF). The corners are looked up once for all C rows."""
     g = [pi / vs for pi in p]
     lo = [gi.floor() for gi in g]
     f = [gi - li for gi, li in zip(g, lo)]
     lo = [li.long() for li in lo]
-    out = torch.zeros_like(g[0])
+    out = None
     for cz in (0, 1):
         for cy in (0, 1):
             for cx in (0, 1):
                 idx, ok = _voxel_address(keys, slots, lo[0] + cx, lo[1] + cy, lo[2] + cz)
                 wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
-                val = flat.index_select(0, idx.reshape(-1)).view(idx.shape)
-                out = out + torch.where(ok, val, outside) * wgt
+                val = flat.index_select(-1, idx.reshape(-1)).view(*flat.shape[:-1], *idx.shape)
+                term = torch.where(ok, val, outside) * wgt
+                out = term if out is None else out + term
     return out
+
+
+@Fused
+def _labels_sparse(keys, slots, probs, vs: float, x, y, z):
+    """Class (P,) int64 of the class probabilities probs (C, slots x 512) interpolated at world points
+    (x, y, z: (P,) each); -1 where no label was fused nearby. One fused loop instead of 8 lookups' passes."""
+    p = sparse_trilinear(keys, slots, probs, vs, [x, y, z], 0.0)
+    lab = p.argmax(0)
+    return torch.where(p.sum(0) > 1e-6, lab, torch.full_like(lab, -1))
 
 
 @Fused
@@ -234,14 +245,13 @@ class SparseTSDFVolume:
         if what == "weight":
             return sparse_trilinear(k, s, self.weight, vs, p, 0.0)[:, None]
         if what == "probs":
-            return torch.stack([sparse_trilinear(k, s, self.probs[c], vs, p, 0.0) for c in range(self.num_classes)], -1)
+            return sparse_trilinear(k, s, self.probs, vs, p, 0.0).T
         raise ValueError(f"unknown field {what!r}")
 
     def labels_at(self, points: torch.Tensor) -> torch.Tensor:
         """Class of the map at world points (P, 3): argmax of the interpolated probabilities; -1 where none."""
-        p = self.sample(points, "probs")
-        lab = p.argmax(-1)
-        return torch.where(p.sum(-1) > 1e-6, lab, torch.full_like(lab, -1))
+        x, y, z = points.to(self.device, torch.float32).T.contiguous()
+        return _labels_sparse(self.index.keys, self.index.slots, self.probs, self.cfg.voxel_size, x, y, z)
 
     def labels_for_frame(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """2D labels (H, W) long from the map at each pixel's back-projection with ``pose``; -1 without depth
