@@ -332,14 +332,19 @@ def kinfu_vs_open3d(
     scenes: int = typer.Option(2, help="Test videos to run."),
     frames: int = typer.Option(100, help="Frames per video."),
     voxel_size: float = typer.Option(0.005),
+    volumes: str = typer.Option("dense,sparse", help="Our maps to run, comma-separated: dense, sparse."),
     out: Path = typer.Option(Path("results/bench"), help="Folder for kinfu_vs_open3d.json."),
     progress: bool = typer.Option(True),
 ) -> None:
-    """This KinectFusion against Open3D's tensor SLAM pipeline on the same videos: fps and ATE RMSE."""
+    """This KinectFusion (dense and sparse maps) against Open3D's tensor SLAM pipeline on the same videos."""
     from .speed.kinfu_vs_open3d import KinfuBenchConfig, report, run
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--voxel-size": voxel_size})
-    _run_and_report(lambda: run(KinfuBenchConfig(scenes, frames, voxel_size), data, out, progress), report,
+    kinds = tuple(v.strip() for v in volumes.split(",") if v.strip())
+    if not kinds or any(k not in ("dense", "sparse") for k in kinds):
+        fail(PROG, f"--volumes {volumes!r}: a comma-separated list of dense and sparse")
+    cfg = KinfuBenchConfig(scenes, frames, voxel_size, volumes=kinds)
+    _run_and_report(lambda: run(cfg, data, out, progress), report,
                     out / "kinfu_vs_open3d.json")
 
 

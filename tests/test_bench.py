@@ -109,10 +109,16 @@ def test_kinfu_vs_open3d_has_the_preloaded_and_the_command_rows(tiny_data, tmp_p
     from benchmark.speed.kinfu_vs_open3d import KinfuBenchConfig, report, run
 
     r = run(KinfuBenchConfig(scenes=1, frames=6, dims=(64, 64, 64), voxel_size=0.02), tiny_data, tmp_path, False)
-    row = r["rows"][0]
-    assert row["frames"] == 6 and row["ours"]["fps"] > 0 and row["open3d"]["fps"] > 0
-    cmd = row["command"]  # both sides reading the PNGs: ours through darnn-bench fuse's code
-    assert cmd["ours"]["frames"] == 6 and cmd["ours"]["fps"] > 0 and cmd["open3d"]["fps"] > 0
+    dense, sparse = r["rows"]
+    assert (dense["volume"], sparse["volume"]) == ("dense", "sparse") and set(r["warmup_seconds"]) == {"dense", "sparse"}
+    assert dense["open3d"] == sparse["open3d"]  # one Open3D run beside both of ours
+    for row in (dense, sparse):
+        assert row["frames"] == 6 and row["ours"]["fps"] > 0 and row["open3d"]["fps"] > 0
+        assert row["ours"]["ate"]["rmse"] < 0.01 and row["ours"]["lost"] == 0  # it tracks the orbit
+        cmd = row["command"]  # both sides reading the PNGs: ours through darnn-bench fuse's code
+        assert cmd["ours"]["frames"] == 6 and cmd["ours"]["fps"] > 0 and cmd["open3d"]["fps"] > 0
+    # the two maps track alike (the same kernels over other storage)
+    assert abs(dense["ours"]["ate"]["rmse"] - sparse["ours"]["ate"]["rmse"]) < 1e-3
     assert "command (PNGs read" in report(r) and (tmp_path / "kinfu_vs_open3d.json").is_file()
 
 

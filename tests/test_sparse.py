@@ -6,7 +6,7 @@ import torch
 
 from darnn.kinfu import MapFullError, SparseTSDFVolume, TSDFVolume, VolumeConfig, raycast
 from darnn.kinfu.semantic import semantic_mesh
-from darnn.kinfu.sparse import BLOCK, BlockIndex, pack, sparse_trilinear, unpack
+from darnn.kinfu.sparse import BLOCK, BlockIndex, pack, sorted_lookup, sparse_trilinear, table_lookup, unpack
 from scenegen.errors import UserError
 from scenegen.geometry import look_at
 from test_kinfu import H, K, W, sphere_depth
@@ -59,7 +59,7 @@ def test_sparse_and_dense_hold_the_same_tsdf_on_shared_voxels():
     assert ((probs - dense.sample(off, "probs")).abs() < 2e-3).all(1).float().mean() > 0.99
     k, s = sparse.index.keys, sparse.index.slots
     for c in range(2):
-        assert torch.equal(probs[:, c], sparse_trilinear(k, s, sparse.probs[c], VS, list(off.T), 0.0))
+        assert torch.equal(probs[:, c], sparse_trilinear(sorted_lookup(k, s), sparse.probs[c], VS, list(off.T), 0.0))
     assert sparse.sample(pts, "weight").gt(0).all() and len(idx) > 10000
     # both render the same surface from a new view, and their meshes agree
     pose = torch.tensor(look_at(np.array([0.4, 1.0, 0.6]), CENTRE))
@@ -104,6 +104,18 @@ def test_the_index_under_growth_and_neighbouring_keys():
     assert torch.equal(torch.sort(second).values, torch.arange(len(keys)))
     assert torch.equal(index.lookup(keys), second)
     assert (index.lookup(pack(torch.tensor([[2 ** 19 + 5, 0, 0]]))) == -1).all()
+    # the dense table over the blocks near 0 (the far ones make the box too large for it) gives the same
+    # slots as the sorted keys: allocated, unallocated inside its box, and outside it on every side
+    near = BlockIndex(torch.device("cpu"))
+    near_keys = torch.unique(pack(coords[:100]))
+    near.insert(near_keys)
+    assert near.table() is not None and index.table() is None
+    q = torch.from_numpy(rng.integers(-3, 4, (2000, 3)))
+    by_sort = sorted_lookup(near.keys, near.slots)(q)
+    assert torch.equal(table_lookup(*near.table())(q), by_sort)
+    assert (by_sort >= 0).any() and (by_sort < 0).any()
+    near.insert(pack(torch.tensor([[3, 3, 3]])))  # a new block outside the old box: the table follows
+    assert int(table_lookup(*near.table())(torch.tensor([[3, 3, 3]]))) == len(near) - 1
     # storage grows by doubling and keeps what it held
     vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), capacity=1)
     _fuse_sphere(vol, _views(2))
@@ -112,6 +124,26 @@ def test_the_index_under_growth_and_neighbouring_keys():
     _fuse_sphere(vol, _views(2, elevation=-0.5))
     after = vol.sample(torch.tensor([[0.0, 0.0, RADIUS]]), "tsdf")
     torch.testing.assert_close(after, before)  # the top was seen only by the first views
+
+
+def test_the_table_and_the_sorted_keys_give_the_same_map(monkeypatch):
+    """Lookups by the dense table (the default) and by the sorted keys (boxes beyond TABLE_CAP): the same
+    fused TSDF, raycast, labels and mesh."""
+    views = _views(4)
+    maps = []
+    for cap in (BlockIndex.TABLE_CAP, 0):
+        monkeypatch.setattr(BlockIndex, "TABLE_CAP", cap)
+        vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), num_classes=2)
+        _fuse_sphere(vol, views, 2)
+        assert (vol.index.lookup_args()[0] == "table") == bool(cap)
+        pose = torch.tensor(look_at(np.array([0.4, 1.0, 0.6]), CENTRE))
+        depth = torch.from_numpy(sphere_depth(pose.numpy(), CENTRE, RADIUS))
+        m = raycast(vol, torch.tensor(K), pose, H, W, fill=True)
+        maps.append((vol.tsdf, m.depth, m.normals, vol.labels_for_frame(depth, torch.tensor(K), pose),
+                     torch.from_numpy(semantic_mesh(vol).vertices)))
+    for a, b in zip(*maps):
+        assert torch.equal(a, b)
+    assert (maps[0][3] >= 0).sum() > 1000
 
 
 def test_a_scene_larger_than_the_dense_box_maps_whole():

@@ -1,13 +1,14 @@
 """This KinectFusion against Open3D's tensor SLAM pipeline (``open3d.t.pipelines.slam``) on the same videos.
 
-Two rows per video. "preloaded": both get the same 640x480 depth frames from memory (file reading timed
+Two rows per video and volume (the dense grid and the block-sparse one). "preloaded": both get the same 640x480 depth frames from memory (file reading timed
 for neither). "command": what users run, files read inside the timed loop on both sides: ours is
 ``darnn-bench fuse --poses icp --labels gt`` (``darnn.system.fuse_scene``: PNG reading, tracking, TSDF and
 label fusion; its steady frames/s after 2 warm-up frames), Open3D's loop reads each depth and colour PNG
 with ``open3d.t.io.read_image``. Both use the same voxel size, truncation (8 voxels: 0.04 m at 5 mm) and
 depth range, and start from the dataset's first pose; frames/s and ATE RMSE (Horn-aligned, TUM) are
-measured in one process, one system after the other. Ours first runs 5 frames untimed, which compiles
-its fused kernels (``darnn.compiled``; reported as ``warmup_seconds``).
+measured in one process, one system after the other (Open3D once per video; each of our volumes beside that
+same run). Ours first runs 5 frames untimed with each volume, which compiles its fused kernels
+(``darnn.compiled``; reported as ``warmup_seconds``).
 Open3D is an optional extra (``pip install -e '.[open3d]'``; it needs Debian's libusb-1.0-0).
 """
 from __future__ import annotations
@@ -40,11 +41,15 @@ class KinfuBenchConfig:
     dims: tuple[int, int, int] = (256, 256, 256)
     near: float = 0.25
     far: float = 6.0
+    volumes: tuple[str, ...] = ("dense", "sparse")
 
 
-def _ours(depths, poses, K, cfg: KinfuBenchConfig, centre) -> dict:
-    kcfg = KinFuConfig(volume=VolumeConfig(voxel_size=cfg.voxel_size, dims=cfg.dims), box_centre=centre,
-                       near=cfg.near, far=cfg.far)
+def _volume(cfg: KinfuBenchConfig, kind: str) -> VolumeConfig:
+    return VolumeConfig(voxel_size=cfg.voxel_size, dims=cfg.dims, kind=kind)
+
+
+def _ours(depths, poses, K, cfg: KinfuBenchConfig, centre, kind: str) -> dict:
+    kcfg = KinFuConfig(volume=_volume(cfg, kind), box_centre=centre, near=cfg.near, far=cfg.far)
     kf = KinectFusion(kcfg, K, *depths[0].shape)
     t = time.perf_counter()
     for d, p in zip(depths, poses):
@@ -54,12 +59,11 @@ def _ours(depths, poses, K, cfg: KinfuBenchConfig, centre) -> dict:
     return {"fps": len(depths) / seconds, "ate": ate(est, poses), "lost": len(kf.lost), "map_bytes": kf.volume.nbytes}
 
 
-def _ours_command(data: Path, name: str, cfg: KinfuBenchConfig, centre, out: Path) -> dict:
-    """``darnn-bench fuse --poses icp --labels gt`` on the whole video, as the CLI runs it."""
+def _ours_command(data: Path, name: str, cfg: KinfuBenchConfig, centre, out: Path, kind: str) -> dict:
+    """``darnn-bench fuse --poses icp --labels gt --volume KIND`` on the whole video, as the CLI runs it."""
     from darnn.system import fuse_scene
 
-    kcfg = KinFuConfig(volume=VolumeConfig(voxel_size=cfg.voxel_size, dims=cfg.dims), box_centre=centre,
-                       near=cfg.near, far=cfg.far, poses="icp")
+    kcfg = KinFuConfig(volume=_volume(cfg, kind), box_centre=centre, near=cfg.near, far=cfg.far, poses="icp")
     stats = fuse_scene(data, name, out, kcfg, "gt", "frames", "cpu", progress=False)
     return {"fps": stats["fps"], "frames": stats["frames"], "warmup_frames": stats["warmup_frames"],
             "ate": stats["ate"], "lost": len(stats["lost_frames"]), "stage_fps": stats["stage_fps"]}
@@ -117,7 +121,7 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
         ds = open_dataset(data)
         names = ds.scene_names("test")[:cfg.scenes]
         rows = []
-        warmup = None
+        warmup: dict[str, float] = {}
         for name in tqdm(names, desc="kinfu vs open3d", disable=not progress):
             sc = ds.scene(name)
             n = min(cfg.frames, len(sc))
@@ -127,19 +131,20 @@ def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None
             poses = sc.poses[:n]
             lo, hi = ds.scene_extent(name)
             centre = tuple(float(v) for v in (lo + hi) / 2)
-            if warmup is None:  # compiles the fused kernels (darnn.compiled) outside the timed runs
-                t = time.perf_counter()
-                _ours(depths[:5], poses[:5], ds.K, cfg, centre)
-                warmup = time.perf_counter() - t
-            ours = _ours(depths, poses, ds.K, cfg, centre)
             o3d_row = _open3d(raw, colors, poses, ds.K, cfg)
-            rows.append({"scene": name, "frames": n, "ours": ours, "open3d": o3d_row,
-                         "fps_ratio": ours["fps"] / o3d_row["fps"]})
-            # the command row: the whole video, both sides reading the PNGs in their loops
-            cmd = _ours_command(data, name, cfg, centre, Path(tmp) / "fuse" / name)
+            # the command rows: the whole video, both sides reading the PNGs in their loops
             files = [fmt.frame_file(sc.path, p, i) for p in ("depth", "color") for i in range(len(sc))]
             o3d_cmd = _open3d(files[:len(sc)], files[len(sc):], sc.poses, ds.K, cfg)
-            rows[-1]["command"] = {"ours": cmd, "open3d": o3d_cmd, "fps_ratio": cmd["fps"] / o3d_cmd["fps"]}
+            for kind in cfg.volumes:
+                if kind not in warmup:  # compiles the fused kernels (darnn.compiled) outside the timed runs
+                    t = time.perf_counter()
+                    _ours(depths[:5], poses[:5], ds.K, cfg, centre, kind)
+                    warmup[kind] = time.perf_counter() - t
+                ours = _ours(depths, poses, ds.K, cfg, centre, kind)
+                cmd = _ours_command(data, name, cfg, centre, Path(tmp) / "fuse" / kind / name, kind)
+                rows.append({"scene": name, "volume": kind, "frames": n, "ours": ours, "open3d": o3d_row,
+                             "fps_ratio": ours["fps"] / o3d_row["fps"],
+                             "command": {"ours": cmd, "open3d": o3d_cmd, "fps_ratio": cmd["fps"] / o3d_cmd["fps"]}})
     result = {"config": asdict(cfg), "size": [ds.width, ds.height], "torch_threads": torch.get_num_threads(),
               "warmup_seconds": warmup, "rows": rows}
     if out is not None:
@@ -151,15 +156,17 @@ def report(result: dict) -> str:
     c = result["config"]
     lines = [f"KinectFusion (this, torch) vs Open3D t.pipelines.slam, {result['size'][0]}x{result['size'][1]}, "
              f"voxel {c['voxel_size'] * 1000:.1f} mm, depth {c['near']}-{c['far']} m; ours warmed up (kernel "
-             f"compilation) untimed on 5 frames for {result['warmup_seconds']:.1f} s"]
+             f"compilation) untimed on 5 frames: " +
+             ", ".join(f"{k} {v:.1f} s" for k, v in result["warmup_seconds"].items())]
     for r in result["rows"]:
         o, d = r["ours"], r["open3d"]
-        lines.append(f"  {r['scene']} ({r['frames']} frames): ours {o['fps']:.2f} frames/s, ATE RMSE "
+        lines.append(f"  {r['scene']} ({r['frames']} frames), {r['volume']}: ours {o['fps']:.2f} frames/s, ATE RMSE "
                      f"{o['ate']['rmse'] * 1000:.2f} mm, {o['lost']} lost, map {o['map_bytes'] / 2 ** 20:.0f} MiB; "
                      f"Open3D {d['fps']:.2f} frames/s, ATE RMSE {d['ate']['rmse'] * 1000:.2f} mm, {d['lost']} lost; "
                      f"fps ratio {r['fps_ratio']:.2f}")
         c_ = r["command"]
-        lines.append(f"    command (PNGs read; ours darnn-bench fuse --poses icp --labels gt, {c_['ours']['frames']} "
+        lines.append(f"    command (PNGs read; ours darnn-bench fuse --poses icp --labels gt --volume {r['volume']}, "
+                     f"{c_['ours']['frames']} "
                      f"frames): ours {c_['ours']['fps']:.2f} frames/s (steady, after {c_['ours']['warmup_frames']}), "
                      f"ATE RMSE {c_['ours']['ate']['rmse'] * 1000:.2f} mm; Open3D {c_['open3d']['fps']:.2f} frames/s, "
                      f"ATE RMSE {c_['open3d']['ate']['rmse'] * 1000:.2f} mm; fps ratio {c_['fps_ratio']:.2f}")

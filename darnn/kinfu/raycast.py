@@ -1,7 +1,7 @@
 """Rendering the model surface of a TSDF volume, dense or block-sparse, by ray marching (torch, any device).
 
-The ray kernels are written once against a TSDF lookup ``at([x, y, z]) -> values`` and compiled twice: on
-the dense grid (``_trilinear``) and on the sparse blocks (``sparse.sparse_trilinear``)."""
+The ray kernels are written once against a TSDF lookup ``at([x, y, z]) -> values`` and compiled for
+the dense grid (``_trilinear``) and for the sparse blocks (``sparse.sparse_trilinear``, by either block lookup)."""
 from __future__ import annotations
 
 import functools
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 
 from ..compiled import Fused
-from .sparse import SparseTSDFVolume, sparse_trilinear
+from .sparse import SparseTSDFVolume, sorted_lookup, sparse_trilinear, table_lookup
 from .volume import TSDFVolume
 
 
@@ -118,28 +118,46 @@ def _gradient_normals(tsdf, origin, vs: float, p):
     return _normals(lambda q: _trilinear(tsdf, origin, vs, q), vs, p)
 
 
-# ... and on the sparse blocks (sorted keys, their slots, the flat TSDF)
+# ... and on the sparse blocks, by either block lookup (sparse.BlockIndex.lookup_args): the sorted keys and
+# their slots, or the dense table of slots over the blocks' box; flat: the TSDF (slots x 512,)
 @Fused
-def _bracketed_crossing_sparse(keys, slots, flat, vs: float, o, dirs, hint):
-    return _bracket(lambda p: sparse_trilinear(keys, slots, flat, vs, p), vs, o, dirs, hint)
-
-
-@Fused
-def _first_crossing_sparse(keys, slots, flat, vs: float, o, dirs, s0, s1, n: int):
-    return _first(lambda p: sparse_trilinear(keys, slots, flat, vs, p), vs, o, dirs, s0, s1, n)
+def _bracketed_crossing_sorted(keys, slots, flat, vs: float, o, dirs, hint):
+    return _bracket(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p), vs, o, dirs, hint)
 
 
 @Fused
-def _gradient_normals_sparse(keys, slots, flat, vs: float, p):
-    return _normals(lambda q: sparse_trilinear(keys, slots, flat, vs, q), vs, p)
+def _first_crossing_sorted(keys, slots, flat, vs: float, o, dirs, s0, s1, n: int):
+    return _first(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p), vs, o, dirs, s0, s1, n)
+
+
+@Fused
+def _gradient_normals_sorted(keys, slots, flat, vs: float, p):
+    return _normals(lambda q: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, q), vs, p)
+
+
+@Fused
+def _bracketed_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, hint):
+    return _bracket(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p), vs, o, dirs, hint)
+
+
+@Fused
+def _first_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, s0, s1, n: int):
+    return _first(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p), vs, o, dirs, s0, s1, n)
+
+
+@Fused
+def _gradient_normals_table(table, bmin, dims, flat, vs: float, p):
+    return _normals(lambda q: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, q), vs, p)
 
 
 def _kernels(volume):
     """(bracketed crossing, first crossing, normals) bound to a volume's TSDF."""
     vs = volume.cfg.voxel_size
     if isinstance(volume, SparseTSDFVolume):
-        args = (volume.index.keys, volume.index.slots, volume.tsdf, vs)
-        fns = (_bracketed_crossing_sparse, _first_crossing_sparse, _gradient_normals_sparse)
+        kind, lookup = volume.index.lookup_args()
+        args = (*lookup, volume.tsdf, vs)
+        fns = ((_bracketed_crossing_table, _first_crossing_table, _gradient_normals_table) if kind == "table" else
+               (_bracketed_crossing_sorted, _first_crossing_sorted, _gradient_normals_sorted))
     else:
         args = (volume.grid[0], volume.origin, vs)
         fns = (_bracketed_crossing, _first_crossing, _gradient_normals)

@@ -6,8 +6,11 @@ and for a frame, the surface for marching cubes, bytes used), on any device.
 Voxel (ix, iy, iz) has its centre at ``voxel_size * (ix, iy, iz)`` (world metres: the grid is world-aligned,
 so nothing depends on where a video starts). Its block is ``floor(i / 8)`` per axis; a block's key packs
 its three indices, offset by 2^20, into one int64 (21 bits each: +-2^20 blocks of 8 voxels, 42 km at
-5 mm). The index is the allocated keys kept sorted beside their storage slots (``BlockIndex``): a lookup is
-one ``torch.searchsorted``. Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
+5 mm). The index is the allocated keys kept sorted beside their storage slots (``BlockIndex``); lookups go
+through a dense table of slots over the allocated blocks' bounding box (one gather; rebuilt when blocks are
+added: 4 bytes a block of the box, 12 MiB for an 8 x 8 x 3 m room at 5 mm), or, where that box would hold
+more than ``BlockIndex.TABLE_CAP`` blocks (a video that wanders far), one ``torch.searchsorted`` on the
+sorted keys. Both give the same slots (tested). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
 class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSDF 1, weight 0, no labels.
 """
 from __future__ import annotations
@@ -44,9 +47,12 @@ def unpack(keys: torch.Tensor) -> torch.Tensor:
 class BlockIndex:
     """Allocated block keys, sorted, and the storage slot of each (slots are given in allocation order)."""
 
+    TABLE_CAP = 1 << 25  # blocks in the lookup table's box (128 MiB of int32); beyond, the sorted keys
+
     def __init__(self, device: torch.device):
         self.keys = torch.zeros(0, dtype=torch.int64, device=device)
         self.slots = torch.zeros(0, dtype=torch.int64, device=device)
+        self._table = None  # (table, bmin, dims) or False (too large), rebuilt after an insert
 
     def __len__(self) -> int:
         return int(self.keys.numel())
@@ -66,7 +72,29 @@ class BlockIndex:
             s[new] = torch.arange(n, n + fresh.numel(), device=q.device)
             keys, order = torch.sort(torch.cat([self.keys, fresh]))
             self.keys, self.slots = keys, torch.cat([self.slots, s[new]])[order]
+            self._table = None
         return s
+
+    def table(self):
+        """(table (X Y Z,) int32 slots, -1 where unallocated, bmin (3,) int64, dims (3,) int64): the allocated
+        blocks' bounding box as a dense table, x fastest; None when it would exceed TABLE_CAP blocks."""
+        if self._table is None:
+            self._table = False
+            if len(self):
+                coords = unpack(self.keys)
+                bmin = coords.amin(0)
+                dims = coords.amax(0) - bmin + 1
+                if int(dims.prod()) <= self.TABLE_CAP:
+                    r = coords - bmin
+                    t = torch.full((int(dims.prod()),), -1, dtype=torch.int32, device=self.keys.device)
+                    t[(r[:, 2] * dims[1] + r[:, 1]) * dims[0] + r[:, 0]] = self.slots.to(torch.int32)
+                    self._table = (t, bmin, dims)
+        return self._table or None
+
+    def lookup_args(self) -> tuple[str, tuple]:
+        """("table", (table, bmin, dims)) or ("sorted", (keys, slots)): what the lookup kernels take."""
+        t = self.table()
+        return ("table", t) if t is not None else ("sorted", (self.keys, self.slots))
 
 
 def _lookup(keys: torch.Tensor, slots: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -76,19 +104,42 @@ def _lookup(keys: torch.Tensor, slots: torch.Tensor, q: torch.Tensor) -> torch.T
     return torch.where(keys[pos] == q, slots[pos], torch.full_like(q, -1))
 
 
-def _voxel_address(keys, slots, ix, iy, iz):
-    """Flat storage index of voxels (ix, iy, iz) (int64, any shape) and whether they are allocated."""
+def sorted_lookup(keys: torch.Tensor, slots: torch.Tensor):
+    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the sorted keys."""
+    return lambda b: _lookup(keys, slots, pack(b).reshape(-1)).view(b.shape[:-1])
+
+
+def table_lookup(table: torch.Tensor, bmin: torch.Tensor, dims: torch.Tensor):
+    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the dense table (BlockIndex.table)."""
+    def slot(b: torch.Tensor) -> torch.Tensor:
+        r = b - bmin
+        inside = ((r >= 0) & (r < dims)).all(-1)
+        r = torch.minimum(r.clamp_min(0), dims - 1)
+        s = table[(r[..., 2] * dims[1] + r[..., 1]) * dims[0] + r[..., 0]].long()
+        return torch.where(inside, s, torch.full_like(s, -1))
+    return slot
+
+
+def block_lookup(kind: str, args: tuple):
+    """The lookup for ``BlockIndex.lookup_args()``'s answer."""
+    return table_lookup(*args) if kind == "table" else sorted_lookup(*args)
+
+
+def _voxel_address(block_slot, ix, iy, iz):
+    """Flat storage index of voxels (ix, iy, iz) (int64, any shape) and whether they are allocated;
+    ``block_slot`` maps block indices (..., 3) to slots (``sorted_lookup``, ``table_lookup``)."""
     b = torch.stack([torch.div(ix, BLOCK, rounding_mode="floor"), torch.div(iy, BLOCK, rounding_mode="floor"),
                      torch.div(iz, BLOCK, rounding_mode="floor")], -1)
-    slot = _lookup(keys, slots, pack(b).reshape(-1)).view(ix.shape)
+    slot = block_slot(b)
     local = ((iz - BLOCK * b[..., 2]) * BLOCK + (iy - BLOCK * b[..., 1])) * BLOCK + (ix - BLOCK * b[..., 0])
     return slot.clamp_min(0) * VOXELS + local, slot >= 0
 
 
-def sparse_trilinear(keys, slots, flat, vs: float, p: list[torch.Tensor], outside: float = 1.0) -> torch.Tensor:
+def sparse_trilinear(block_slot, flat, vs: float, p: list[torch.Tensor], outside: float = 1.0) -> torch.Tensor:
     """Values of ``flat`` (slots x 512,), or of each row of ``flat`` (C, slots x 512), trilinear between voxel
     centres at world points p = [x, y, z] (each of one shape S): S, or (C, *S); unallocated corners count
-    as ``outside`` (1: unobserved TSDF). The corners are looked up once for all C rows."""
+    as ``outside`` (1: unobserved TSDF). ``block_slot``: see ``_voxel_address``. The corners are looked up
+    once for all C rows."""
     g = [pi / vs for pi in p]
     lo = [gi.floor() for gi in g]
     f = [gi - li for gi, li in zip(g, lo)]
@@ -97,7 +148,7 @@ def sparse_trilinear(keys, slots, flat, vs: float, p: list[torch.Tensor], outsid
     for cz in (0, 1):
         for cy in (0, 1):
             for cx in (0, 1):
-                idx, ok = _voxel_address(keys, slots, lo[0] + cx, lo[1] + cy, lo[2] + cz)
+                idx, ok = _voxel_address(block_slot, lo[0] + cx, lo[1] + cy, lo[2] + cz)
                 wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
                 val = flat.index_select(-1, idx.reshape(-1)).view(*flat.shape[:-1], *idx.shape)
                 term = torch.where(ok, val, outside) * wgt
@@ -105,13 +156,22 @@ def sparse_trilinear(keys, slots, flat, vs: float, p: list[torch.Tensor], outsid
     return out
 
 
-@Fused
-def _labels_sparse(keys, slots, probs, vs: float, x, y, z):
-    """Class (P,) int64 of the class probabilities probs (C, slots x 512) interpolated at world points
-    (x, y, z: (P,) each); -1 where no label was fused nearby. One fused loop instead of 8 lookups' passes."""
-    p = sparse_trilinear(keys, slots, probs, vs, [x, y, z], 0.0)
+def _labels(p: torch.Tensor) -> torch.Tensor:
+    """Class (P,) of class probabilities p (C, P); -1 where no label was fused nearby."""
     lab = p.argmax(0)
     return torch.where(p.sum(0) > 1e-6, lab, torch.full_like(lab, -1))
+
+
+# the class of the probabilities probs (C, slots x 512) interpolated at world points (x, y, z: (P,) each), by
+# either lookup: one fused loop instead of eight lookups' passes per class
+@Fused
+def _labels_sorted(keys, slots, probs, vs: float, x, y, z):
+    return _labels(sparse_trilinear(sorted_lookup(keys, slots), probs, vs, [x, y, z], 0.0))
+
+
+@Fused
+def _labels_table(table, bmin, dims, probs, vs: float, x, y, z):
+    return _labels(sparse_trilinear(table_lookup(table, bmin, dims), probs, vs, [x, y, z], 0.0))
 
 
 @Fused
@@ -239,19 +299,21 @@ class SparseTSDFVolume:
         """Trilinear samples at world points (P, 3): (P, 1) of ``tsdf`` or ``weight``, (P, C) of ``probs``;
         unallocated voxels count as unobserved (TSDF 1, weight 0, probabilities 0)."""
         p = list(points.to(self.device, torch.float32).T)
-        k, s, vs = self.index.keys, self.index.slots, self.cfg.voxel_size
+        look, vs = block_lookup(*self.index.lookup_args()), self.cfg.voxel_size
         if what == "tsdf":
-            return sparse_trilinear(k, s, self.tsdf, vs, p, 1.0)[:, None]
+            return sparse_trilinear(look, self.tsdf, vs, p, 1.0)[:, None]
         if what == "weight":
-            return sparse_trilinear(k, s, self.weight, vs, p, 0.0)[:, None]
+            return sparse_trilinear(look, self.weight, vs, p, 0.0)[:, None]
         if what == "probs":
-            return sparse_trilinear(k, s, self.probs, vs, p, 0.0).T
+            return sparse_trilinear(look, self.probs, vs, p, 0.0).T
         raise ValueError(f"unknown field {what!r}")
 
     def labels_at(self, points: torch.Tensor) -> torch.Tensor:
         """Class of the map at world points (P, 3): argmax of the interpolated probabilities; -1 where none."""
         x, y, z = points.to(self.device, torch.float32).T.contiguous()
-        return _labels_sparse(self.index.keys, self.index.slots, self.probs, self.cfg.voxel_size, x, y, z)
+        kind, args = self.index.lookup_args()
+        kernel = _labels_table if kind == "table" else _labels_sorted
+        return kernel(*args, self.probs, self.cfg.voxel_size, x, y, z)
 
     def labels_for_frame(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """2D labels (H, W) long from the map at each pixel's back-projection with ``pose``; -1 without depth
@@ -272,9 +334,10 @@ class SparseTSDFVolume:
         n = size * BLOCK + 1
         r = torch.arange(n, device=self.device)
         z, y, x = torch.meshgrid(r, r, r, indexing="ij")
+        look = block_lookup(*self.index.lookup_args())
         for c in torch.unique(torch.div(coords, size, rounding_mode="floor"), dim=0):
             first = c * size * BLOCK
-            idx, ok = _voxel_address(self.index.keys, self.index.slots, first[0] + x, first[1] + y, first[2] + z)
+            idx, ok = _voxel_address(look, first[0] + x, first[1] + y, first[2] + z)
             flat = idx.reshape(-1)
             tsdf = torch.where(ok, self.tsdf.index_select(0, flat).view(ok.shape), 1.0)
             weight = torch.where(ok, self.weight.index_select(0, flat).view(ok.shape), 0.0)
