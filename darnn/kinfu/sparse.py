@@ -162,16 +162,44 @@ def _labels(p: torch.Tensor) -> torch.Tensor:
     return torch.where(p.sum(0) > 1e-6, lab, torch.full_like(lab, -1))
 
 
-# the class of the probabilities probs (C, slots x 512) interpolated at world points (x, y, z: (P,) each), by
-# either lookup: one fused loop instead of eight lookups' passes per class
+def _corners(block_slot, vs: float, p: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The 8 trilinear corners of world points p = [x, y, z] ((S,) each): flat storage indices (8, S) and
+    weights (8, S), 0 at unallocated corners (which then add nothing, as ``sparse_trilinear``'s outside 0)."""
+    g = [pi / vs for pi in p]
+    lo = [gi.floor() for gi in g]
+    f = [gi - li for gi, li in zip(g, lo)]
+    lo = [li.long() for li in lo]
+    idx, wgt = [], []
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                i, ok = _voxel_address(block_slot, lo[0] + cx, lo[1] + cy, lo[2] + cz)
+                w = (f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2])
+                idx.append(i)
+                wgt.append(torch.where(ok, w, 0.0))
+    return torch.stack(idx), torch.stack(wgt)
+
+
+# The class of the probabilities interpolated at world points in two fused loops: the corners' addresses
+# and weights once per point, then the classes' gathers and the argmax. In one loop the reduction over the
+# classes recomputed the eight block lookups for every class (2.7x slower on a 640x480 frame).
 @Fused
-def _labels_sorted(keys, slots, probs, vs: float, x, y, z):
-    return _labels(sparse_trilinear(sorted_lookup(keys, slots), probs, vs, [x, y, z], 0.0))
+def _corners_sorted(keys, slots, vs: float, x, y, z):
+    return _corners(sorted_lookup(keys, slots), vs, [x, y, z])
 
 
 @Fused
-def _labels_table(table, bmin, dims, probs, vs: float, x, y, z):
-    return _labels(sparse_trilinear(table_lookup(table, bmin, dims), probs, vs, [x, y, z], 0.0))
+def _corners_table(table, bmin, dims, vs: float, x, y, z):
+    return _corners(table_lookup(table, bmin, dims), vs, [x, y, z])
+
+
+@Fused
+def _corner_labels(probs: torch.Tensor, idx: torch.Tensor, wgt: torch.Tensor) -> torch.Tensor:
+    """Class (S,) of probs (C, N) interpolated with corners idx, wgt (8, S) (``_corners``); -1 where none."""
+    p = probs[:, idx[0]] * wgt[0]
+    for k in range(1, 8):  # the corners' order of sparse_trilinear: the same sums
+        p = p + probs[:, idx[k]] * wgt[k]
+    return _labels(p)
 
 
 @Fused
@@ -312,8 +340,8 @@ class SparseTSDFVolume:
         """Class of the map at world points (P, 3): argmax of the interpolated probabilities; -1 where none."""
         x, y, z = points.to(self.device, torch.float32).T.contiguous()
         kind, args = self.index.lookup_args()
-        kernel = _labels_table if kind == "table" else _labels_sorted
-        return kernel(*args, self.probs, self.cfg.voxel_size, x, y, z)
+        corners = _corners_table if kind == "table" else _corners_sorted
+        return _corner_labels(self.probs, *corners(*args, self.cfg.voxel_size, x, y, z))
 
     def labels_for_frame(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """2D labels (H, W) long from the map at each pixel's back-projection with ``pose``; -1 without depth
