@@ -12,6 +12,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# The suite compiles its kernels just in time: it calls them at dozens of voxel sizes, truncations and
+# image sizes, each a new ahead-of-time artifact to compile and save (darnn.compiled specialises floats),
+# which a clean CI machine paid on every run; tests/test_compiled.py turns the precompiled path back on
+os.environ.setdefault("DARNN_PRECOMPILED", "0")
+
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # `make test` runs two test processes on this 2-core machine: one thread each (and in the
     # subprocesses they start) instead of two contending threads per process

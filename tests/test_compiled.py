@@ -21,6 +21,12 @@ def close(a, b, tol=1e-4):
             torch.testing.assert_close(x, y, rtol=tol, atol=tol)
 
 
+@pytest.fixture(autouse=True)
+def precompiled(monkeypatch):
+    """These tests run the kernels as users do: precompiled on disk (conftest turns that off elsewhere)."""
+    monkeypatch.setenv("DARNN_PRECOMPILED", "1")
+
+
 @pytest.fixture(scope="module")
 def volume():
     torch.manual_seed(0)
