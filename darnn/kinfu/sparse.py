@@ -140,20 +140,26 @@ def sparse_trilinear(block_slot, flat, vs: float, p: list[torch.Tensor], outside
     centres at world points p = [x, y, z] (each of one shape S): S, or (C, *S); unallocated corners count
     as ``outside`` (1: unobserved TSDF). ``block_slot``: see ``_voxel_address``. The corners are looked up
     once for all C rows."""
+    out = None
+    for idx, ok, wgt in _corner_terms(block_slot, vs, p):
+        val = flat.index_select(-1, idx.reshape(-1)).view(*flat.shape[:-1], *idx.shape)
+        term = torch.where(ok, val, outside) * wgt
+        out = term if out is None else out + term
+    return out
+
+
+def _corner_terms(block_slot, vs: float, p: list[torch.Tensor]):
+    """The 8 trilinear corners of world points p = [x, y, z] (each of one shape S), in a fixed order: per
+    corner its flat storage index S, whether it is allocated S, and its weight S."""
     g = [pi / vs for pi in p]
     lo = [gi.floor() for gi in g]
     f = [gi - li for gi, li in zip(g, lo)]
     lo = [li.long() for li in lo]
-    out = None
     for cz in (0, 1):
         for cy in (0, 1):
             for cx in (0, 1):
                 idx, ok = _voxel_address(block_slot, lo[0] + cx, lo[1] + cy, lo[2] + cz)
-                wgt = ((f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2]))
-                val = flat.index_select(-1, idx.reshape(-1)).view(*flat.shape[:-1], *idx.shape)
-                term = torch.where(ok, val, outside) * wgt
-                out = term if out is None else out + term
-    return out
+                yield idx, ok, (f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2])
 
 
 def _labels(p: torch.Tensor) -> torch.Tensor:
@@ -165,19 +171,8 @@ def _labels(p: torch.Tensor) -> torch.Tensor:
 def _corners(block_slot, vs: float, p: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
     """The 8 trilinear corners of world points p = [x, y, z] ((S,) each): flat storage indices (8, S) and
     weights (8, S), 0 at unallocated corners (which then add nothing, as ``sparse_trilinear``'s outside 0)."""
-    g = [pi / vs for pi in p]
-    lo = [gi.floor() for gi in g]
-    f = [gi - li for gi, li in zip(g, lo)]
-    lo = [li.long() for li in lo]
-    idx, wgt = [], []
-    for cz in (0, 1):
-        for cy in (0, 1):
-            for cx in (0, 1):
-                i, ok = _voxel_address(block_slot, lo[0] + cx, lo[1] + cy, lo[2] + cz)
-                w = (f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2])
-                idx.append(i)
-                wgt.append(torch.where(ok, w, 0.0))
-    return torch.stack(idx), torch.stack(wgt)
+    terms = list(_corner_terms(block_slot, vs, p))
+    return torch.stack([i for i, _, _ in terms]), torch.stack([torch.where(ok, w, 0.0) for _, ok, w in terms])
 
 
 # The class of the probabilities interpolated at world points in two fused loops: the corners' addresses
