@@ -10,11 +10,13 @@ still traces each kernel again (about 40 s for KinectFusion's nine on two loaded
 which dominated a short video. So each kernel is also compiled ahead of time
 (``torch.compile(...).aot_compile``) on its first call and saved, guards and bytecode included, under
 ``kernel_cache_dir()``: a later process loads it in milliseconds, after a one-time import of inductor's
-runtime. An artifact is keyed by what its guards depend on (the darnn package's source, torch and Python
-versions, the CPU's instruction-set flags, grad mode, each tensor argument's dtype, device, rank,
-contiguity and which sizes are 0 or 1, and the other arguments' values; sizes that happen to be equal in
-the first call are not assumed equal), so a call whose arguments fit
-no saved artifact makes its own. Where an artifact cannot be made (a graph break) or its guards reject a
+runtime. Float arguments (a voxel size, a truncation distance) reach a precompiled kernel as 0-d float32
+tensors, so one artifact serves every value (specialised on the float, each new voxel size cost a
+compilation of minutes). An artifact is keyed by what its guards depend on (the darnn package's source,
+torch and Python versions, the CPU's instruction-set flags, grad mode, each tensor argument's dtype,
+device, rank, contiguity and which sizes are 0 or 1, and the other arguments' values: ints, bools,
+strings; sizes that happen to be equal in the first call are not assumed equal), so a call whose
+arguments fit no saved artifact makes its own. Where an artifact cannot be made (a graph break) or its guards reject a
 call, the call runs the just-in-time compiled kernel as before; where compilation is unavailable or
 fails (no C++ compiler, an unsupported device), ``fn`` runs eagerly, with one warning.
 ``DARNN_FUSED=0`` switches every fused kernel off (eager ops, same results to float rounding);
@@ -35,7 +37,7 @@ from pathlib import Path
 import torch
 
 log = logging.getLogger("darnn.compiled")
-ARTIFACT_VERSION = 1  # bump when the key or the saved form changes
+ARTIFACT_VERSION = 2  # bump when the key or the saved form changes
 _MISSING = object()
 
 
@@ -66,6 +68,15 @@ def kernel_cache_dir() -> Path:
     root = Path(os.environ.get("DARNN_KERNEL_CACHE") or Path.home() / ".cache" / "darnn" / "kernels")
     machine = hashlib.sha256(f"{platform.machine()} {_cpu_flags()}".encode()).hexdigest()[:12]
     return root / f"torch{torch.__version__}-py{sys.version_info[0]}{sys.version_info[1]}-{machine}"
+
+
+def _as_tensor(value):
+    """A float argument as a 0-d float32 tensor (the kernel's input, not a constant compiled into it); the
+    rest as it is. A 0-d float32 tensor takes part in type promotion as a Python float does (int64 ->
+    float32, float32 -> float32, float64 -> float64); the value is rounded to float32 (what a float32
+    kernel computes with anyway). 0-d float64 inputs would make inductor turn them back into Python
+    scalars, which an ahead-of-time compilation cannot do (TensorifyScalarRestartAnalysis)."""
+    return torch.tensor(value, dtype=torch.float32) if type(value) is float else value
 
 
 def _describe(value) -> str | None:
@@ -138,6 +149,7 @@ class Fused:
         return kernel_cache_dir() / f"{name}-{key}.bin"
 
     def _call_precompiled(self, args: tuple, kwargs: dict):
+        args, kwargs = tuple(_as_tensor(a) for a in args), {k: _as_tensor(v) for k, v in kwargs.items()}
         key = call_key(self.fn, args, kwargs)
         if key is None:
             return _MISSING
@@ -166,11 +178,12 @@ class Fused:
                 log.warning("%s: unreadable precompiled kernel %s (%s); compiling it again", self.fn.__qualname__,
                             path, type(e).__name__)
         try:
-            # floats specialised: an ahead-of-time compilation cannot restart its analysis on a float; no duck
-            # sizing: two sizes equal by chance in this call must not become a guard every later call fails
+            # no duck sizing: two sizes equal by chance in this call must not become a guard every later call
+            # fails (floats arrive as 0-d tensors, _as_tensor; a float nested in a tuple, which an ahead-of-time
+            # compilation cannot restart its analysis on, leaves that call to the just-in-time kernel)
             from torch.fx.experimental import _config as fx_config
 
-            with torch._dynamo.config.patch(specialize_float=True), fx_config.patch(use_duck_shape=False):
+            with fx_config.patch(use_duck_shape=False):
                 compiled = torch.compile(self.fn, dynamic=True, fullgraph=True).aot_compile((args, kwargs))
         except Exception as e:  # a graph break, or no compiler: the just-in-time path decides
             log.debug("%s: no precompiled kernel (%s: %s)", self.fn.__qualname__, type(e).__name__, str(e)[:200])

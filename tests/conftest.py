@@ -12,10 +12,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The suite compiles its kernels just in time: it calls them at dozens of voxel sizes, truncations and
-# image sizes, each a new ahead-of-time artifact to compile and save (darnn.compiled specialises floats),
-# which a clean CI machine paid on every run; tests/test_compiled.py turns the precompiled path back on
-os.environ.setdefault("DARNN_PRECOMPILED", "0")
+# The suite runs the fused kernels (darnn.compiled) as their eager torch functions: compiling them was
+# nearly all of its time (tests/test_sparse.py: 450 s compiled, 7.5 s eager, in every test process and
+# subprocess again). tests/test_compiled.py checks every fused kernel against its eager function and a
+# compiled KinectFusion against an eager one end to end (the `compiled` fixture turns them back on).
+os.environ.setdefault("DARNN_FUSED", "0")
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     # `make test` runs two test processes on this 2-core machine: one thread each (and in the
@@ -24,6 +25,13 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     import torch
 
     torch.set_num_threads(1)
+
+
+@pytest.fixture
+def compiled(monkeypatch):
+    """Fused kernels compiled, precompiled on disk, as users run them (the suite runs them eagerly)."""
+    monkeypatch.setenv("DARNN_FUSED", "1")
+    monkeypatch.setenv("DARNN_PRECOMPILED", "1")
 
 
 @pytest.fixture(scope="session")

@@ -1,16 +1,21 @@
 """The fused (torch.compile) kernels against the same functions run eagerly, and the fallback."""
+import importlib
 import math
 import warnings
 
 import pytest
 import torch
 
+import darnn
 from darnn.compiled import Fused
-from darnn.kinfu import TSDFVolume, VolumeConfig
+from darnn.kinfu import KinFuConfig, SparseTSDFVolume, TSDFVolume, VolumeConfig
 from darnn.kinfu.icp import _frame_rows, _normal_equations
 from darnn.kinfu.preprocess import _bilateral, normal_map, vertex_map
 from darnn.kinfu.raycast import _bracketed_crossing, _gradient_normals, _trilinear
-from darnn.kinfu.volume import _band_block_ids, _project_voxels
+from darnn.kinfu.volume import _band_block_ids, _project_voxels, _running_average
+from darnn.models import daru_update
+
+rc, sp = (importlib.import_module(f"darnn.kinfu.{m}") for m in ("raycast", "sparse"))  # (kinfu's raycast: a function)
 
 
 def close(a, b, tol=1e-4):
@@ -22,9 +27,8 @@ def close(a, b, tol=1e-4):
 
 
 @pytest.fixture(autouse=True)
-def precompiled(monkeypatch):
-    """These tests run the kernels as users do: precompiled on disk (conftest turns that off elsewhere)."""
-    monkeypatch.setenv("DARNN_PRECOMPILED", "1")
+def _compiled(compiled):
+    """These tests run the kernels as users do: compiled, precompiled on disk (the rest of the suite eagerly)."""
 
 
 @pytest.fixture(scope="module")
@@ -53,18 +57,52 @@ def test_frame_rows_equal_the_vertex_and_normal_maps():
     assert torch.equal(has_normal, norms.abs().sum(-1).reshape(-1) > 0) and has_normal.any() and not has_normal.all()
 
 
-def test_fused_kinfu_kernels_equal_their_eager_functions(volume):
+def _all_fused() -> set:
+    """Every fused kernel of the darnn package (each module imported)."""
+    import pkgutil
+
+    found = set()
+    for mod in pkgutil.walk_packages(darnn.__path__, "darnn."):
+        found |= {v for v in vars(importlib.import_module(mod.name)).values() if isinstance(v, Fused)}
+    return found
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    """A sparse map (2 classes) of a sphere from 4 views (fused eagerly: the fixture runs before the compiled
+    fixture), and rays from one camera to the sphere: origin (3,), unit directions (P, 3), the distance
+    to the surface along each (P,)."""
+    import numpy as np
+    from test_sparse import CENTRE, RADIUS, VS, _fuse_sphere, _views
+    from test_kinfu import K, sphere_depth
+
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), num_classes=2)
+    _fuse_sphere(vol, _views(4), 2)
+    pose = _views(3, elevation=0.3)[1]
+    depth = sphere_depth(pose, CENTRE, RADIUS)
+    v, u = np.nonzero(depth > 0)
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, dtype=np.float64)], -1) @ pose[:3, :3].T
+    dist = depth[v, u] * np.linalg.norm(rays, axis=1)
+    dirs = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    f = lambda a: torch.from_numpy(np.ascontiguousarray(a)).float()  # noqa: E731
+    return vol, f(pose[:3, 3]), f(dirs), f(dist), torch.from_numpy(depth), torch.tensor(K).float(), f(pose)
+
+
+def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
     torch.manual_seed(1)
     vs = volume.cfg.voxel_size
     depth = torch.where(torch.rand(30, 40) > 0.2, 0.5 + 0.1 * torch.rand(30, 40), torch.zeros(30, 40))
     K = torch.tensor([[40.0, 0, 19.5], [0, 40.0, 14.5], [0, 0, 1]])
+    dirs = torch.nn.functional.normalize(torch.rand(300, 3) + torch.tensor([0, 0, 3.0]), dim=1)
+    hint = 0.35 + 0.2 * torch.rand(300)
     cases = [
         (_bilateral, (torch.nn.functional.pad(depth, (2,) * 4), 2, 4.5, 0.03)),
         (_project_voxels, (torch.rand(3, 7) * 0.2 + torch.tensor([[0.0], [0.0], [0.45]]), torch.rand(3, 512) * 0.04,
                            depth, K, True, 0.04)),
-        (_bracketed_crossing, (volume.grid[0], volume.origin, vs, torch.tensor([0.0, 0.0, 0.0]),
-                               torch.nn.functional.normalize(torch.rand(300, 3) + torch.tensor([0, 0, 3.0]), dim=1),
-                               0.35 + 0.2 * torch.rand(300))),
+        (_running_average, (torch.rand(4000) * 2 - 1, torch.rand(4000) * 60, torch.randint(0, 4000, (900,)),
+                            torch.randn(900) * 0.05, 0.04, 50.0)),
+        (_bracketed_crossing, (volume.grid[0], volume.origin, vs, torch.zeros(3), dirs, hint)),
+        (rc._first_crossing, (volume.grid[0], volume.origin, vs, torch.zeros(3), dirs, hint - 0.04, hint + 0.04, 17)),
         (_frame_rows, (depth, K)),
         (_band_block_ids, (depth, K, torch.eye(4), torch.tensor([-0.3, -0.2, 0.3]), 0.08, 0.04, 8, 6, 5)),
         (_gradient_normals, (volume.grid[0], volume.origin, vs,
@@ -75,9 +113,67 @@ def test_fused_kinfu_kernels_equal_their_eager_functions(volume):
     src = table[:3, :900] + 0.003 * torch.randn(3, 900)
     cases.append((_normal_equations, (torch.eye(4), src, table[3:, :900], table, torch.rand(1200) > 0.1, K, 30, 40,
                                       0.02 ** 2, math.cos(math.radians(60)))))
+    # the sparse map's kernels, by either block lookup, on rays that meet its sphere
+    vol, o, sdirs, dist, sdepth, sK, spose = sphere
+    svs = vol.cfg.voxel_size
+    surface = (o + dist[:, None] * sdirs).T.contiguous()  # (3, P)
+    near = surface + 0.3 * svs * torch.randn(3, surface.shape[1])
+    lookups = {"sorted": (vol.index.keys, vol.index.slots), "table": vol.index.table()}
+    for kind, args in lookups.items():
+        cases += [
+            (getattr(rc, f"_bracketed_crossing_{kind}"), (*args, vol.tsdf, svs, o, sdirs, dist + 0.003)),
+            (getattr(rc, f"_first_crossing_{kind}"), (*args, vol.tsdf, svs, o, sdirs, dist - 0.04, dist + 0.04, 17)),
+            (getattr(rc, f"_gradient_normals_{kind}"), (*args, vol.tsdf, svs, surface)),
+            (getattr(sp, f"_corners_{kind}"), (*args, svs, *near)),
+        ]
+    idx, wgt = sp._corners_table.fn(*lookups["table"], svs, *near)
+    cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04))]
+    a, h, x = (torch.randn(2, 8, 12, 10) for _ in range(3))
+    w = torch.rand(2, 8, 12, 10) * 5
+    h_new = daru_update.FORWARD.fn(a, h, w, x, 1e-6)[0]
+    cases += [(daru_update.FORWARD, (a, h, w, x, 1e-6)),
+              (daru_update.BACKWARD, (torch.randn_like(a), torch.randn_like(a), a, h, w, x, h_new, 1e-6))]
+    assert {f for f, _ in cases} == _all_fused()  # a new kernel gets its case here
     for fused, args in cases:
         assert isinstance(fused, Fused) and fused.available
         close(fused(*args), fused.fn(*args))
+        # served by a precompiled artifact (floats as 0-d tensors), not by the just-in-time fallback
+        assert any(c is not None for c in fused._precompiled.values()), fused.fn.__qualname__
+    assert (idx >= 0).all() and (wgt > 0).any() and (sp._corner_labels.fn(vol.probs, idx, wgt) >= 0).sum() > 100
+
+
+def test_one_precompiled_kernel_serves_every_float_value(tmp_path, monkeypatch):
+    """Floats (a truncation, a weight cap) are the kernel's inputs, not constants compiled into it."""
+    monkeypatch.setenv("DARNN_KERNEL_CACHE", str(tmp_path))
+    fused = Fused(_running_average.fn)
+    args = (torch.rand(500) * 2 - 1, torch.rand(500) * 60, torch.randint(0, 500, (200,)), torch.randn(200) * 0.05)
+    for trunc, cap in ((0.04, 50.0), (0.013, 7.5), (0.2, 100.0)):
+        close(fused(*args, trunc, cap), _running_average.fn(*args, trunc, cap), tol=1e-6)
+    assert len(list(tmp_path.rglob("*.bin"))) == 1 and fused._compiled is None  # no just-in-time fallback
+
+
+def test_a_compiled_kinectfusion_tracks_and_labels_as_the_eager_one(tmp_path, monkeypatch):
+    """End to end on a rendered video, tracked by ICP, labels fused: the compiled kernels and the eager ones
+    give the same trajectory and the same map labels, for either volume."""
+    from conftest import run_cli
+    from darnn.kinfu.trajectory import read_tum
+    from darnn.system import fuse_scene
+
+    video = tmp_path / "video"  # (at 64x48 ICP is too poorly posed to compare two runs)
+    proc = run_cli("render", "--scenes", "1", "--frames", "6", "--width", "160", "--height", "120", "--no-progress",
+                   "--out", str(video))
+    assert proc.returncode == 0, proc.stderr
+    for kind in ("dense", "sparse"):
+        cfg = lambda: KinFuConfig(volume=VolumeConfig(kind=kind, voxel_size=0.01, dims=(128, 128, 128)))  # noqa: E731
+        stats = {}
+        for mode in ("1", "0"):
+            monkeypatch.setenv("DARNN_FUSED", mode)
+            stats[mode] = fuse_scene(video, None, tmp_path / kind / mode, cfg(), "gt", progress=False)
+        (_, compiled), (_, eager) = (read_tum(tmp_path / kind / m / "trajectory.txt") for m in ("1", "0"))
+        assert stats["0"]["lost_frames"] == [] and stats["0"]["ate"]["rmse"] < 0.01  # it tracks
+        assert len(compiled) == len(eager) == 6 and abs(compiled - eager).max() < 1e-4, kind
+        acc = [stats[m]["map_labels_2d"]["pixel_accuracy"] for m in ("1", "0")]
+        assert acc[1] > 0.9 and abs(acc[0] - acc[1]) < 0.005, (kind, acc)
 
 
 def test_a_kernel_that_cannot_compile_warns_once_and_runs_eagerly(monkeypatch):

@@ -61,7 +61,7 @@ def test_daru_zero_gate_is_running_mean_of_inputs():
         assert torch.allclose(w, torch.full_like(w, 0.5 * t))
 
 
-def test_daru_known_answer():
+def test_daru_known_answer(compiled):
     """Two steps of the paper's eqs. 2-5 worked by hand. Gate W = [[ln 3, 0 | 0, 0], [0, 0 | 0, ln 3 / 2]]
     ([h~ | x] columns), b = 0.
     Step 1, nothing carried: h = ReLU(x) = (1, 2); w = w_hat = sigmoid(W_x x) = (sigmoid(0), sigmoid(ln 3))
@@ -93,7 +93,7 @@ def test_daru_first_step_with_nothing_carried_is_safe_and_is_relu_of_input():
     assert torch.isfinite(h).all() and torch.allclose(h, torch.relu(x))
 
 
-def test_daru_and_gru_gradients_in_float64():
+def test_daru_and_gru_gradients_in_float64(compiled):
     torch.manual_seed(2)
     fused, eager = DARU(2).double(), DARU(2).double()
     fused.fused, eager.fused = True, False  # both implementations of the elementwise update
@@ -140,7 +140,7 @@ def test_gru_identity_start_known_answers():
     torch.testing.assert_close(wide(x, h, None)[0], x)  # |x| << s: a pass-through of x
 
 
-def test_daru_fused_kernels_equal_eager_ops():
+def test_daru_fused_kernels_equal_eager_ops(compiled):
     """The compiled update and the hand-written eager one: same states, same gradients, channels-last."""
     torch.manual_seed(4)
     cl = torch.channels_last

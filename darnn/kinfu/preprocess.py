@@ -5,7 +5,6 @@ integer coordinates (OpenCV); vertex and normal maps are (H, W, 3) in the camera
 """
 from __future__ import annotations
 
-import math
 
 import torch
 import torch.nn.functional as F
@@ -32,7 +31,9 @@ def _bilateral(padded: torch.Tensor, radius: int, sigma_space: float, sigma_dept
     for dy in range(2 * radius + 1):
         for dx in range(2 * radius + 1):
             nb = padded[dy:dy + h, dx:dx + w]
-            spatial = math.exp(-((dy - radius) ** 2 + (dx - radius) ** 2) / (2 * sigma_space ** 2))
+            # (a tensor, not math.exp: compiled, sigma_space arrives as a 0-d tensor, darnn.compiled)
+            spatial = torch.as_tensor(-((dy - radius) ** 2 + (dx - radius) ** 2) / (2 * sigma_space ** 2),
+                                      dtype=padded.dtype).exp()
             wgt = torch.exp((nb - depth).square() * c) * torch.where(nb > 0, spatial, 0.0)
             num = num + wgt * nb
             den = den + wgt

@@ -119,35 +119,36 @@ def _gradient_normals(tsdf, origin, vs: float, p):
 
 
 # ... and on the sparse blocks, by either block lookup (sparse.BlockIndex.lookup_args): the sorted keys and
-# their slots, or the dense table of slots over the blocks' box; flat: the TSDF (slots x 512,)
+# their slots, or the dense table of slots over the blocks' box; flat: the TSDF (slots x 512,). (outside
+# given, not left to its default: torch.compile makes a float default an input, not a constant)
 @Fused
 def _bracketed_crossing_sorted(keys, slots, flat, vs: float, o, dirs, hint):
-    return _bracket(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p), vs, o, dirs, hint)
+    return _bracket(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p, 1.0), vs, o, dirs, hint)
 
 
 @Fused
 def _first_crossing_sorted(keys, slots, flat, vs: float, o, dirs, s0, s1, n: int):
-    return _first(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p), vs, o, dirs, s0, s1, n)
+    return _first(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p, 1.0), vs, o, dirs, s0, s1, n)
 
 
 @Fused
 def _gradient_normals_sorted(keys, slots, flat, vs: float, p):
-    return _normals(lambda q: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, q), vs, p)
+    return _normals(lambda q: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, q, 1.0), vs, p)
 
 
 @Fused
 def _bracketed_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, hint):
-    return _bracket(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p), vs, o, dirs, hint)
+    return _bracket(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, hint)
 
 
 @Fused
 def _first_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, s0, s1, n: int):
-    return _first(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p), vs, o, dirs, s0, s1, n)
+    return _first(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, s0, s1, n)
 
 
 @Fused
 def _gradient_normals_table(table, bmin, dims, flat, vs: float, p):
-    return _normals(lambda q: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, q), vs, p)
+    return _normals(lambda q: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, q, 1.0), vs, p)
 
 
 def _kernels(volume):
