@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import logging
 import os
 import platform
@@ -39,6 +40,7 @@ import torch
 log = logging.getLogger("darnn.compiled")
 ARTIFACT_VERSION = 2  # bump when the key or the saved form changes
 _MISSING = object()
+_DYNAMIC_INT = "int"  # how call_key describes an int argument declared dynamic
 
 
 def enabled() -> bool:
@@ -103,9 +105,14 @@ def package_digest() -> str:
     return h.hexdigest()
 
 
-def call_key(fn, args: tuple, kwargs: dict) -> str | None:
+def call_key(fn, args: tuple, kwargs: dict, dynamic: tuple[str, ...] = ()) -> str | None:
     """A short hash naming the artifact that serves this call of ``fn``; None where an argument is of a kind
-    the key cannot describe (then the call is compiled just in time)."""
+    the key cannot describe (then the call is compiled just in time). Int arguments named in ``dynamic``
+    count by kind, not value (the artifact takes them as symbols)."""
+    if dynamic:
+        names = list(inspect.signature(fn).parameters)
+        args = tuple(_DYNAMIC_INT if names[i] in dynamic and type(a) is int else a for i, a in enumerate(args))
+        kwargs = {k: _DYNAMIC_INT if k in dynamic and type(v) is int else v for k, v in kwargs.items()}
     described = [_describe(a) for a in args] + [_describe(v) for _, v in sorted(kwargs.items())]
     if any(d is None for d in described):
         return None
@@ -116,12 +123,21 @@ def call_key(fn, args: tuple, kwargs: dict) -> str | None:
 
 
 class Fused:
-    def __init__(self, fn):
+    """``Fused(fn)``, or ``Fused.dynamic("n", ...)(fn)``: int arguments of those names (a sample count, an
+    image or grid size used only in arithmetic) are symbols in the precompiled artifact, so one serves
+    every value; other ints (a filter radius that unrolls a loop) are constants, one artifact per value."""
+
+    def __init__(self, fn, dynamic: tuple[str, ...] = ()):
         self.fn = fn
+        self.dynamic_ints = tuple(dynamic)
         self._compiled = None
         self._failed = False
         self._precompiled: dict[str, object] = {}  # key -> loaded artifact (None: none can be made)
         functools.update_wrapper(self, fn)
+
+    @classmethod
+    def dynamic(cls, *names: str):
+        return lambda fn: cls(fn, names)
 
     @property
     def available(self) -> bool:
@@ -150,7 +166,7 @@ class Fused:
 
     def _call_precompiled(self, args: tuple, kwargs: dict):
         args, kwargs = tuple(_as_tensor(a) for a in args), {k: _as_tensor(v) for k, v in kwargs.items()}
-        key = call_key(self.fn, args, kwargs)
+        key = call_key(self.fn, args, kwargs, self.dynamic_ints)
         if key is None:
             return _MISSING
         if key not in self._precompiled:

@@ -150,6 +150,19 @@ def test_one_precompiled_kernel_serves_every_float_value(tmp_path, monkeypatch):
     for trunc, cap in ((0.04, 50.0), (0.013, 7.5), (0.2, 100.0)):
         close(fused(*args, trunc, cap), _running_average.fn(*args, trunc, cap), tol=1e-6)
     assert len(list(tmp_path.rglob("*.bin"))) == 1 and fused._compiled is None  # no just-in-time fallback
+    # an int declared dynamic (the samples per ray) is a symbol too; an undeclared one (a radius) a constant
+    march = Fused(rc._first_crossing.fn, dynamic=rc._first_crossing.dynamic_ints)
+    tsdf = torch.linspace(1, -1, 40)[:, None, None].expand(40, 6, 6).contiguous()  # a plane across z
+    dirs = torch.nn.functional.normalize(torch.rand(50, 3) * 0.1 + torch.tensor([0, 0, 1.0]), dim=1)
+    for n, vs in ((17, 0.01), (40, 0.004)):
+        args = (tsdf, torch.zeros(3), vs, torch.tensor([0.025, 0.025, 0.0]), dirs, torch.zeros(50), torch.full((50,), 9.0), n)
+        close(march(*args), rc._first_crossing.fn(*args))
+    assert len(list(tmp_path.rglob("*_first_crossing-*.bin"))) == 1 and march._compiled is None
+    assert march(*args)[1].all()  # every ray meets the plane
+    import darnn.compiled as dc
+
+    k = lambda r: dc.call_key(_bilateral.fn, (torch.zeros(8, 8), r, 4.5, 0.03), {}, ())  # noqa: E731
+    assert k(2) != k(1)
 
 
 def test_a_compiled_kinectfusion_tracks_and_labels_as_the_eager_one(tmp_path, monkeypatch):
@@ -241,7 +254,7 @@ def test_a_call_the_artifact_does_not_fit_is_compiled_just_in_time(tmp_path, mon
     import darnn.compiled as dc
 
     monkeypatch.setenv("DARNN_KERNEL_CACHE", str(tmp_path))
-    monkeypatch.setattr(dc, "call_key", lambda fn, args, kwargs: "one-key-for-all")  # a key too coarse
+    monkeypatch.setattr(dc, "call_key", lambda fn, args, kwargs, dynamic=(): "one-key-for-all")  # a key too coarse
     fused = Fused(_bilateral.fn)
     depth = 0.5 + 0.1 * torch.rand(20, 24)
     two = torch.nn.functional.pad(depth, (2,) * 4)

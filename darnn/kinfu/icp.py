@@ -65,7 +65,7 @@ def _frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, tor
 _UPPER = torch.triu_indices(7, 7)  # the 28 distinct entries of the symmetric 7 x 7 system
 
 
-@Fused
+@Fused.dynamic("h", "w")
 def _normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: float, cos_max: float):
     """One ICP iteration's projective association and linear system. C (4, 4): frame to model camera;
     src, src_n: the frame's points and normals (3, P); table (6, h*w): the model's points and normals in

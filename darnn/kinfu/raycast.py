@@ -108,7 +108,7 @@ def _bracketed_crossing(tsdf, origin, vs: float, o, dirs, hint):
     return _bracket(lambda p: _trilinear(tsdf, origin, vs, p), vs, o, dirs, hint)
 
 
-@Fused
+@Fused.dynamic("n")
 def _first_crossing(tsdf, origin, vs: float, o, dirs, s0, s1, n: int):
     return _first(lambda p: _trilinear(tsdf, origin, vs, p), vs, o, dirs, s0, s1, n)
 
@@ -126,7 +126,7 @@ def _bracketed_crossing_sorted(keys, slots, flat, vs: float, o, dirs, hint):
     return _bracket(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p, 1.0), vs, o, dirs, hint)
 
 
-@Fused
+@Fused.dynamic("n")
 def _first_crossing_sorted(keys, slots, flat, vs: float, o, dirs, s0, s1, n: int):
     return _first(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p, 1.0), vs, o, dirs, s0, s1, n)
 
@@ -141,7 +141,7 @@ def _bracketed_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, hint)
     return _bracket(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, hint)
 
 
-@Fused
+@Fused.dynamic("n")
 def _first_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, s0, s1, n: int):
     return _first(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, s0, s1, n)
 

@@ -87,7 +87,7 @@ def _depth_at(depth: torch.Tensor, uf: torch.Tensor, vf: torch.Tensor, pix: torc
     return torch.where(smooth, torch.lerp(top, bottom, fv), nearest)
 
 
-@Fused
+@Fused.dynamic("nbx", "nby", "nbz")
 def _band_block_ids(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, origin: torch.Tensor, block: float,
                     trunc: float, nbx: int, nby: int, nbz: int) -> torch.Tensor:
     """Flat block index (5 H W,) of 5 points per pixel over [d - trunc, d + trunc] along its ray (world
