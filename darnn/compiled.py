@@ -14,8 +14,9 @@ runtime. Float arguments (a voxel size, a truncation distance) reach a precompil
 tensors, so one artifact serves every value (specialised on the float, each new voxel size cost a
 compilation of minutes). An artifact is keyed by what its guards depend on (the darnn package's source,
 torch and Python versions, the CPU's instruction-set flags, grad mode, each tensor argument's dtype,
-device, rank, contiguity and which sizes are 0 or 1, and the other arguments' values: ints, bools,
-strings; sizes that happen to be equal in the first call are not assumed equal), so a call whose
+device, rank, contiguity and which sizes are 0 or 1, and the other arguments' values: bools, strings,
+and ints but those a kernel declares dynamic (``Fused.dynamic``), which are symbols in the artifact;
+sizes that happen to be equal in the first call are not assumed equal), so a call whose
 arguments fit no saved artifact makes its own. Where an artifact cannot be made (a graph break) or its guards reject a
 call, the call runs the just-in-time compiled kernel as before; where compilation is unavailable or
 fails (no C++ compiler, an unsupported device), ``fn`` runs eagerly, with one warning.
@@ -40,7 +41,6 @@ import torch
 log = logging.getLogger("darnn.compiled")
 ARTIFACT_VERSION = 2  # bump when the key or the saved form changes
 _MISSING = object()
-_DYNAMIC_INT = "int"  # how call_key describes an int argument declared dynamic
 
 
 def enabled() -> bool:
@@ -105,15 +105,20 @@ def package_digest() -> str:
     return h.hexdigest()
 
 
+@functools.cache
+def _parameter_names(fn) -> tuple[str, ...]:
+    return tuple(inspect.signature(fn).parameters)
+
+
 def call_key(fn, args: tuple, kwargs: dict, dynamic: tuple[str, ...] = ()) -> str | None:
     """A short hash naming the artifact that serves this call of ``fn``; None where an argument is of a kind
     the key cannot describe (then the call is compiled just in time). Int arguments named in ``dynamic``
     count by kind, not value (the artifact takes them as symbols)."""
-    if dynamic:
-        names = list(inspect.signature(fn).parameters)
-        args = tuple(_DYNAMIC_INT if names[i] in dynamic and type(a) is int else a for i, a in enumerate(args))
-        kwargs = {k: _DYNAMIC_INT if k in dynamic and type(v) is int else v for k, v in kwargs.items()}
-    described = [_describe(a) for a in args] + [_describe(v) for _, v in sorted(kwargs.items())]
+    names = _parameter_names(fn) if dynamic else ()
+    # a dynamic int as its kind only ("int": no value's repr reads so)
+    describe = lambda name, v: "int" if name in dynamic and type(v) is int else _describe(v)  # noqa: E731
+    described = ([describe(names[i] if dynamic else None, a) for i, a in enumerate(args)]
+                 + [describe(k, v) for k, v in sorted(kwargs.items())])
     if any(d is None for d in described):
         return None
     parts = described[:len(args)] + [f"{k}={d}" for k, d in zip(sorted(kwargs), described[len(args):])]

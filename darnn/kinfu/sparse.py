@@ -135,10 +135,11 @@ def _voxel_address(block_slot, ix, iy, iz):
     return slot.clamp_min(0) * VOXELS + local, slot >= 0
 
 
-def sparse_trilinear(block_slot, flat, vs: float, p: list[torch.Tensor], outside: float = 1.0) -> torch.Tensor:
+def sparse_trilinear(block_slot, flat, vs: float, p: list[torch.Tensor], outside: float) -> torch.Tensor:
     """Values of ``flat`` (slots x 512,), or of each row of ``flat`` (C, slots x 512), trilinear between voxel
     centres at world points p = [x, y, z] (each of one shape S): S, or (C, *S); unallocated corners count
-    as ``outside`` (1: unobserved TSDF). ``block_slot``: see ``_voxel_address``. The corners are looked up
+    as ``outside`` (1: unobserved TSDF; no default: inside a compiled kernel torch.compile would make a float
+    default an input, not a constant). ``block_slot``: see ``_voxel_address``. The corners are looked up
     once for all C rows."""
     out = None
     for idx, ok, wgt in _corner_terms(block_slot, vs, p):
