@@ -489,16 +489,19 @@ def scenegen_speed(
     height: int = typer.Option(480),
     workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
     gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
+    noise_rounds: int = typer.Option(3, help="Interleaved rounds of clean and noisy renders for the noise models' "
+                                             "cost (the median round's ratio is reported)."),
     out: Path = typer.Option(Path("results/bench"), help="Folder for scenegen_speed.json."),
     progress: bool = typer.Option(True),
 ) -> None:
     """`scenegen render` frames/s against a bare pyrender loop over the same scenes, in one run."""
     from .speed.scenegen_speed import SpeedConfig, report, run
 
-    check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height})
+    check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--width": width, "--height": height,
+                          "--noise-rounds": noise_rounds})
     check_choice(PROG, "--gl", gl_platform, gl.CHOICES)
-    _run_and_report(lambda: run(SpeedConfig(scenes, frames, width, height, workers, gl_platform), out, progress),
-                    report, out / "scenegen_speed.json")
+    cfg = SpeedConfig(scenes, frames, width, height, workers, gl_platform, noise_rounds=noise_rounds)
+    _run_and_report(lambda: run(cfg, out, progress), report, out / "scenegen_speed.json")
 
 
 @bench_command("dataset-speed")

@@ -18,13 +18,13 @@ import torch
 from tqdm import tqdm
 
 from scenegen import format as fmt
+from scenegen.allocator import retain_freed_memory
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 from scenegen.layouts import open_dataset
 
 from .association import carry
 from .data import load_sample
-from .allocator import retain_freed_memory
 from .device import pick_device
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
@@ -157,7 +157,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         raise UserError(f"cannot write to {out}: {e.strerror}") from None
     dev = pick_device(device)
     if dev.type == "cpu":
-        retain_freed_memory()  # per-frame temporaries would page-fault anew (darnn.allocator)
+        retain_freed_memory()  # per-frame temporaries would page-fault anew (scenegen.allocator)
     scene = ds.scene(scene_name)
     known = np.isfinite(scene.poses).all(axis=(1, 2))
     if cfg.poses == "gt" and not known.all():

@@ -19,11 +19,11 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from scenegen.allocator import retain_freed_memory
 from scenegen.dataset import IGNORE
 from scenegen.errors import UserError
 from scenegen.layouts import open_dataset
 
-from .allocator import retain_freed_memory
 from . import distributed
 from .data import TrainSampler, class_weights, stack_samples
 from .device import autocast, pick_device, pick_precision
@@ -230,7 +230,7 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
                   class_weights=class_weights(ds, cfg.class_weight_power) if cfg.class_weight_power else None,
                   ranks=world.size, effective_batch=world.size * cfg.batch, validation_scenes=val_names)
     if device.type == "cpu":
-        retain_freed_memory()  # each step's activations would otherwise page-fault anew (darnn.allocator)
+        retain_freed_memory()  # each step's activations would otherwise page-fault anew (scenegen.allocator)
     torch.manual_seed(cfg.seed)  # the same initial weights on every rank
     np.random.seed(cfg.seed)
     model = build_model(cfg, len(ds.classes)).to(device)

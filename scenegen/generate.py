@@ -212,6 +212,7 @@ STALL_SECONDS = 300.0  # no frame from any worker for this long: a worker is stu
 # Until a worker reports ready, silence is start-up (a spawned interpreter importing pyrender and making its
 # GL context), which on loaded cores takes longer than a short stall limit: it gets at least this long.
 STARTUP_SECONDS = 120.0
+WORKER_THREAD_VARS = ("LP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")  # threads per render worker
 
 
 def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform: str, todo: list[int], workers: int,
@@ -229,9 +230,11 @@ def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform:
     bar = tqdm(total=len(todo) * config.frames, unit="frame", desc="render", disable=not progress, smoothing=0.05)
     results: list[dict] = []
     bar.set_postfix_str(f"scenes {config.total_scenes - len(todo)}/{config.total_scenes}")
-    env_before = os.environ.get("LP_NUM_THREADS")
-    # llvmpipe starts one raster thread per core in every context; with one worker per core they only contend.
-    os.environ.setdefault("LP_NUM_THREADS", str(max(1, default_workers() // workers)))
+    # llvmpipe starts one raster thread per core in every context, OpenBLAS and OpenMP one compute thread per
+    # core in every process (spinning a while after each call); with one worker per core they only contend.
+    env_before = {name: os.environ.get(name) for name in WORKER_THREAD_VARS}
+    for name in WORKER_THREAD_VARS:
+        os.environ.setdefault(name, str(max(1, default_workers() // workers)))
     remaining = list(todo)
     try:
         for attempt in range(restarts + 1):
@@ -249,10 +252,11 @@ def run_pool(config: GeneratorConfig, selection: Selection, out: Path, platform:
                         f"finished scenes are kept in {out}: run the same command again to resume")
     finally:
         bar.close()
-        if env_before is None:
-            os.environ.pop("LP_NUM_THREADS", None)
-        else:
-            os.environ["LP_NUM_THREADS"] = env_before
+        for name, value in env_before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _pool_pass(ctx, config, selection, out, platform, todo, workers, write, job, frames_q, bar, results,

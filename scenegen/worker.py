@@ -14,6 +14,7 @@ from pathlib import Path
 
 from . import format as fmt
 from . import gl, noise
+from .allocator import retain_freed_memory
 from .assets.library import SelectedLibrary, Selection
 from .classes import classes
 from .compose import compose_scene, scene_name
@@ -41,6 +42,7 @@ def init_worker(platform: str, config: dict, selection: dict, root: str, queue) 
     ``selection`` is the main process's ``Selection.to_dict()``: workers never scan asset folders.
     """
     _die_with_parent()
+    retain_freed_memory()  # each frame's planes (noise, PNG rows) would otherwise page-fault anew
     logging.basicConfig(level=logging.ERROR)  # the main process already warned about every asset
     gl.activate(platform)
     from .render import FrameRenderer  # imports pyrender, after the platform is set

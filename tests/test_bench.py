@@ -12,7 +12,8 @@ from conftest import ROOT
 def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-speed",
                            "--scenes", "2", "--frames", "3", "--width", "64", "--height", "48", "--no-progress",
-                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                           "--noise-rounds", "1", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "bare render loop" in proc.stdout and "ratio" in proc.stdout
     result = json.loads((tmp_path / "scenegen_speed.json").read_text())
@@ -25,6 +26,7 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     # the written dataset is our encoder at level 1: its PNG bytes per frame are what that encoder gives
     assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
     assert set(result["noise_fps"]) == {"kinect-v1", "azure"} and "with --depth-noise kinect-v1" in proc.stdout
+    assert {m: len(f) for m, f in result["noise_rounds_fps"].items()} == {"none": 1, "kinect-v1": 1, "azure": 1}
     assert result["rooms_fps"] > 0 and "--protocol rgbd-scenes (rooms)" in proc.stdout
 
 

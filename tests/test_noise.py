@@ -83,6 +83,28 @@ def test_azure_holes_on_dark_surfaces_and_across_big_jumps():
     assert (out[:, :40] == 0).all() and (out[:, 279:281] == 0).all() and (out[:, 45:95] > 0).all()
 
 
+def test_incidence_of_a_tilted_plane_is_the_angle_to_its_normal():
+    p, q, d = 0.8, -0.5, 1.5  # the plane p x + q y + z = d (camera frame): normal (p, q, 1)
+    a = ((np.arange(W) - K[0, 2]) / K[0, 0])[None, :]
+    b = ((np.arange(H) - K[1, 2]) / K[1, 1])[:, None]
+    depth = (d / (p * a + q * b + 1)).astype(np.float32)  # z of the point on the ray z (a, b, 1)
+    want = np.arccos((p * a + q * b + 1) / np.sqrt(p * p + q * q + 1) / np.sqrt(a * a + b * b + 1))
+    got = noise.incidence(depth, K)
+    assert np.abs(got - want)[1:-1, 1:-1].max() < 2e-3 and np.abs(got - want).max() < 0.02  # the border: a neighbour's
+    depth[100, 150] = 0  # a hole: no angle at it or where it is a neighbour
+    hole = noise.incidence(depth, K)
+    assert (hole[[100, 99, 101, 100, 100], [150, 150, 150, 149, 151]] == np.float32(np.pi / 2)).all()
+    assert hole[100, 152] == got[100, 152] and hole[99, 149] == got[99, 149]
+
+
+def test_table_normals_have_the_standard_normals_moments():
+    g = noise.normals(np.random.default_rng(5), (400_000,))
+    assert g.dtype == np.float32 and abs(g.mean()) < 0.005 and g.std() == pytest.approx(1.0, abs=0.005)
+    assert np.mean(np.abs(g) < 1) == pytest.approx(0.6827, abs=0.003)  # within one sigma, as N(0, 1)
+    assert np.mean(g > 2) == pytest.approx(0.02275, abs=0.001) and np.abs(g).max() < 4.33  # the tails, cut at 4.32
+    assert np.array_equal(g, noise.normals(np.random.default_rng(5), (400_000,)))
+
+
 def test_noise_is_deterministic_per_stream():
     d = _step()
     a = noise.kinect_v1(d, K, noise.frame_rng(0, 3, 7))

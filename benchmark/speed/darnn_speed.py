@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from darnn.allocator import retain_freed_memory
+from scenegen.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device
 from darnn.inference import recurrent_step

@@ -21,7 +21,7 @@ import torch
 
 from scenegen.dataset import Dataset
 
-from darnn.allocator import retain_freed_memory
+from scenegen.allocator import retain_freed_memory
 from darnn.data import TrainSampler
 from darnn.device import pick_device, pick_precision
 from darnn.inference import frame_logits, recurrent_step

@@ -26,7 +26,7 @@ from scenegen import format as fmt
 from scenegen.layouts import open_dataset
 from scenegen.errors import UserError
 
-from darnn.allocator import retain_freed_memory
+from scenegen.allocator import retain_freed_memory
 from darnn.kinfu import KinectFusion, KinFuConfig, VolumeConfig
 from darnn.kinfu.trajectory import ate
 

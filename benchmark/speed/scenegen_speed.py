@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import platform as platform_mod
+import shutil
 import statistics
 import tempfile
 import time
@@ -41,6 +42,7 @@ class SpeedConfig:
     seed: int = 0
     protocol_frames: int = 100 * 100  # the size the "full protocol" estimate is made for
     noise_models: tuple[str, ...] = ("kinect-v1", "azure")  # rendered again with each, for their cost
+    noise_rounds: int = 3  # interleaved rounds of clean and noisy runs: one run each is within the machine's noise
     rooms: bool = True  # the room protocol too, for its cost
 
 
@@ -92,6 +94,23 @@ def _config(cfg: SpeedConfig, protocol: str, noise: str) -> GeneratorConfig:
                                         render_width=cfg.width, render_height=cfg.height, render_depth_noise=noise)
 
 
+def _noise_rounds(cfg: SpeedConfig, tmp: Path, platform: str, workers: int, progress: bool) -> dict:
+    """The same scenes rendered clean and with each noise model, ``cfg.noise_rounds`` interleaved rounds (the
+    order reversed every other round, so drift in the machine's speed falls on every side alike). Returns
+    {"fps": {side: [frames/s per round]}, "ratio": {model: median over rounds of its frames/s over the same
+    round's clean run}}."""
+    sides = ["none", *cfg.noise_models]
+    fps: dict[str, list[float]] = {side: [] for side in sides}
+    for r in range(cfg.noise_rounds if cfg.noise_models else 0):
+        for side in (sides if r % 2 == 0 else sides[::-1]):
+            folder = tmp / f"noise-{side}-{r}"
+            fps[side].append(render_dataset(_config(cfg, "shapenet-scene", side), folder, platform, workers,
+                                            progress).fps)
+            shutil.rmtree(folder)
+    ratio = {m: statistics.median(f / c for f, c in zip(fps[m], fps["none"])) for m in cfg.noise_models}
+    return {"fps": fps, "ratio": ratio}
+
+
 def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)  # fail before the minutes of rendering, not after
@@ -109,10 +128,7 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         frames = [{p: fmt.read_png(fmt.frame_file(sc, p, i)) for p in fmt.PASSES}
                   for sc in sorted(written.iterdir()) for i in range(cfg.frames)][:ENCODE_FRAMES]
         encoders = compare_encoders(frames)
-        noisy = {}
-        for model in cfg.noise_models:  # the same scenes again, the depth pass with the sensor's noise
-            noisy[model] = render_dataset(_config(cfg, "shapenet-scene", model), Path(tmp) / f"noise-{model}",
-                                          platform, workers, progress).fps
+        noisy = _noise_rounds(cfg, Path(tmp), platform, workers, progress)
         rooms = None
         if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
             rooms = render_dataset(_config(cfg, "rgbd-scenes", "none"), Path(tmp) / "rooms", platform, workers,
@@ -134,7 +150,8 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "bytes_per_frame": summary.bytes_on_disk / max(summary.frames_written, 1),
         "protocol_minutes_estimate": cfg.protocol_frames / summary.fps / 60,
         # end to end with each sensor noise model, and over the clean run's frames/s (target >= 0.9)
-        "noise_fps": noisy, "noise_ratio": {m: f / summary.fps for m, f in noisy.items()},
+        "noise_fps": {m: statistics.median(f) for m, f in noisy["fps"].items() if m != "none"},
+        "noise_rounds_fps": noisy["fps"], "noise_ratio": noisy["ratio"],
         # end to end with the room protocol, and over the table-top's frames/s (target >= 0.5)
         "rooms_fps": rooms, "rooms_ratio": None if rooms is None else rooms / summary.fps,
         # resident memory of each worker after each of its scenes, in order (bare loop)
@@ -158,7 +175,8 @@ def report(result: dict) -> str:
         f"  full protocol (100 x 100) at this rate: {result['protocol_minutes_estimate']:.1f} min (target <= 10)",
         f"  disk {result['bytes_per_frame'] / 1e3:.0f} kB/frame",
     ] + [
-        f"  with --depth-noise {m}: {f:7.2f} frames/s, {result['noise_ratio'][m]:.2f} of the clean run (target >= 0.9)"
+        f"  with --depth-noise {m}: {f:7.2f} frames/s, {result['noise_ratio'][m]:.2f} of the clean run (target >= 0.9; "
+        f"median of {len(result['noise_rounds_fps'][m])} interleaved rounds)"
         for m, f in result.get("noise_fps", {}).items()
     ] + ([
         f"  --protocol rgbd-scenes (rooms): {result['rooms_fps']:7.2f} frames/s, {result['rooms_ratio']:.2f} of the "

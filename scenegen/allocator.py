@@ -1,10 +1,12 @@
-"""Host allocator setting for CPU training (glibc; a no-op elsewhere).
+"""Host allocator setting for the per-frame work on the CPU: rendering workers, training, fusion (glibc; a
+no-op elsewhere).
 
 By default glibc hands memory back to the kernel once enough of it is free at the top of the heap, and
 serves large blocks with fresh mappings; either way the next use of that memory page-faults and is zeroed
 again. A DA-RNN training step holds a 3-frame graph, so its peak lies above what stays allocated between
 steps and every step paid for its activations that way (at 320x240: ~93,000 page faults and ~0.17 s of
-system time per step, where the FCN's one-frame steps reuse their memory and paid none). Keeping freed
+system time per step, where the FCN's one-frame steps reuse their memory and paid none); a render worker's
+depth noise, a hundred 640x480 numpy temporaries a frame, ran 1.5x slower for the same reason. Keeping freed
 memory mapped, as PyTorch's CUDA caching allocator, jemalloc and tcmalloc do, removes that cost; the
 price is that the process keeps its peak resident size.
 """
