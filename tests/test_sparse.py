@@ -126,6 +126,38 @@ def test_the_index_under_growth_and_neighbouring_keys():
     torch.testing.assert_close(after, before)  # the top was seen only by the first views
 
 
+def _corners_agree(index: BlockIndex, rng) -> int:
+    """The 8 corners of cells everywhere around the blocks, first voxels on and off block boundaries (local
+    7 and 0) and outside the table's box, by the neighbour table and by a sorted-key lookup per corner: the
+    same storage index and allocation. Returns how many corners were allocated."""
+    lo = torch.from_numpy(rng.integers(-45 * BLOCK, 50 * BLOCK, (3, 20000)))
+    lo[:, :5000] = BLOCK * torch.div(lo[:, :5000], BLOCK, rounding_mode="floor") + BLOCK - 1
+    lo[:, 5000:15000] = torch.from_numpy(rng.integers(-4 * BLOCK, 10 * BLOCK, (3, 10000)))  # near the blocks
+    hits = 0
+    for (ti, tok), (si, sok) in zip(table_lookup(*index.table()).corners(list(lo)),
+                                    sorted_lookup(index.keys, index.slots).corners(list(lo))):
+        assert torch.equal(tok, sok) and torch.equal(ti[tok], si[sok])
+        hits += int(tok.sum())
+    return hits
+
+
+def test_the_neighbour_table_written_in_place_finds_every_corner_as_the_sorted_keys_do():
+    rng = np.random.default_rng(3)
+    index = BlockIndex(torch.device("cpu"))
+    index.insert(torch.unique(pack(torch.from_numpy(rng.integers(0, 6, (60, 3))))))
+    built = index.table()
+    assert _corners_agree(index, rng) > 1000
+    # new blocks inside the box (its margin included): written in place, no rebuild
+    index.insert(torch.unique(pack(torch.from_numpy(rng.integers(-3, 9, (80, 3))))))
+    assert index.table()[0] is built[0]
+    assert _corners_agree(index, rng) > 1000
+    # a block beyond the box: the table is rebuilt around it
+    index.insert(pack(torch.tensor([[40, 0, 0]])))
+    assert index.table()[0] is not built[0]
+    assert int(table_lookup(*index.table())(torch.tensor([[40, 0, 0]]))) == len(index) - 1
+    assert _corners_agree(index, rng) > 1000
+
+
 def test_the_table_and_the_sorted_keys_give_the_same_map(monkeypatch):
     """Lookups by the dense table (the default) and by the sorted keys (boxes beyond TABLE_CAP): the same
     fused TSDF, raycast, labels and mesh."""

@@ -7,10 +7,13 @@ Voxel (ix, iy, iz) has its centre at ``voxel_size * (ix, iy, iz)`` (world metres
 so nothing depends on where a video starts). Its block is ``floor(i / 8)`` per axis; a block's key packs
 its three indices, offset by 2^20, into one int64 (21 bits each: +-2^20 blocks of 8 voxels, 42 km at
 5 mm). The index is the allocated keys kept sorted beside their storage slots (``BlockIndex``); lookups go
-through a dense table of slots over the allocated blocks' bounding box (one gather; rebuilt when blocks are
-added: 4 bytes a block of the box, 12 MiB for an 8 x 8 x 3 m room at 5 mm), or, where that box would hold
-more than ``BlockIndex.TABLE_CAP`` blocks (a video that wanders far), one ``torch.searchsorted`` on the
-sorted keys. Both give the same slots (tested). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
+through a dense neighbour table over a box around the allocated blocks: per block of the box the slots of
+itself and of its 7 neighbours in +x, +y, +z, so the 8 corners of a trilinear cell, which share a base block,
+find their blocks in one row of 32 bytes (2.1x faster than a lookup per corner; 32 bytes a block of the box,
+about 100 MiB for an 8 x 8 x 3 m room at 5 mm; written in place as blocks are added, rebuilt with a margin
+when one falls outside the box). Where the table would exceed ``BlockIndex.TABLE_CAP`` entries (a video
+that wanders far), one ``torch.searchsorted`` on the sorted keys per corner. Both give the same slots
+(tested). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
 class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSDF 1, weight 0, no labels.
 """
 from __future__ import annotations
@@ -47,12 +50,13 @@ def unpack(keys: torch.Tensor) -> torch.Tensor:
 class BlockIndex:
     """Allocated block keys, sorted, and the storage slot of each (slots are given in allocation order)."""
 
-    TABLE_CAP = 1 << 25  # blocks in the lookup table's box (128 MiB of int32); beyond, the sorted keys
+    TABLE_CAP = 1 << 25  # entries of the neighbour table (128 MiB of int32); beyond, the sorted keys
+    MARGIN = 4  # blocks the table's box reaches past the allocated ones on every side (at least; 1/8 of the extent)
 
     def __init__(self, device: torch.device):
         self.keys = torch.zeros(0, dtype=torch.int64, device=device)
         self.slots = torch.zeros(0, dtype=torch.int64, device=device)
-        self._table = None  # (table, bmin, dims) or False (too large), rebuilt after an insert
+        self._table = None  # (table, bmin, dims), False (too large) or None (to build)
 
     def __len__(self) -> int:
         return int(self.keys.numel())
@@ -72,23 +76,47 @@ class BlockIndex:
             s[new] = torch.arange(n, n + fresh.numel(), device=q.device)
             keys, order = torch.sort(torch.cat([self.keys, fresh]))
             self.keys, self.slots = keys, torch.cat([self.slots, s[new]])[order]
-            self._table = None
+            self._update_table(unpack(fresh), s[new])
         return s
 
+    def _update_table(self, coords: torch.Tensor, slots: torch.Tensor) -> None:
+        """Enter new blocks (M, 3) with their slots (M,) into the table, or drop it to be rebuilt (with a
+        fresh margin) when one lies outside its box: a video's first frames allocate most of its box, so the
+        table is rebuilt a few times and otherwise written in place, 8 entries a new block."""
+        if not self._table:  # not built yet, or too large (the box may fit now, or not: table() decides)
+            self._table = None
+            return
+        table, bmin, dims = self._table
+        r = coords - bmin  # as a base block (offset 0) each new block must lie inside, and 1 past the low end
+        if not (((r >= 1) & (r < dims)).all()):
+            self._table = None
+            return
+        for k in range(8):
+            off = torch.tensor([k & 1, (k >> 1) & 1, k >> 2], device=coords.device)
+            b = r - off  # the base blocks whose neighbour k this block is
+            table[((b[:, 2] * dims[1] + b[:, 1]) * dims[0] + b[:, 0]) * 8 + k] = slots.to(torch.int32)
+
     def table(self):
-        """(table (X Y Z,) int32 slots, -1 where unallocated, bmin (3,) int64, dims (3,) int64): the allocated
-        blocks' bounding box as a dense table, x fastest; None when it would exceed TABLE_CAP blocks."""
+        """(table (X Y Z 8,) int32, bmin (3,) int64, dims (3,) int64): for every base block of a box around
+        the allocated ones (x fastest, then y, z), the slots of its 8 neighbours (itself and +1 along x, y,
+        z and their combinations, x the lowest bit of the neighbour's number; -1 unallocated), so the 8
+        corners of a trilinear cell find their blocks in one row; None when it would exceed TABLE_CAP."""
         if self._table is None:
             self._table = False
             if len(self):
                 coords = unpack(self.keys)
-                bmin = coords.amin(0)
-                dims = coords.amax(0) - bmin + 1
-                if int(dims.prod()) <= self.TABLE_CAP:
+                lo, hi = coords.amin(0), coords.amax(0)
+                margin = torch.clamp_min((hi - lo + 1) // 8, self.MARGIN)
+                bmin, bmax = lo - margin, hi + margin
+                dims = bmax - bmin + 1
+                if 8 * int(dims.prod()) <= self.TABLE_CAP:
+                    nx, ny, nz = (int(d) for d in dims)
+                    own = torch.full((nz + 1, ny + 1, nx + 1), -1, dtype=torch.int32, device=self.keys.device)
                     r = coords - bmin
-                    t = torch.full((int(dims.prod()),), -1, dtype=torch.int32, device=self.keys.device)
-                    t[(r[:, 2] * dims[1] + r[:, 1]) * dims[0] + r[:, 0]] = self.slots.to(torch.int32)
-                    self._table = (t, bmin, dims)
+                    own[r[:, 2], r[:, 1], r[:, 0]] = self.slots.to(torch.int32)
+                    t = torch.stack([own[(k >> 2):(k >> 2) + nz, ((k >> 1) & 1):((k >> 1) & 1) + ny, (k & 1):(k & 1) + nx]
+                                     for k in range(8)], -1)
+                    self._table = (t.reshape(-1).contiguous(), bmin, dims)
         return self._table or None
 
     def lookup_args(self) -> tuple[str, tuple]:
@@ -104,20 +132,70 @@ def _lookup(keys: torch.Tensor, slots: torch.Tensor, q: torch.Tensor) -> torch.T
     return torch.where(keys[pos] == q, slots[pos], torch.full_like(q, -1))
 
 
-def sorted_lookup(keys: torch.Tensor, slots: torch.Tensor):
+class _SortedLookup:
     """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the sorted keys."""
-    return lambda b: _lookup(keys, slots, pack(b).reshape(-1)).view(b.shape[:-1])
+
+    def __init__(self, keys: torch.Tensor, slots: torch.Tensor):
+        self.keys, self.slots = keys, slots
+
+    def __call__(self, b: torch.Tensor) -> torch.Tensor:
+        return _lookup(self.keys, self.slots, pack(b).reshape(-1)).view(b.shape[:-1])
+
+    def corners(self, lo: list[torch.Tensor]):
+        """The 8 corners (order z, y, x, x fastest) of the cells whose first voxels are lo = [ix, iy, iz]:
+        per corner its flat storage index and whether it is allocated, one block lookup each."""
+        return [_voxel_address(self, lo[0] + cx, lo[1] + cy, lo[2] + cz)
+                for cz in (0, 1) for cy in (0, 1) for cx in (0, 1)]
 
 
-def table_lookup(table: torch.Tensor, bmin: torch.Tensor, dims: torch.Tensor):
-    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the dense table (BlockIndex.table)."""
-    def slot(b: torch.Tensor) -> torch.Tensor:
-        r = b - bmin
-        inside = ((r >= 0) & (r < dims)).all(-1)
-        r = torch.minimum(r.clamp_min(0), dims - 1)
-        s = table[(r[..., 2] * dims[1] + r[..., 1]) * dims[0] + r[..., 0]].long()
+class _TableLookup:
+    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the neighbour table
+    (``BlockIndex.table``); its ``corners`` finds a cell's 8 corners from one row of it."""
+
+    def __init__(self, table: torch.Tensor, bmin: torch.Tensor, dims: torch.Tensor):
+        self.table, self.bmin, self.dims = table, bmin, dims
+
+    def _row(self, b: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Row offsets (of 8 entries) of base blocks b = [bx, by, bz] and whether they lie in the box."""
+        r = [b[i] - self.bmin[i] for i in range(3)]
+        inside = ((r[0] >= 0) & (r[0] < self.dims[0]) & (r[1] >= 0) & (r[1] < self.dims[1])
+                  & (r[2] >= 0) & (r[2] < self.dims[2]))
+        r = [torch.minimum(r[i].clamp_min(0), self.dims[i] - 1) for i in range(3)]
+        return ((r[2] * self.dims[1] + r[1]) * self.dims[0] + r[0]) * 8, inside
+
+    def __call__(self, b: torch.Tensor) -> torch.Tensor:
+        row, inside = self._row([b[..., 0], b[..., 1], b[..., 2]])
+        s = self.table[row].long()
         return torch.where(inside, s, torch.full_like(s, -1))
-    return slot
+
+    def corners(self, lo: list[torch.Tensor]):
+        """As ``_SortedLookup.corners``: the cell's base block is that of its first voxel, and a corner lies
+        in the next block along an axis only where the first voxel is its block's last (local index 7)."""
+        b0 = [torch.div(li, BLOCK, rounding_mode="floor") for li in lo]
+        row, inside = self._row(b0)
+        local = [li - BLOCK * bi for li, bi in zip(lo, b0)]  # 0..7
+        cross = [(li == BLOCK - 1).long() for li in local]
+        out = []
+        for cz in (0, 1):
+            for cy in (0, 1):
+                for cx in (0, 1):
+                    step = [cross[0] * cx, cross[1] * cy, cross[2] * cz]  # 1: the corner is in the next block
+                    slot = self.table[row + (step[2] * 4 + step[1] * 2 + step[0])].long()
+                    lx, ly, lz = (local[0] + cx - BLOCK * step[0], local[1] + cy - BLOCK * step[1],
+                                  local[2] + cz - BLOCK * step[2])
+                    ok = inside & (slot >= 0)
+                    out.append((slot.clamp_min(0) * VOXELS + (lz * BLOCK + ly) * BLOCK + lx, ok))
+        return out
+
+
+def sorted_lookup(keys: torch.Tensor, slots: torch.Tensor) -> _SortedLookup:
+    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the sorted keys."""
+    return _SortedLookup(keys, slots)
+
+
+def table_lookup(table: torch.Tensor, bmin: torch.Tensor, dims: torch.Tensor) -> _TableLookup:
+    """Block indices (..., 3) int64 -> slots (...) int64 (-1 unallocated), by the neighbour table (BlockIndex.table)."""
+    return _TableLookup(table, bmin, dims)
 
 
 def block_lookup(kind: str, args: tuple):
@@ -156,11 +234,9 @@ def _corner_terms(block_slot, vs: float, p: list[torch.Tensor]):
     lo = [gi.floor() for gi in g]
     f = [gi - li for gi, li in zip(g, lo)]
     lo = [li.long() for li in lo]
-    for cz in (0, 1):
-        for cy in (0, 1):
-            for cx in (0, 1):
-                idx, ok = _voxel_address(block_slot, lo[0] + cx, lo[1] + cy, lo[2] + cz)
-                yield idx, ok, (f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2])
+    for k, (idx, ok) in enumerate(block_slot.corners(lo)):
+        cx, cy, cz = k & 1, (k >> 1) & 1, k >> 2
+        yield idx, ok, (f[0] if cx else 1 - f[0]) * (f[1] if cy else 1 - f[1]) * (f[2] if cz else 1 - f[2])
 
 
 def _labels(p: torch.Tensor) -> torch.Tensor:
