@@ -127,7 +127,9 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
             (getattr(sp, f"_corners_{kind}"), (*args, svs, *near)),
         ]
     idx, wgt = sp._corners_table.fn(*lookups["table"], svs, *near)
-    cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04))]
+    cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04)),
+              (sp._block_running_average, (torch.rand(60, 512) * 2 - 1, torch.rand(60, 512) * 60,
+                                           torch.randn(60, 512) * 0.05, torch.rand(60, 512) > 0.4, 0.04, 50.0))]
     a, h, x = (torch.randn(2, 8, 12, 10) for _ in range(3))
     w = torch.rand(2, 8, 12, 10) * 5
     h_new = daru_update.FORWARD.fn(a, h, w, x, 1e-6)[0]

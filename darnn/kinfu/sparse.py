@@ -24,7 +24,7 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, _running_average, fuse_labels
+from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -289,6 +289,15 @@ def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, v
     return torch.where((depth[None] > 0).expand_as(keys), keys, torch.full_like(keys, -1)).reshape(-1)
 
 
+@Fused
+def _block_running_average(tsdf: torch.Tensor, weight: torch.Tensor, sdf: torch.Tensor, keep: torch.Tensor,
+                           trunc: float, max_weight: float):
+    """New TSDF and weight rows (M, 512) of M blocks after one observation sdf (M, 512) at the voxels kept
+    (M, 512) bool, the others as they were: ``volume._running_average``'s update, a block at a time."""
+    new = (tsdf * weight + (sdf / trunc).clamp(max=1.0)) / (weight + 1)
+    return torch.where(keep, new, tsdf), torch.where(keep, (weight + 1).clamp(max=max_weight), weight)
+
+
 class SparseTSDFVolume:
     """TSDF, weights and (optionally) class probabilities in 8^3-voxel blocks allocated near the surface.
 
@@ -381,19 +390,20 @@ class SparseTSDFVolume:
         R, t = pose[:3, :3], pose[:3, 3]
         corner = R.T @ (vs * first.float() - t).T  # (3, M) camera coordinates of the first voxels
         sdf, pix, keep = _project_voxels(corner, vs * R.T @ self._block_xyz.T, depth, K, self.cfg.bilinear_depth, trunc)
-        idx = (slots[:, None] * VOXELS + torch.arange(VOXELS, device=self.device)).reshape(-1)
-        sel = keep.nonzero().squeeze(1)
-        idx, sdf, pix = idx.index_select(0, sel), sdf.index_select(0, sel), pix.index_select(0, sel)
-        new, new_w = _running_average(self.tsdf, self.weight, idx, sdf, trunc, self.cfg.max_weight)
-        self.tsdf.index_copy_(0, idx, new)
-        self.weight.index_copy_(0, idx, new_w)
+        # the touched blocks' rows (512 voxels each, contiguous in storage) read, updated where kept, written
+        # back: row copies instead of gathering and scattering the kept voxels one by one
+        rows_t, rows_w = self.tsdf.view(-1, VOXELS), self.weight.view(-1, VOXELS)
+        new, new_w = _block_running_average(rows_t.index_select(0, slots), rows_w.index_select(0, slots),
+                                            sdf.view(-1, VOXELS), keep.view(-1, VOXELS), trunc, self.cfg.max_weight)
+        rows_t.index_copy_(0, slots, new)
+        rows_w.index_copy_(0, slots, new_w)
         if probs is not None and self.probs is not None:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
-            near = (sdf.abs() < band).nonzero().squeeze(1)
-            li, lp = idx.index_select(0, near), pix.index_select(0, near)
-            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
+            near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
+            li = slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
+            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, pix.index_select(0, near))
             fuse_labels(self.probs, self.label_weight, li, obs, self.cfg.label_fusion, self.cfg.label_max_weight)
-        return int(idx.numel())
+        return int(keep.sum())
 
     def sample(self, points: torch.Tensor, what: str = "tsdf") -> torch.Tensor:
         """Trilinear samples at world points (P, 3): (P, 1) of ``tsdf`` or ``weight``, (P, C) of ``probs``;
