@@ -3,10 +3,10 @@
 Table 3 is on ShapeNet Scene, the protocol this toolkit renders; Tables 1, 2 and 4 are on RGB-D Scenes
 (v2, real Kinect video), with its classes under DA-RNN's names (``scenegen.layouts.rgbd_scenes_v2``).
 """
+from scenegen.layouts.rgbd_scenes_v2 import CLASS_NAMES
 
 _SHAPENET = ("background", "bottle", "can", "cap", "keyboard", "monitor", "mug", "table")
-_RGBD = ("background", "bowl", "cap", "cereal_box", "coffee_mug", "coffee_table", "office_chair", "soda_can", "sofa",
-         "table")
+_RGBD = CLASS_NAMES  # RGB-D Scenes v2 in the authors' numbering
 
 
 def _columns(classes: tuple[str, ...], keys: list, rows: list[tuple[float, ...]], mean: tuple[float, ...]) -> dict:

@@ -32,6 +32,7 @@ import numpy as np
 from .. import format as fmt
 from ..dataset import Dataset, DatasetError, Scene
 from ..geometry import intrinsics_matrix
+from ..manifest import ROOM_CLASSES
 from . import cloud, ply
 from .views import _centre_indices, scaled_intrinsics
 from .common import (class_list, poses_from_quaternions, quaternion_rows, read_sidecar, require_poses, write_sidecar,
@@ -42,9 +43,9 @@ NEEDS = "imgs/scene_NN/NNNNN-color.png and -depth.png, pc/NN.ply, .label and .po
 OPTIONS = ("--intrinsics", "--depth-scale")
 log = logging.getLogger(__name__)
 
-# DA-RNN's numbering (the authors' rgbd_scene.py): background 0, the v2 labels 1-9 kept, v2's 10 -> 0
-CLASS_NAMES = ("background", "bowl", "cap", "cereal_box", "coffee_mug", "coffee_table", "office_chair", "soda_can",
-               "sofa", "table")
+# DA-RNN's numbering (the authors' rgbd_scene.py): background 0, the v2 labels 1-9 kept, v2's 10 -> 0; the room
+# protocol renders the same classes with the same numbering, so the list lives once, with the protocols'
+CLASS_NAMES = ROOM_CLASSES
 CLASS_COLOURS = [(255, 255, 255), (255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 0, 255), (0, 255, 255),
                  (128, 0, 0), (0, 128, 0), (0, 0, 128)]
 CLASSES = class_list(CLASS_NAMES, CLASS_COLOURS)
