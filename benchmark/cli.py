@@ -489,8 +489,8 @@ def scenegen_speed(
     height: int = typer.Option(480),
     workers: int = typer.Option(0, help="Render processes (0 = one per core)."),
     gl_platform: str = typer.Option("auto", "--gl", help="egl, osmesa or auto."),
-    noise_rounds: int = typer.Option(3, help="Interleaved rounds of clean and noisy renders for the noise models' "
-                                             "cost (the median round's ratio is reported)."),
+    noise_rounds: int = typer.Option(3, help="Interleaved rounds of clean, noisy and room renders for their "
+                                             "costs (the median round's ratio is reported)."),
     out: Path = typer.Option(Path("results/bench"), help="Folder for scenegen_speed.json."),
     progress: bool = typer.Option(True),
 ) -> None:

@@ -1,10 +1,10 @@
 """The benchmarks run end to end and write their records (their figures are for the docs, not asserted here;
 the ratios' arithmetic is tested on known cases in tests/test_timing.py)."""
 import json
-
-import pytest
 import subprocess
 import sys
+
+import pytest
 
 from conftest import ROOT
 
@@ -27,6 +27,8 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
     assert set(result["noise_fps"]) == {"kinect-v1", "azure"} and "with --depth-noise kinect-v1" in proc.stdout
     assert {m: len(f) for m, f in result["noise_rounds_fps"].items()} == {"none": 1, "kinect-v1": 1, "azure": 1}
+    assert len(result["rooms_rounds_fps"]) == 1 and result["rooms_ratio"] == pytest.approx(
+        result["rooms_fps"] / result["noise_rounds_fps"]["none"][0])
     assert result["rooms_fps"] > 0 and "--protocol rgbd-scenes (rooms)" in proc.stdout
 
 

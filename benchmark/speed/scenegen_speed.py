@@ -1,7 +1,7 @@
 """How fast `scenegen render` is, against a bare render loop, in one run; with sensor noise on the depth
 (``--depth-noise``: each model's end-to-end frames/s over the clean run's, the same scenes and pool); and the
 room protocol (``--protocol rgbd-scenes``, clean depth, the same number of scenes, frames and size) over the
-table-top's.
+table-top's; these in interleaved rounds with a clean table-top run in each.
 
 Both sides render the same scenes with the same worker pool and the same
 passes (colour, and the label pass that yields depth, class and instance).
@@ -42,7 +42,7 @@ class SpeedConfig:
     seed: int = 0
     protocol_frames: int = 100 * 100  # the size the "full protocol" estimate is made for
     noise_models: tuple[str, ...] = ("kinect-v1", "azure")  # rendered again with each, for their cost
-    noise_rounds: int = 3  # interleaved rounds of clean and noisy runs: one run each is within the machine's noise
+    noise_rounds: int = 3  # interleaved rounds of clean, noisy and room runs: one run each is within the machine's noise
     rooms: bool = True  # the room protocol too, for its cost
 
 
@@ -94,20 +94,23 @@ def _config(cfg: SpeedConfig, protocol: str, noise: str) -> GeneratorConfig:
                                         render_width=cfg.width, render_height=cfg.height, render_depth_noise=noise)
 
 
-def _noise_rounds(cfg: SpeedConfig, tmp: Path, platform: str, workers: int, progress: bool) -> dict:
-    """The same scenes rendered clean and with each noise model, ``cfg.noise_rounds`` interleaved rounds (the
-    order reversed every other round, so drift in the machine's speed falls on every side alike). Returns
-    {"fps": {side: [frames/s per round]}, "ratio": {model: median over rounds of its frames/s over the same
-    round's clean run}}."""
-    sides = ["none", *cfg.noise_models]
-    fps: dict[str, list[float]] = {side: [] for side in sides}
-    for r in range(cfg.noise_rounds if cfg.noise_models else 0):
-        for side in (sides if r % 2 == 0 else sides[::-1]):
-            folder = tmp / f"noise-{side}-{r}"
-            fps[side].append(render_dataset(_config(cfg, "shapenet-scene", side), folder, platform, workers,
-                                            progress).fps)
+def _rounds(cfg: SpeedConfig, tmp: Path, platform: str, workers: int, progress: bool) -> dict:
+    """The same scenes rendered clean, with each noise model and (``cfg.rooms``) the room protocol's scenes
+    clean, ``cfg.noise_rounds`` interleaved rounds (the order reversed every other round, so drift in the
+    machine's speed falls on every side alike). Returns {"fps": {side: [frames/s per round]}, "ratio":
+    {side: median over rounds of its frames/s over the same round's clean table-top run}}; sides "none",
+    the models, and "rooms"."""
+    sides = {"none": ("shapenet-scene", "none"), **{m: ("shapenet-scene", m) for m in cfg.noise_models}}
+    if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
+        sides["rooms"] = ("rgbd-scenes", "none")
+    names = list(sides)
+    fps: dict[str, list[float]] = {side: [] for side in names}
+    for r in range(cfg.noise_rounds if len(names) > 1 else 0):
+        for side in (names if r % 2 == 0 else names[::-1]):
+            folder = tmp / f"round-{side}-{r}"
+            fps[side].append(render_dataset(_config(cfg, *sides[side]), folder, platform, workers, progress).fps)
             shutil.rmtree(folder)
-    ratio = {m: statistics.median(f / c for f, c in zip(fps[m], fps["none"])) for m in cfg.noise_models}
+    ratio = {m: statistics.median(f / c for f, c in zip(fps[m], fps["none"])) for m in names if m != "none"}
     return {"fps": fps, "ratio": ratio}
 
 
@@ -128,11 +131,7 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         frames = [{p: fmt.read_png(fmt.frame_file(sc, p, i)) for p in fmt.PASSES}
                   for sc in sorted(written.iterdir()) for i in range(cfg.frames)][:ENCODE_FRAMES]
         encoders = compare_encoders(frames)
-        noisy = _noise_rounds(cfg, Path(tmp), platform, workers, progress)
-        rooms = None
-        if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
-            rooms = render_dataset(_config(cfg, "rgbd-scenes", "none"), Path(tmp) / "rooms", platform, workers,
-                                   progress).fps
+        rounds = _rounds(cfg, Path(tmp), platform, workers, progress)
     bare_fps = sum(r["frames"] for r in bare) / bare_s
     per_worker: dict[int, list[float]] = {}
     for r in bare:  # results arrive in completion order, so per worker they are in time order
@@ -150,10 +149,12 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "bytes_per_frame": summary.bytes_on_disk / max(summary.frames_written, 1),
         "protocol_minutes_estimate": cfg.protocol_frames / summary.fps / 60,
         # end to end with each sensor noise model, and over the clean run's frames/s (target >= 0.9)
-        "noise_fps": {m: statistics.median(f) for m, f in noisy["fps"].items() if m != "none"},
-        "noise_rounds_fps": noisy["fps"], "noise_ratio": noisy["ratio"],
+        "noise_fps": {m: statistics.median(rounds["fps"][m]) for m in cfg.noise_models},
+        "noise_rounds_fps": {m: f for m, f in rounds["fps"].items() if m != "rooms"},
+        "noise_ratio": {m: rounds["ratio"][m] for m in cfg.noise_models},
         # end to end with the room protocol, and over the table-top's frames/s (target >= 0.5)
-        "rooms_fps": rooms, "rooms_ratio": None if rooms is None else rooms / summary.fps,
+        "rooms_fps": statistics.median(rounds["fps"]["rooms"]) if cfg.rooms else None,
+        "rooms_rounds_fps": rounds["fps"].get("rooms"), "rooms_ratio": rounds["ratio"].get("rooms"),
         # resident memory of each worker after each of its scenes, in order (bare loop)
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
@@ -180,7 +181,8 @@ def report(result: dict) -> str:
         for m, f in result.get("noise_fps", {}).items()
     ] + ([
         f"  --protocol rgbd-scenes (rooms): {result['rooms_fps']:7.2f} frames/s, {result['rooms_ratio']:.2f} of the "
-        "table-top's (target >= 0.5)"] if result.get("rooms_fps") else []) + [
+        f"table-top's (target >= 0.5; median of {len(result['rooms_rounds_fps'])} interleaved rounds)"]
+        if result.get("rooms_fps") else []) + [
         f"  PNG encoding alone, same {result['png_encoders']['frames']} frames x 4 passes: " + "; ".join(
             f"{k} {v['fps']:.0f} frames/s {v['bytes_per_frame'] / 1e3:.0f} kB/frame"
             for k, v in result["png_encoders"].items() if isinstance(v, dict))
