@@ -119,7 +119,7 @@ def _gradient_normals(tsdf, origin, vs: float, p):
 
 
 # ... and on the sparse blocks, by either block lookup (sparse.BlockIndex.lookup_args): the sorted keys and
-# their slots, or the dense table of slots over the blocks' box; flat: the TSDF (slots x 512,)
+# their slots, or the neighbour table over the blocks' box; flat: the TSDF (slots x 512,)
 @Fused
 def _bracketed_crossing_sorted(keys, slots, flat, vs: float, o, dirs, hint):
     return _bracket(lambda p: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, p, 1.0), vs, o, dirs, hint)

@@ -10,8 +10,8 @@ its three indices, offset by 2^20, into one int64 (21 bits each: +-2^20 blocks o
 through a dense neighbour table over a box around the allocated blocks: per block of the box the slots of
 itself and of its 7 neighbours in +x, +y, +z, so the 8 corners of a trilinear cell, which share a base block,
 find their blocks in one row of 32 bytes (2.1x faster than a lookup per corner; 32 bytes a block of the box,
-about 100 MiB for an 8 x 8 x 3 m room at 5 mm; written in place as blocks are added, rebuilt with a margin
-when one falls outside the box). Where the table would exceed ``BlockIndex.TABLE_CAP`` entries (a video
+its margin of 1/8 of the extent each side included: about 45 MiB for a 4 x 4 x 3 m room at 5 mm, 180 MiB
+for 8 x 8 x 3 m; written in place as blocks are added, rebuilt with a margin when one falls outside the box). Where the table would exceed ``BlockIndex.TABLE_CAP`` entries (a video
 that wanders far), one ``torch.searchsorted`` on the sorted keys per corner. Both give the same slots
 (tested). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
 class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSDF 1, weight 0, no labels.
@@ -24,7 +24,7 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels
+from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, tsdf_update
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -50,7 +50,7 @@ def unpack(keys: torch.Tensor) -> torch.Tensor:
 class BlockIndex:
     """Allocated block keys, sorted, and the storage slot of each (slots are given in allocation order)."""
 
-    TABLE_CAP = 1 << 25  # entries of the neighbour table (128 MiB of int32); beyond, the sorted keys
+    TABLE_CAP = 1 << 26  # entries of the neighbour table (256 MiB of int32: an 8 x 8 x 3 m room at 5 mm); beyond, the sorted keys
     MARGIN = 4  # blocks the table's box reaches past the allocated ones on every side (at least; 1/8 of the extent)
 
     def __init__(self, device: torch.device):
@@ -293,9 +293,9 @@ def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, v
 def _block_running_average(tsdf: torch.Tensor, weight: torch.Tensor, sdf: torch.Tensor, keep: torch.Tensor,
                            trunc: float, max_weight: float):
     """New TSDF and weight rows (M, 512) of M blocks after one observation sdf (M, 512) at the voxels kept
-    (M, 512) bool, the others as they were: ``volume._running_average``'s update, a block at a time."""
-    new = (tsdf * weight + (sdf / trunc).clamp(max=1.0)) / (weight + 1)
-    return torch.where(keep, new, tsdf), torch.where(keep, (weight + 1).clamp(max=max_weight), weight)
+    (M, 512) bool, the others as they were: the dense volume's update (``tsdf_update``), a block at a time."""
+    new, new_w = tsdf_update(tsdf, weight, sdf, trunc, max_weight)
+    return torch.where(keep, new, tsdf), torch.where(keep, new_w, weight)
 
 
 class SparseTSDFVolume:

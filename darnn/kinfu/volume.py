@@ -127,13 +127,17 @@ def _project_voxels(corner: torch.Tensor, offsets: torch.Tensor, depth: torch.Te
     return sdf, pix, seen & (d > 0) & (sdf >= -trunc)
 
 
+def tsdf_update(tsdf: torch.Tensor, weight: torch.Tensor, sdf: torch.Tensor, trunc: float, max_weight: float):
+    """The running average of one observation: TSDF and weight (any shape, alike) after ``sdf`` (metres,
+    truncated to 1 at ``trunc``) with weight 1, the weight capped at ``max_weight``."""
+    return (tsdf * weight + (sdf / trunc).clamp(max=1.0)) / (weight + 1), (weight + 1).clamp(max=max_weight)
+
+
 @Fused
 def _running_average(tsdf: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, sdf: torch.Tensor, trunc: float,
                      max_weight: float):
     """New TSDF and weight values (V,) of the voxels ``idx`` after one observation ``sdf`` (V,) each."""
-    w_old = weight.index_select(0, idx)
-    new = (tsdf.index_select(0, idx) * w_old + (sdf / trunc).clamp(max=1.0)) / (w_old + 1)
-    return new, (w_old + 1).clamp(max=max_weight)
+    return tsdf_update(tsdf.index_select(0, idx), weight.index_select(0, idx), sdf, trunc, max_weight)
 
 
 class TSDFVolume:
