@@ -106,7 +106,7 @@ class RenderConfig:
     height: int = PROTOCOL_HEIGHT
     znear: float = 0.05
     zfar: float = 20.0
-    png_compression: int = 1  # zlib level for the PNGs: 1 is ~3x faster than 6, ~15% larger
+    png_compression: int = 1  # ISA-L deflate level (0-3) for the PNGs (scenegen.format.encode_png)
     depth_noise: str = "none"  # none | kinect-v1 | azure (scenegen.noise); the ShapeNet Scene protocol is clean
     keep_clean_depth: bool = False  # with noise: the clean depth too, in depth_clean/
     focal: float = PROTOCOL_FX  # pixels at 640x480 (the room protocol: the Kinect's 570.3)

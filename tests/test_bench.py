@@ -20,11 +20,12 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     assert result["bare_fps"] > 0 and result["end_to_end_fps"] > 0
     assert sum(len(r) for r in result["worker_rss_mib"]) == 2 and result["bytes_per_frame"] > 0
     enc = result["png_encoders"]
-    assert enc["frames"] == 6 and enc["in_use"] == "ours-1" and "PNG encoding alone" in proc.stdout
-    for name in ("ours-1", "ours-3", "opencv-1", "opencv-3"):  # each checked lossless and deterministic in the run
+    assert enc["frames"] == 6 and enc["in_use"] == "ours-isal-1" and "PNG encoding alone" in proc.stdout
+    # each checked lossless and deterministic in the run
+    for name in ("ours-isal-1", "ours-isal-3", "ours-zlib-1", "ours-zlib-3", "opencv-1", "opencv-3"):
         assert enc[name]["fps"] > 0 and enc[name]["bytes_per_frame"] > 0
-    # the written dataset is our encoder at level 1: its PNG bytes per frame are what that encoder gives
-    assert enc["ours-1"]["bytes_per_frame"] < result["bytes_per_frame"]
+    # the written dataset is our encoder at ISA-L's level 1: its PNG bytes per frame are what that encoder gives
+    assert enc["ours-isal-1"]["bytes_per_frame"] < result["bytes_per_frame"]
     assert set(result["noise_fps"]) == {"kinect-v1", "azure"} and "with --depth-noise kinect-v1" in proc.stdout
     assert {m: len(f) for m, f in result["noise_rounds_fps"].items()} == {"none": 1, "kinect-v1": 1, "azure": 1}
     assert len(result["rooms_rounds_fps"]) == 1 and result["rooms_ratio"] == pytest.approx(

@@ -53,11 +53,27 @@ def test_own_png_encoder_decodes_with_pillow(tmp_path, shape, dtype):
     assert back.dtype == dtype and np.array_equal(back, arr)
 
 
+@pytest.mark.parametrize("deflate,level", [(d, lv) for d, (_, levels) in fmt.DEFLATE.items() for lv in levels])
+def test_every_deflate_and_level_is_lossless_for_opencv_and_pillow_and_deterministic(tmp_path, deflate, level):
+    from PIL import Image
+
+    rng = np.random.default_rng(level)
+    for arr in (rng.integers(0, 65535, (48, 64), dtype=np.uint16, endpoint=True),  # noise: nothing to match
+                np.repeat(np.arange(64, dtype=np.uint8)[None, :, None], 48, 0).repeat(3, 2)):  # runs to match
+        blob = fmt.encode_png(arr, level, deflate)
+        (tmp_path / "x.png").write_bytes(blob)
+        assert np.array_equal(fmt.read_png(tmp_path / "x.png"), arr)
+        assert np.array_equal(np.asarray(Image.open(tmp_path / "x.png")), arr)
+        assert fmt.encode_png(arr, level, deflate) == blob
+
+
 def test_png_encoder_rejects_what_png_cannot_hold():
     with pytest.raises(ValueError, match="float32"):
         fmt.encode_png(np.zeros((4, 4), np.float32))
     with pytest.raises(ValueError, match="2 channels"):
         fmt.encode_png(np.zeros((4, 4, 2), np.uint8))
+    with pytest.raises(ValueError, match="'isal' at level 4 is not one of isal 0-3, zlib 0-9"):
+        fmt.encode_png(np.zeros((4, 4), np.uint8), 4)
 
 
 # --- the manifest -----------------------------------------------------------------------------------------

@@ -58,13 +58,14 @@ def _encoders(levels: tuple[int, ...]) -> dict:
             assert ok
             return buf.tobytes()
         return encode
-    out = {f"ours-{level}": (lambda a, level=level: fmt.encode_png(a, level)) for level in levels}
+    out = {f"ours-{d}-{level}": (lambda a, level=level, d=d: fmt.encode_png(a, level, d))
+           for d in fmt.DEFLATE for level in levels}  # ISA-L's deflate (what render writes) and zlib's
     out.update({f"opencv-{level}": opencv(level) for level in levels})
     return out
 
 
 def compare_encoders(frames: list[dict], levels: tuple[int, ...] = (1, 3), rounds: int = 3) -> dict:
-    """Our encoder (``format.encode_png``) against OpenCV's ``imencode`` at each zlib level, on the same frames
+    """Our encoder (``format.encode_png``, with ISA-L's and with zlib's deflate) against OpenCV's ``imencode`` at each level, on the same frames
     (every pass of each): frames/s of encoding alone (the median of ``rounds`` interleaved rounds) and bytes
     per frame; each output is checked to decode (by OpenCV) to the frame exactly and to be the same bytes
     when encoded again."""
@@ -159,7 +160,7 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
         # encoding alone, in the main process, on the same frames: what `scenegen render` writes with vs OpenCV
-        "png_encoders": {"frames": len(frames), "in_use": f"ours-{gen.render.png_compression}", **encoders},
+        "png_encoders": {"frames": len(frames), "in_use": f"ours-isal-{gen.render.png_compression}", **encoders},
     }
     if out is not None:
         (out / "scenegen_speed.json").write_text(json.dumps(result, indent=1) + "\n")
