@@ -39,6 +39,7 @@ class Summary:
     bytes_on_disk: int
     peak_worker_rss: int = 0  # bytes, the largest resident size a render worker reported
     selection: Selection | None = None  # the shapes used, per class
+    worker_cpu_seconds: float = 0.0  # CPU seconds the workers spent on the scenes rendered (all their threads)
 
     @property
     def fps(self) -> float:
@@ -136,7 +137,8 @@ def render_dataset(config: GeneratorConfig, out: Path, platform: str, workers: i
         _write_header(out, config, wanted)
     seconds = time.perf_counter() - start
     return Summary(len(mine), len(todo), len(mine) - len(todo), sum(r["frames"] for r in results), seconds,
-                   disk_usage(out), max((r["rss"] for r in results), default=0), selection)
+                   disk_usage(out), max((r["rss"] for r in results), default=0), selection,
+                   sum(r["cpu_s"] for r in results))
 
 
 def _check_recipe(out: Path, stored: dict | None, wanted: dict) -> None:

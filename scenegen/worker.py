@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import logging
 import os
+import resource
 import shutil
 import signal
 from pathlib import Path
@@ -67,13 +68,21 @@ def rss_bytes() -> int:
         return 0
 
 
+def cpu_seconds() -> float:
+    """User and system CPU seconds of this process so far, all its threads (llvmpipe's included)."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def render_scene(index: int, write: bool = True) -> dict:
     """Compose, render and (with ``write``) store scene ``index``.
 
-    Returns {"index", "frames", "rss", "pid"}: frames rendered, and this
-    worker's resident memory afterwards and process id. ``write=False`` renders the same passes and
-    skips PNG encoding and every file: the bare loop of the speed benchmark.
+    Returns {"index", "frames", "rss", "pid", "cpu_s"}: frames rendered, this worker's resident memory
+    afterwards, its process id, and the CPU seconds the scene took it (a machine whose speed drifts moves
+    these less than wall time). ``write=False`` renders the same passes and skips PNG encoding and every
+    file: the bare loop of the speed benchmark.
     """
+    cpu0 = cpu_seconds()
     cfg: GeneratorConfig = _state["config"]
     root: Path = _state["root"]
     spec = compose_scene(cfg, index, _state["library"])
@@ -109,4 +118,5 @@ def render_scene(index: int, write: bool = True) -> dict:
         fmt.write_json_atomic(tmp / fmt.SCENE_FILE, fmt.scene_record(spec))
         write_scene_usd(tmp / fmt.USD_FILE, spec, _state["K"], cfg.render.width, cfg.render.height)
         os.rename(tmp, fmt.scene_dir(root, scene_name(index)))
-    return {"index": index, "frames": len(spec.camera_poses), "rss": rss_bytes(), "pid": os.getpid()}
+    return {"index": index, "frames": len(spec.camera_poses), "rss": rss_bytes(), "pid": os.getpid(),
+            "cpu_s": cpu_seconds() - cpu0}

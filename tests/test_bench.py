@@ -31,6 +31,11 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
     assert len(result["rooms_rounds_fps"]) == 1 and result["rooms_ratio"] == pytest.approx(
         result["rooms_fps"] / result["noise_rounds_fps"]["none"][0])
     assert result["rooms_fps"] > 0 and "--protocol rgbd-scenes (rooms)" in proc.stdout
+    # the workers' CPU a frame per side and round, and the ratios taken from them (the clean side's over each)
+    cpu = result["rounds_cpu_ms_per_frame"]
+    assert set(cpu) == {"none", "kinect-v1", "azure", "rooms"} and all(len(v) == 1 and v[0] > 0 for v in cpu.values())
+    assert result["noise_cpu_ratio"]["azure"] == pytest.approx(cpu["none"][0] / cpu["azure"][0])
+    assert result["rooms_cpu_ratio"] == pytest.approx(cpu["none"][0] / cpu["rooms"][0])
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):

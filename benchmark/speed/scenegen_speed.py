@@ -99,20 +99,27 @@ def _rounds(cfg: SpeedConfig, tmp: Path, platform: str, workers: int, progress: 
     """The same scenes rendered clean, with each noise model and (``cfg.rooms``) the room protocol's scenes
     clean, ``cfg.noise_rounds`` interleaved rounds (the order reversed every other round, so drift in the
     machine's speed falls on every side alike). Returns {"fps": {side: [frames/s per round]}, "ratio":
-    {side: median over rounds of its frames/s over the same round's clean table-top run}}; sides "none",
-    the models, and "rooms"."""
+    {side: median over rounds of its frames/s over the same round's clean table-top run}, "cpu_ms":
+    {side: [the workers' CPU milliseconds a frame per round]}, "cpu_ratio": {side: median over rounds of the
+    clean run's CPU a frame over its own}}; sides "none", the models, and "rooms". The CPU figures count what
+    the workers did, not what the machine's other tenants took from them: wall time drifts more."""
     sides = {"none": ("shapenet-scene", "none"), **{m: ("shapenet-scene", m) for m in cfg.noise_models}}
     if cfg.rooms:  # rooms: more and bigger meshes in view, a clean depth pass to compare like with like
         sides["rooms"] = ("rgbd-scenes", "none")
     names = list(sides)
     fps: dict[str, list[float]] = {side: [] for side in names}
+    cpu_ms: dict[str, list[float]] = {side: [] for side in names}
     for r in range(cfg.noise_rounds if len(names) > 1 else 0):
         for side in (names if r % 2 == 0 else names[::-1]):
             folder = tmp / f"round-{side}-{r}"
-            fps[side].append(render_dataset(_config(cfg, *sides[side]), folder, platform, workers, progress).fps)
+            summary = render_dataset(_config(cfg, *sides[side]), folder, platform, workers, progress)
+            fps[side].append(summary.fps)
+            cpu_ms[side].append(1e3 * summary.worker_cpu_seconds / max(summary.frames_written, 1))
             shutil.rmtree(folder)
-    ratio = {m: statistics.median(f / c for f, c in zip(fps[m], fps["none"])) for m in names if m != "none"}
-    return {"fps": fps, "ratio": ratio}
+    others = [m for m in names if m != "none"]
+    return {"fps": fps, "ratio": {m: statistics.median(f / c for f, c in zip(fps[m], fps["none"])) for m in others},
+            "cpu_ms": cpu_ms,
+            "cpu_ratio": {m: statistics.median(c / f for f, c in zip(cpu_ms[m], cpu_ms["none"])) for m in others}}
 
 
 def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dict:
@@ -153,9 +160,13 @@ def run(cfg: SpeedConfig, out: Path | None = None, progress: bool = True) -> dic
         "noise_fps": {m: statistics.median(rounds["fps"][m]) for m in cfg.noise_models},
         "noise_rounds_fps": {m: f for m, f in rounds["fps"].items() if m != "rooms"},
         "noise_ratio": {m: rounds["ratio"][m] for m in cfg.noise_models},
+        # the workers' CPU milliseconds a frame per round, and the clean run's over each model's (median)
+        "rounds_cpu_ms_per_frame": rounds["cpu_ms"],
+        "noise_cpu_ratio": {m: rounds["cpu_ratio"][m] for m in cfg.noise_models},
         # end to end with the room protocol, and over the table-top's frames/s (target >= 0.5)
         "rooms_fps": statistics.median(rounds["fps"]["rooms"]) if cfg.rooms else None,
         "rooms_rounds_fps": rounds["fps"].get("rooms"), "rooms_ratio": rounds["ratio"].get("rooms"),
+        "rooms_cpu_ratio": rounds["cpu_ratio"].get("rooms"),
         # resident memory of each worker after each of its scenes, in order (bare loop)
         "worker_rss_mib": list(per_worker.values()),
         "peak_worker_rss_mib": summary.peak_worker_rss / 2**20,
@@ -178,11 +189,14 @@ def report(result: dict) -> str:
         f"  disk {result['bytes_per_frame'] / 1e3:.0f} kB/frame",
     ] + [
         f"  with --depth-noise {m}: {f:7.2f} frames/s, {result['noise_ratio'][m]:.2f} of the clean run (target >= 0.9; "
-        f"median of {len(result['noise_rounds_fps'][m])} interleaved rounds)"
+        f"median of {len(result['noise_rounds_fps'][m])} interleaved rounds); workers' CPU a frame "
+        f"{statistics.median(result['rounds_cpu_ms_per_frame'][m]):.0f} ms against "
+        f"{statistics.median(result['rounds_cpu_ms_per_frame']['none']):.0f}: {result['noise_cpu_ratio'][m]:.2f}"
         for m, f in result.get("noise_fps", {}).items()
     ] + ([
         f"  --protocol rgbd-scenes (rooms): {result['rooms_fps']:7.2f} frames/s, {result['rooms_ratio']:.2f} of the "
-        f"table-top's (target >= 0.5; median of {len(result['rooms_rounds_fps'])} interleaved rounds)"]
+        f"table-top's (target >= 0.5; median of {len(result['rooms_rounds_fps'])} interleaved rounds); by the "
+        f"workers' CPU a frame {result['rooms_cpu_ratio']:.2f}"]
         if result.get("rooms_fps") else []) + [
         f"  PNG encoding alone, same {result['png_encoders']['frames']} frames x 4 passes: " + "; ".join(
             f"{k} {v['fps']:.0f} frames/s {v['bytes_per_frame'] / 1e3:.0f} kB/frame"
