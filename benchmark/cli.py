@@ -198,6 +198,7 @@ def train_cmd(
         None, help="darnn/gru: start the FCN part from this trained FCN checkpoint.pt of the same input."),
     batch: int = typer.Option(1, help="Clips (frames for fcn/fcn8s) per process per iteration; under torchrun "
                               "the effective batch is processes x this."),
+    clip_length: int = typer.Option(3, help="darnn/gru: consecutive frames per clip (the paper's 3)."),
     gru_scale: float = typer.Option(1.0, help="gru: the ConvGRU reads its inputs divided by this (1: textbook)."),
     gru_start: str = typer.Option("default", help="gru: default (PyTorch's init) or identity (candidate = input)."),
     gru_update_bias: float = typer.Option(0.0, help="gru with --gru-start identity: the update gate's bias."),
@@ -215,7 +216,7 @@ def train_cmd(
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
                       device=device, backbone_weights=backbone_weights, precision=precision, val_every=val_every,
                       val_scenes=val_scenes, init_from=str(init_from) if init_from else None, batch=batch,
-                      gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias,
+                      clip_length=clip_length, gru_scale=gru_scale, gru_start=gru_start, gru_update_bias=gru_update_bias,
                       class_weight_power=class_weight_power)
     if val_from_train < 0:
         fail(PROG, f"--val-from-train must be >= 0, got {val_from_train}")

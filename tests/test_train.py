@@ -101,6 +101,11 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
                            str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and "none does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
+                           str(tiny_data), "--out", str(tmp_path / "o"), "--clip-length", "0", "--no-progress"],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip().endswith("clip_length must be positive, got 0")
+    assert not (tmp_path / "o").exists()
 
 
 def test_validation_curve_is_the_val_videos_mean_iou_and_is_saved(tmp_path, tiny_data):
