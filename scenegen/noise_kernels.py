@@ -70,6 +70,16 @@ def shadow(z, fb):
     return out
 
 
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST, inline="always")
+def shifted(z, v, u, n_u, n_v, sigma):
+    """The depth at pixel (v, u) of z (H, W) moved by (n_u, n_v) sigma pixels, nearest, clamped to the image:
+    the lateral noise both models share (n_u, n_v the N(0, 1) draws)."""
+    h, w = z.shape
+    uu = min(max(int(np.rint(F(u) + n_u * sigma)), 0), w - 1)
+    vv = min(max(int(np.rint(F(v) + n_v * sigma)), 0), h - 1)
+    return z[vv, uu]
+
+
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
 def kinect(z, theta, lost, uni, table, lateral, axial, bf_step, k_range, max_angle):
     """The Kinect v1 model's per-pixel part: z (H, W) clean depth, theta its incidence, lost (H, W) where
@@ -83,10 +93,7 @@ def kinect(z, theta, lost, uni, table, lateral, axial, bf_step, k_range, max_ang
         for u in range(w):
             t = min(theta[v, u], MAX_T)
             ratio = t / (HALF_PI - t)
-            sigma_l = (a0 + a1 * ratio) * scale
-            uu = min(max(int(np.rint(F(u) + table[uni[0, v, u]] * sigma_l)), 0), w - 1)
-            vv = min(max(int(np.rint(F(v) + table[uni[1, v, u]] * sigma_l)), 0), h - 1)
-            d = z[vv, uu]  # the pixel's depth moved by N(0, sigma_l) pixels each way, nearest, clamped
+            d = shifted(z, v, u, table[uni[0, v, u]], table[uni[1, v, u]], (a0 + a1 * ratio) * scale)
             sigma = s0 + s1 * (d - z0) * (d - z0) + s2 / np.sqrt(max(d, F(1e-6))) * ratio * ratio
             d += table[uni[2, v, u]] * sigma
             k = np.rint(bf_step / max(d, F(1e-6)))  # disparity bf / z in steps
@@ -104,10 +111,8 @@ def azure(z, near, far, keep, uni, table, sigma_l, axial, flying_span, hole_span
     zero, half, s0, s1, z0 = F(0), F(0.5), axial[0], axial[1], axial[2]
     for v in range(h):
         for u in range(w):
-            uu = min(max(int(np.rint(F(u) + table[uni[0, v, u]] * sigma_l)), 0), w - 1)
-            vv = min(max(int(np.rint(F(v) + table[uni[1, v, u]] * sigma_l)), 0), h - 1)
-            d = z[vv, uu]  # a pixel that takes a missing neighbour's depth stays missing
-            lit = d > zero
+            d = shifted(z, v, u, table[uni[0, v, u]], table[uni[1, v, u]], sigma_l)
+            lit = d > zero  # a pixel that takes a missing neighbour's depth stays missing
             d += table[uni[2, v, u]] * (s0 + s1 * max(d - z0, zero))
             span = far[v, u] - near[v, u]  # the window holds the pixel's own depth where it counts
             # a flying pixel: somewhere between the window's surfaces
