@@ -106,8 +106,10 @@ def cells_for(cfg: RunConfig) -> list[tuple[str, str]]:
     if cfg.experiment == "noise":  # the clean Depth cells (Table 3's); the noisy twin's are run_noise's
         cells += [("fcn", "depth"), ("darnn", "depth")]
     seen, out = set(), []
-    # a recurrent cell that starts from the trained FCN of its input needs that FCN cell first
-    cells = [d for m, i in cells for d in ([("fcn", i)] if cfg.preset.starts_from_fcn(m) else []) + [(m, i)]]
+    # a recurrent cell that starts (or whose ablation starts) from the trained FCN of its input needs that FCN first
+    p = cfg.preset
+    cells = [d for m, i in cells for d in ([("fcn", i)] if p.starts_from_fcn(m) or p.start_ablation(m, i) == "fcn"
+                                           else []) + [(m, i)]]
     for c in cells:
         if c not in seen:
             seen.add(c)
@@ -147,24 +149,29 @@ def fcn_checkpoint(cfg: RunConfig, inp: str, seed: int) -> Path:
     return cfg.out / "train" / cfg.cell_name("fcn", inp) / f"seed{seed}" / "checkpoint.pt"
 
 
-def train_config(cfg: RunConfig, model: str, inp: str, seed: int, paper_start: bool = False) -> TrainConfig:
-    """The preset's schedule for one cell; ``paper_start``: the DA-RNN start ablation (from the backbone)."""
+#: an ablation start's results key in a cell record: DA-RNN trained from the other start
+ABLATION_KEYS = {"backbone": "paper_start", "fcn": "fcn_start"}
+
+
+def train_config(cfg: RunConfig, model: str, inp: str, seed: int, start: str | None = None) -> TrainConfig:
+    """The preset's schedule for one cell; ``start``: the start ablation's schedule instead ("backbone": the
+    paper's, from VGG16; "fcn": fine-tuned from the trained FCN of the same input and seed)."""
     p = cfg.preset
-    it, lr = (p.paper_start_iterations, p.paper_start_lr) if paper_start else (p.iterations[model], p.lr_for(model))
-    init = str(fcn_checkpoint(cfg, inp, seed)) if p.starts_from_fcn(model) and not paper_start else None
+    if start == "backbone":
+        it, lr, from_fcn = p.paper_start_iterations, p.paper_start_lr, False
+    elif start == "fcn":
+        it, lr, from_fcn = p.fcn_start_iterations, p.fcn_start_lr, True
+    else:
+        it, lr, from_fcn = p.iterations[model], p.lr_for(model), p.starts_from_fcn(model)
+    init = str(fcn_checkpoint(cfg, inp, seed)) if from_fcn else None
     ranks = distributed.world_from_env().size
     return TrainConfig(model=model, input=inp, width=p.vgg_width, dim=p.dim, iterations=it, lr=lr,
                        lr_step=max(1, int(it * p.lr_step_fraction)), checkpoint_every=min(p.checkpoint_every, it),
                        jitter=p.jitter, seed=seed, device=cfg.device, backbone_weights=cfg.backbone_weights,
                        precision=cfg.precision, val_every=p.val_every, val_scenes=p.val_scenes, init_from=init,
                        batch=cfg.batch, ranks=ranks, effective_batch=ranks * cfg.batch,
-                       class_weight_power=p.class_weight_power_for(inp),
+                       class_weight_power=p.class_weight_power_for(inp), clip_length=p.clip_length_for(model),
                        **(p.gru_config() if model == "gru" else {}))
-
-
-def has_paper_start(cfg: RunConfig, model: str, inp: str) -> bool:
-    p = cfg.preset
-    return model == "darnn" and p.recurrent_start == "fcn" and inp in p.paper_start_inputs and p.paper_start_iterations > 0
 
 
 def test_scenes(cfg: RunConfig, ds: Dataset) -> list[str]:
@@ -178,26 +185,29 @@ def run_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progr
     name = cfg.cell_name(model, inp)
     record = cfg.out / "cells" / f"{name}-seed{seed}.json"
     tc, scenes = train_config(cfg, model, inp, seed), test_scenes(cfg, ds)
-    ps_tc = train_config(cfg, model, inp, seed, True) if has_paper_start(cfg, model, inp) else None
+    start = cfg.preset.start_ablation(model, inp)
+    ab_tc = train_config(cfg, model, inp, seed, start) if start else None
     wanted = {"train": dataclasses.asdict(tc), "test_scenes": scenes,
-              "paper_start": dataclasses.asdict(ps_tc) if ps_tc else None}
+              "paper_start": dataclasses.asdict(ab_tc) if start == "backbone" else None}
+    if start == "fcn":  # a key of its own: records made before it existed compare equal
+        wanted["fcn_start"] = dataclasses.asdict(ab_tc)
     if record.is_file():
         done = fmt.read_json(record)
         if _normalised(done.get("requested")) != _normalised(wanted):
             raise UserError(f"{record} was made with other settings (another preset or option); use "
                             f"another --out, or delete {cfg.out} to redo the run")
         return done
-    if tc.init_from:  # this cell fine-tunes the FCN of the same input and seed
+    if tc.init_from or (ab_tc and ab_tc.init_from):  # this cell fine-tunes the FCN of the same input and seed
         run_seed(cfg, ds, "fcn", inp, seed, progress)
     # Training runs on every rank under torchrun; evaluating and writing the record on rank 0 alone.
     work = cfg.out / "train" / name / f"seed{seed}"
-    ps_work = cfg.out / "train" / name / f"seed{seed}-paper-start"
+    ab_work = cfg.out / "train" / name / f"seed{seed}-{ABLATION_KEYS[start].replace('_', '-')}" if start else None
     tr = train(tc, ds, work, resume=True, progress=progress)
-    ps = train(ps_tc, ds, ps_work, resume=True, progress=progress) if ps_tc else None
+    ab = train(ab_tc, ds, ab_work, resume=True, progress=progress) if ab_tc else None
     if distributed.world_from_env().main:
         record.parent.mkdir(parents=True, exist_ok=True)
         fmt.write_json_atomic(record, _evaluate_seed(cfg, ds, model, inp, seed, progress, icp_poses, work, tr,
-                                                     ps_work if ps_tc else None, ps, wanted, scenes))
+                                                     start, ab_work, ab, wanted, scenes))
     distributed.barrier()
     return fmt.read_json(record)
 
@@ -209,7 +219,7 @@ def _normalised(requested: dict | None) -> dict | None:
     if not requested:
         return requested
     out = dict(requested)
-    for key in ("train", "paper_start"):
+    for key in ("train", *ABLATION_KEYS.values()):
         if out.get(key):
             out[key] = dict(config_as_today(out[key]))  # a copy: the record itself is returned as stored
             if out[key].get("init_from"):
@@ -218,8 +228,8 @@ def _normalised(requested: dict | None) -> dict | None:
 
 
 def _evaluate_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int, progress: bool,
-                   icp_poses: dict | None, work: Path, tr: dict, ps_work: Path | None, ps: dict | None, wanted: dict,
-                   scenes: list) -> dict:
+                   icp_poses: dict | None, work: Path, tr: dict, start: str | None, ab_work: Path | None,
+                   ab: dict | None, wanted: dict, scenes: list) -> dict:
     """One trained cell's record: its test evaluation with predictions saved, and the ablations."""
     name = cfg.cell_name(model, inp)
     ckpt = work / "checkpoint.pt"
@@ -236,10 +246,10 @@ def _evaluate_seed(cfg: RunConfig, ds: Dataset, model: str, inp: str, seed: int,
     run = {"model": model, "input": inp, "seed": seed, "train_config": fmt.read_json(work / "train_config.json"),
            "train": {k: tr[k] for k in keep}, "eval": evs.pop("eval"), "test_scenes": scenes, "requested": wanted,
            "git_revision": cfg.revision, **evs}
-    if ps_work is not None:  # ablation: the paper's start, from the backbone instead of the FCN
-        run["paper_start_train"] = {k: ps[k] for k in keep}
-        run["paper_start"] = evaluate(ps_work / "checkpoint.pt", ds, None, "test", False, cfg.device, progress,
-                                      scenes=scenes)
+    if start:  # ablation: DA-RNN from the other start (the backbone beside the FCN's, or the FCN's beside it)
+        key = ABLATION_KEYS[start]
+        run[f"{key}_train"] = {k: ab[k] for k in keep}
+        run[key] = evaluate(ab_work / "checkpoint.pt", ds, None, "test", False, cfg.device, progress, scenes=scenes)
     return run
 
 
@@ -278,9 +288,10 @@ def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, 
         cell["no_association"] = summarise([r["no_association"] for r in runs])
     if all("icp_poses" in r for r in runs):
         cell["icp_poses"] = summarise([r["icp_poses"] for r in runs])
-    if all("paper_start" in r for r in runs):
-        cell["paper_start"] = summarise([r["paper_start"] for r in runs])
-        cell["paper_start_train"] = first["paper_start_train"]
+    for key in ABLATION_KEYS.values():
+        if all(key in r for r in runs):
+            cell[key] = summarise([r[key] for r in runs])
+            cell[f"{key}_train"] = first[f"{key}_train"]
     return cell
 
 
@@ -403,7 +414,10 @@ COMPARISONS = [(f"darnn-vs-fcn-{i}", f"darnn-{i}", "eval", f"fcn-{i}", "eval") f
      for i in MODALITIES] + [(f"icp-poses-darnn-{i}", f"darnn-{i}", "icp_poses", f"darnn-{i}", "eval")
                              for i in MODALITIES] + [
     (f"fcn-start-darnn-{i}", f"darnn-{i}", "eval", f"darnn-{i}", "paper_start") for i in MODALITIES] + [
-    (f"paper-start-darnn-vs-fcn-{i}", f"darnn-{i}", "paper_start", f"fcn-{i}", "eval") for i in MODALITIES]
+    (f"paper-start-darnn-vs-fcn-{i}", f"darnn-{i}", "paper_start", f"fcn-{i}", "eval") for i in MODALITIES] + [
+    # a preset that starts from VGG16 trains the FCN start as the ablation: the same difference, the same sign
+    (f"fcn-start-darnn-{i}", f"darnn-{i}", "fcn_start", f"darnn-{i}", "eval") for i in MODALITIES] + [
+    (f"fcn-start-darnn-vs-fcn-{i}", f"darnn-{i}", "fcn_start", f"fcn-{i}", "eval") for i in MODALITIES]
 
 
 def video_matrices(part: dict, scenes: list[str]) -> list:

@@ -65,7 +65,9 @@ def run_noise(cfg, progress: bool) -> dict:
     from .experiments import fcn_checkpoint, run_cell, test_scenes, video_matrices
 
     twin = ensure_twin(cfg, progress)
-    cfgs = {"clean": cfg, "noisy": dataclasses.replace(cfg, data=twin, tag="noisy")}
+    # the noisy twin's cells without the start ablation: the sim-to-real table compares the preset's own start
+    bare = dataclasses.replace(cfg.preset, paper_start_inputs=(), fcn_start_inputs=())
+    cfgs = {"clean": cfg, "noisy": dataclasses.replace(cfg, data=twin, tag="noisy", preset=bare)}
     ds = {k: open_dataset(c.spec) for k, c in cfgs.items()}
     scenes = test_scenes(cfg, ds["clean"])
     if test_scenes(cfgs["noisy"], ds["noisy"]) != scenes:

@@ -28,10 +28,15 @@ class Preset:
     # Where DA-RNN and GRU-RNN start: "backbone" (the VGG16 above, like the FCN: the paper) or "fcn" (the
     # trained FCN of the same input and seed, then ``iterations`` of fine-tuning at ``lr_for``: a variant)
     recurrent_start: str = "backbone"
+    clip_lengths: dict = field(default_factory=dict)  # frames per training clip, per recurrent model (default 3)
     # With recurrent_start "fcn": DA-RNN also trained the paper's way on these inputs, as an ablation
     paper_start_inputs: tuple[str, ...] = ()
     paper_start_iterations: int = 0
     paper_start_lr: float = 1e-3
+    # With recurrent_start "backbone": DA-RNN also fine-tuned from the trained FCN on these inputs, as an ablation
+    fcn_start_inputs: tuple[str, ...] = ()
+    fcn_start_iterations: int = 0
+    fcn_start_lr: float = 1e-4
     # GRU-RNN's ConvGRU (darnn.train.TrainConfig gru_*): input scale, start, update-gate bias
     gru_scale: float = 1.0
     gru_start: str = "default"
@@ -80,46 +85,62 @@ class Preset:
         """Whether this preset starts ``model`` from the trained FCN of its input."""
         return self.recurrent_start == "fcn" and model in ("darnn", "gru")
 
+    def start_ablation(self, model: str, inp: str) -> str | None:
+        """The other start DA-RNN on ``inp`` is also trained from, as an ablation: "backbone" (the paper's,
+        beside a preset that fine-tunes the FCN), "fcn" (beside one that starts from VGG16), or None."""
+        if model != "darnn":
+            return None
+        if self.recurrent_start == "fcn" and inp in self.paper_start_inputs and self.paper_start_iterations > 0:
+            return "backbone"
+        if self.recurrent_start == "backbone" and inp in self.fcn_start_inputs and self.fcn_start_iterations > 0:
+            return "fcn"
+        return None
+
+    def clip_length_for(self, model: str) -> int:
+        return self.clip_lengths.get(model, 3)
+
 
 PRESETS = {
-    # seconds: for the tests
+    # seconds: for the tests; the cpu preset's starts (DA-RNN from the backbone, the FCN start as an ablation)
     "smoke": Preset("smoke", 64, 48, scenes=4, frames=6, vgg_width=0.125, dim=16,
                     iterations={"fcn": 12, "fcn8s": 12, "darnn": 6, "gru": 6}, lr=0.02, checkpoint_every=5,
-                    val_every=6, val_scenes=1,
-                    recurrent_start="fcn", paper_start_inputs=("depth",), paper_start_iterations=6, paper_start_lr=0.02,
+                    val_every=6, val_scenes=1, clip_lengths={"darnn": 2, "gru": 2},
+                    fcn_start_inputs=("depth",), fcn_start_iterations=4, fcn_start_lr=0.02,
                     gru_scale=20.0, gru_start="identity",
                     jitter=False, mapping_scenes=1, voxel_size=0.01, volume_dims=(128, 128, 128), runtime_frames=3),
-    # `--input depth` within 45 minutes on 2 CPU cores (timed: 31.1 at 619a9c8, 47.5 before the shared
-    # evaluation pass on a slower day, docs/results.md; data rendered, FCN and DA-RNN trained and
-    # evaluated, the ablations; `--input all`: 1 h 56 min at cf8eebe, within 3 hours); how each number
-    # was chosen: docs/results.md "The cpu preset". DA-RNN and
-    # GRU-RNN are the trained FCN fine-tuned (150 iterations at 1e-4); the paper's start (VGG16, 400 at
-    # 1e-3) is trained on depth as an ablation.
+    # `--input depth` within 45 minutes on 2 CPU cores (data rendered, FCN and DA-RNN trained and evaluated,
+    # the ablations); how each number was chosen, on the val split's 12 videos: docs/results.md "The cpu
+    # preset" and "The paper's start, on the val split". DA-RNN and GRU-RNN start from VGG16 as in the
+    # paper, on 2-frame clips (1500 iterations at 1e-3: on val DA-RNN Depth FCN + 3.0 [+2.1, +4.2], where 3-frame
+    # clips for 1000 iterations, the same compute, gave +0.6 [-0.9, +2.4]); DA-RNN fine-tuned from the trained
+    # FCN (150 iterations at 1e-4, the preset's default until then) is trained on depth as an ablation.
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
-                  iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
+                  iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 1500, "gru": 1500}, lr=1e-3,
                   # FCN-8s at 1e-3 did not learn (its random 4096-wide fc6/fc7 start with logits near 100);
                   # at 1e-4 it does (docs/results.md "FCN-8s at this preset")
-                  lrs={"darnn": 1e-4, "gru": 1e-4, "fcn8s": 1e-4}, backbone="hed", recurrent_start="fcn",
-                  paper_start_inputs=("depth",), paper_start_iterations=400, paper_start_lr=1e-3,
-                  # GRU-RNN behind the trained FCN starts as DA-RNN does, a running mean of the associated
-                  # embeddings (z = 1/2, candidate = input), reading the embedding / 20 so that tanh does not
-                  # saturate; at PyTorch's init it starts at chance (docs/results.md "GRU-RNN at this preset")
+                  lrs={"fcn8s": 1e-4}, backbone="hed", clip_lengths={"darnn": 2, "gru": 2},
+                  fcn_start_inputs=("depth",), fcn_start_iterations=150, fcn_start_lr=1e-4,
+                  # GRU-RNN's ConvGRU starts as DA-RNN's DA-RU does, a running mean of the associated embeddings
+                  # (z = 1/2, candidate = input), reading the embedding / 20 so that tanh does not saturate; at
+                  # PyTorch's init, behind the trained FCN, it started at chance (docs/results.md "GRU-RNN at
+                  # this preset")
                   gru_scale=20.0, gru_start="identity", gru_update_bias=0.0,
                   # cross-entropy weighted (median freq / freq)^0.5: +3.3 FCN RGB, +2.6 FCN Depth on one seed
                   # (docs/results.md "A class-balanced loss"); a variant of the paper's plain loss. RGB-D at
                   # ^1.0: +1.5 FCN, +1.8 DA-RNN and Table 4's recall 82.4 -> 87.6, where ^1.0 costs FCN RGB 1.2
                   # and FCN Depth 3.3 points (docs/results.md "One power per input")
                   class_weight_power=0.5, class_weight_powers={"rgbd": 1.0},
-                  # Table 4 fuses the 30 test videos Table 3 scores (on 8, its recall's 95% interval was 11 points wide)
-                  val_every=250, val_scenes=4, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
+                  # Table 4 fuses the 30 test videos Table 3 scores (on 8, its recall's 95% interval was 11 points
+                  # wide); the val split of 12 videos the starts were chosen on
+                  val_every=250, val_scenes=12, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # RGB-D Scenes v2 (the paper's real data, Tables 1, 2, 4) on a CPU: 640x480 Kinect video read at 160x120,
     # every 5th frame (6 frames/s), the cpu preset's networks and schedule; a map box that holds a room
     # (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm voxels, a table-top ~6 mm). The
     # schedule is the cpu preset's, chosen on ShapeNet Scene renders, not on this data.
     "rgbd-scenes": Preset("rgbd-scenes", 160, 120, scenes=14, frames=0, vgg_width=1.0, dim=64,
-                          iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 150, "gru": 150}, lr=1e-3,
-                          lrs={"darnn": 1e-4, "gru": 1e-4, "fcn8s": 1e-4}, backbone="hed", recurrent_start="fcn",
+                          iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 1500, "gru": 1500}, lr=1e-3,
+                          lrs={"fcn8s": 1e-4}, backbone="hed", clip_lengths={"darnn": 2, "gru": 2},
                           gru_scale=20.0, gru_start="identity", class_weight_power=0.5,
                           class_weight_powers={"rgbd": 1.0}, val_every=250, val_scenes=2, checkpoint_every=125,
                           mapping_scenes=7, voxel_size=0.005, volume_dims=(256, 256, 256), volume_fit=True,

@@ -4,7 +4,7 @@ Columns: run (the results folder's name), preset, seed (an integer, or "mean" fo
 or "all" for a comparison made over every seed), model, input, class ("mean" for the mean over
 classes), metric, value, low, high (the 95% bootstrap interval where the figure is a difference or a Table 4 mean,
 else empty). Metrics: ``iou`` (test IoU, a fraction), ``iou_no_association``, ``iou_icp_poses``,
-``iou_paper_start`` (the ablations), ``train_fps``, ``eval_fps``, and for a comparison (model = its name,
+``iou_paper_start``, ``iou_fcn_start`` (the ablations), ``train_fps``, ``eval_fps``, and for a comparison (model = its name,
 e.g. ``darnn-vs-fcn``) ``iou_difference``; Table 4 (model darnn, input rgbd, the first seed):
 ``point_precision_<poses>`` and ``point_recall_<poses>`` per class pooled over the fused videos, and
 their means over classes with the 95% bootstrap interval over the videos in low / high.
@@ -28,7 +28,7 @@ from .points import class_precision_recall, object_classes, points_intervals
 COLUMNS = ["run", "preset", "seed", "model", "input", "class", "metric", "value", "low", "high"]
 CSV_FILE = "results.csv"
 _VARIANTS = {"eval": "iou", "no_association": "iou_no_association", "icp_poses": "iou_icp_poses",
-             "paper_start": "iou_paper_start"}
+             "paper_start": "iou_paper_start", "fcn_start": "iou_fcn_start"}
 
 
 def _per_seed_iou(part: dict, classes: list[str]) -> list[dict[str, float]]:

@@ -182,6 +182,19 @@ def _range_text(x: dict) -> str:
     return f"[{Table.fmt(100 * x['low'])}, {Table.fmt(100 * x['high'])}]"
 
 
+#: a cell's start ablation (experiments.ABLATION_KEYS): its ablation-table column and its name in "... over FCN"
+START_ABLATIONS = {"paper_start": ("started from VGG16 (the paper)", "VGG16 start"),
+                   "fcn_start": ("fine-tuned from the FCN", "FCN start")}
+START_VS_FCN = {"paper_start": "paper-start-darnn-vs-fcn-{}", "fcn_start": "fcn-start-darnn-vs-fcn-{}"}
+START_LABELS = {"paper_start": "from VGG16", "fcn_start": "from the FCN"}
+
+
+def start_runs(results: dict) -> list[tuple[str, dict]]:
+    """(label, training summary) of every start ablation in a run, e.g. ("darnn-depth (from the FCN)", ...)."""
+    return [(f"{k} ({START_LABELS[key]})", c[f"{key}_train"]) for k, c in results["cells"].items()
+            for key in START_LABELS if f"{key}_train" in c]
+
+
 def ablation_table(results: dict) -> Table | None:
     rows = []
     comp = results.get("comparisons", {})
@@ -203,11 +216,12 @@ def ablation_table(results: dict) -> Table | None:
               "association's gain (95% CI)", "KinectFusion poses - dataset poses (95% CI)", "over FCN (95% CI)",
               "pixels associated (%)", "pairs on the same instance (%)"]
     starts = [c for c in results["cells"].values() if c["model"] == "darnn"]
-    if any("paper_start" in c for c in starts):  # DA-RNN fine-tuned from the FCN, and the paper's start beside it
-        header += ["started from VGG16 (the paper)", "FCN start - VGG16 start (95% CI)", "VGG16 start over FCN (95% CI)"]
-        for r, c in zip(rows, starts):
-            r += [_pct(c.get("paper_start", {}).get("mean_iou")), interval_text(comp.get(f"fcn-start-darnn-{c['input']}")),
-                  interval_text(comp.get(f"paper-start-darnn-vs-fcn-{c['input']}"))]
+    for key, (column, over) in START_ABLATIONS.items():  # DA-RNN from the other start beside the preset's
+        if any(key in c for c in starts):
+            header += [column, "FCN start - VGG16 start (95% CI)", f"{over} over FCN (95% CI)"]
+            for r, c in zip(rows, starts):
+                r += [_pct(c.get(key, {}).get("mean_iou")), interval_text(comp.get(f"fcn-start-darnn-{c['input']}")),
+                      interval_text(comp.get(START_VS_FCN[key].format(c["input"])))]
     return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]),
                  note="Differences: mean IoU points, 95% paired-bootstrap interval over test videos in brackets.")
 
@@ -290,7 +304,7 @@ def plot_losses(results: dict, path: Path) -> None:
 
     fig, (ax, vax) = plt.subplots(1, 2, figsize=(11, 4))
     runs = [(key, c["train"]) for key, c in results["cells"].items()]
-    runs += [(f"{key} (from VGG16)", c["paper_start_train"]) for key, c in results["cells"].items() if "paper_start_train" in c]
+    runs += start_runs(results)
     for key, tr in runs:
         loss = np.asarray(tr["losses"], dtype=np.float64)
         k = max(1, len(loss) // 50)
@@ -451,11 +465,18 @@ def _paragraphs(results: dict) -> dict[str, str]:
                        f"paper's setting: preset {p['name']} ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, "
                        f"backbone from {start}, {p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} "
                        f"DA-RNN iterations; the paper: 640x480, ImageNet VGG16, 40k iterations).")
+        clip = (p.get("clip_lengths") or {}).get("darnn", 3)
         if p.get("recurrent_start") == "fcn":
             text["iou"] += (f" DA-RNN (and GRU-RNN) start from the trained FCN of the same input and seed and are "
                             f"fine-tuned for {p['iterations'].get('darnn')} iterations at lr "
                             f"{p.get('lrs', {}).get('darnn', p['lr'])} (preset recurrent_start = fcn), a variant: the "
                             f"paper starts them from VGG16; that start is in the ablation table.")
+        else:
+            text["iou"] += (f" DA-RNN (and GRU-RNN) start from VGG16 as in the paper, trained on {clip}-frame clips "
+                            f"at lr {p.get('lrs', {}).get('darnn', p['lr'])}"
+                            + (f"; DA-RNN fine-tuned from the trained FCN ({p['fcn_start_iterations']} iterations at "
+                               f"lr {p['fcn_start_lr']}) is in the ablation table" if p.get("fcn_start_inputs") else "")
+                            + ".")
         if class_weights_text(p):
             text["iou"] += (f" The networks are trained with a class-balanced cross-entropy, class weights (median "
                             f"frequency / frequency) {class_weights_text(p)} over the train split (preset "
@@ -496,6 +517,12 @@ def _paragraphs(results: dict) -> dict[str, str]:
                 part += (f". Started from VGG16 as in the paper ({len(tr.get('losses', []))} iterations), DA-RNN "
                          f"{INPUT_NAMES[i]} reaches {100 * c['paper_start']['mean_iou']:.1f}: {interval_text(ps)} over "
                          f"FCN, {verdict(ps)}; the start from the trained FCN adds {interval_text(fs)}, {verdict(fs)}")
+            ff = comp.get(f"fcn-start-darnn-vs-fcn-{i}")
+            if fs and ff:
+                tr = c.get("fcn_start_train", {})
+                part += (f". Fine-tuned from the trained FCN instead ({len(tr.get('losses', []))} iterations), DA-RNN "
+                         f"{INPUT_NAMES[i]} reaches {100 * c['fcn_start']['mean_iou']:.1f}: {interval_text(ff)} over "
+                         f"FCN, {verdict(ff)}; {interval_text(fs)} over the start from VGG16, {verdict(fs)}")
             parts.append(part)
         text["ablations"] = ". ".join(parts) + (". The paper has no such table; it attributes DA-RNN's gain over FCN "
                                                 "to the recurrence through the association.")
@@ -690,8 +717,7 @@ def build(root: Path | str, data=None) -> list[Path]:
         if t.name in paras:
             md += [paras[t.name], ""]
     curves = {k: c["train"].get("validation") for k, c in results["cells"].items() if c["train"].get("validation")}
-    curves.update({f"{k} (from VGG16)": c["paper_start_train"]["validation"] for k, c in results["cells"].items()
-                   if c.get("paper_start_train", {}).get("validation")})
+    curves.update({k: tr["validation"] for k, tr in start_runs(results) if tr.get("validation")})
     if curves:
         its = sorted({v["iteration"] for val in curves.values() for v in val})
         rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]

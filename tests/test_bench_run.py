@@ -74,20 +74,56 @@ def test_smoke_run_writes_every_output(smoke):
     assert "paper (Table 3)" in report and "![loss.png](loss.png)" in report and "## The paper's claims" in report
     c = results["cells"]["darnn-depth"]
     assert "no_association" in c and "icp_poses" in c and c["eval"]["association"]["associated_fraction"] > 0.9
-    # the smoke preset starts DA-RNN from the trained FCN of its seed, and trains the paper's start beside it
+    # the smoke preset starts DA-RNN as the paper does (2-frame clips), and fine-tunes its seed's FCN beside it
     for s in (0, 1):
         tc = json.loads((out / "cells" / f"darnn-depth-seed{s}.json").read_text())["train_config"]
+        assert tc["init_from"] is None and tc["clip_length"] == 2 and tc["iterations"] == 6
+        ab = json.loads((out / "train" / "darnn-depth" / f"seed{s}-fcn-start" / "train_config.json").read_text())
         fcn = out / "train" / "fcn-depth" / f"seed{s}" / "checkpoint.pt"
-        assert tc["init_from"] == str(fcn) and len(tc["init_sha256"]) == 64
-    assert "paper_start" in c and len(c["paper_start"]["mean_iou_seeds"]) == 2
-    assert {"fcn-start-darnn-depth", "paper-start-darnn-vs-fcn-depth"} <= set(results["comparisons"])
-    assert "started from VGG16 (the paper)" in (out / "ablations.csv").read_text()
-    assert "with the paper's start (VGG16)" in report
+        assert ab["init_from"] == str(fcn) and len(ab["init_sha256"]) == 64 and ab["iterations"] == 4
+    assert "fcn_start" in c and "paper_start" not in c and len(c["fcn_start"]["mean_iou_seeds"]) == 2
+    assert {"fcn-start-darnn-depth", "fcn-start-darnn-vs-fcn-depth"} <= set(results["comparisons"])
+    fs = results["comparisons"]["fcn-start-darnn-depth"]  # FCN start minus the VGG16 start: the sign of the others
+    assert abs(fs["difference"] - (c["fcn_start"]["mean_iou"] - c["eval"]["mean_iou"])) < 1e-9
+    assert "fine-tuned from the FCN" in (out / "ablations.csv").read_text()
+    assert "Fine-tuned from the trained FCN instead" in report and "darnn-depth (from the FCN)" in report
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert {r["seed"] for r in rows if r["metric"] == "iou_fcn_start" and r["class"] == "mean"} == {"0", "1", "mean"}
     # predictions for every test frame
     test = json.loads((data / "dataset.json").read_text())["splits"]["test"]
     for s in (0, 1):
         pngs = list((out / "predictions" / "darnn-depth" / f"seed{s}").rglob("*.png"))
         assert len(pngs) == 6 * len(test)
+
+
+def test_each_start_trains_the_other_as_its_ablation():
+    """A preset that fine-tunes the FCN trains the paper's start beside it, and the reverse; the FCN goes first."""
+    import dataclasses
+    from pathlib import Path
+
+    from benchmark.experiments import RunConfig, cells_for, train_config
+    from benchmark.presets import PRESETS
+
+    cpu = PRESETS["cpu"]
+    variant = dataclasses.replace(cpu, recurrent_start="fcn", iterations={**cpu.iterations, "darnn": 150},
+                                  lrs={"darnn": 1e-4}, paper_start_inputs=("depth",), paper_start_iterations=400,
+                                  paper_start_lr=1e-3, fcn_start_inputs=())
+    for preset, start, main_init in ((cpu, "fcn", False), (variant, "backbone", True)):
+        cfg = RunConfig(preset=preset, inputs=("depth",), data=Path("d"), out=Path("o"), experiment="mapping")
+        assert preset.start_ablation("darnn", "depth") == start and preset.start_ablation("darnn", "rgb") is None
+        assert preset.start_ablation("gru", "depth") is None
+        # mapping alone needs DA-RNN RGB-D (no ablation there): the FCN only where DA-RNN starts from it
+        assert cells_for(cfg) == ([("fcn", "rgbd")] if main_init else []) + [("darnn", "rgbd")]
+        cfg = dataclasses.replace(cfg, experiment="noise")
+        assert cells_for(cfg) == [("fcn", "depth"), ("darnn", "depth")]
+        main, ab = train_config(cfg, "darnn", "depth", 3), train_config(cfg, "darnn", "depth", 3, start)
+        fcn = str(Path("o") / "train" / "fcn-depth" / "seed3" / "checkpoint.pt")
+        assert (main.init_from == fcn) == main_init and (ab.init_from == fcn) != main_init
+        assert (main.iterations, main.lr) == ((150, 1e-4) if main_init else (1500, 1e-3))
+        assert (ab.iterations, ab.lr) == ((400, 1e-3) if main_init else (150, 1e-4))
+        assert main.clip_length == ab.clip_length == 2 and train_config(cfg, "fcn", "depth", 3).init_from is None
+    assert cells_for(RunConfig(preset=cpu, inputs=("rgb",), data=Path("d"), out=Path("o"), experiment="mapping")) == [
+        ("darnn", "rgbd")]
 
 
 def test_table_numbers_are_recomputed_from_the_saved_predictions(smoke):
@@ -174,10 +210,10 @@ def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):
     moved = tmp_path / "moved"
     shutil.copytree(out, moved)
     record = json.loads((moved / "cells" / "darnn-depth-seed0.json").read_text())
-    assert record["requested"]["train"]["init_from"].startswith(str(out))  # made in the old folder
+    assert record["requested"]["fcn_start"]["init_from"].startswith(str(out))  # made in the old folder
     cfg = RunConfig(preset=PRESETS["smoke"], inputs=("depth",), data=data, out=moved)
     assert run_seed(cfg, open_dataset(data), "darnn", "depth", 0, False) == record  # reused, not retrained
-    record["requested"]["train"]["init_from"] = str(moved / "train" / "fcn-rgb" / "seed0" / "checkpoint.pt")
+    record["requested"]["fcn_start"]["init_from"] = str(moved / "train" / "fcn-rgb" / "seed0" / "checkpoint.pt")
     (moved / "cells" / "darnn-depth-seed0.json").write_text(json.dumps(record))
     with pytest.raises(UserError, match="made with other settings"):  # started from another FCN: not the same cell
         run_seed(cfg, open_dataset(data), "darnn", "depth", 0, False)
