@@ -66,6 +66,25 @@ def _run_and_report(job, report, written: Path) -> None:
     typer.echo(f"written {written}")
 
 
+def parse_seeds(text: str, inputs: tuple[str, ...]) -> tuple[int, dict[str, int]]:
+    """``--seeds``: "N" (every cell N seeds) or "INPUT=N,..." (those inputs N, the others 1)."""
+    def count(v: str) -> int:
+        if not v.strip().isdigit() or int(v) <= 0:
+            fail(PROG, f"--seeds needs positive integers, got {text!r}")
+        return int(v)
+
+    if "=" not in text:
+        return count(text), {}
+    per = {}
+    for part in text.split(","):
+        inp, _, n = part.partition("=")
+        inp = inp.strip()
+        if inp not in inputs:
+            fail(PROG, f"--seeds: unknown input {inp!r} in {text!r}; expected INPUT=N with INPUT one of {', '.join(inputs)}")
+        per[inp] = count(n)
+    return 1, per
+
+
 def _size(option: str, value: str) -> tuple[int, int]:
     """``"WxH"`` as (W, H) positive integers; otherwise a one-line error naming ``option``."""
     try:
@@ -380,7 +399,9 @@ def run_cmd(
     depth_scale: float | None = _depth_scale_option(),
     out: Path | None = typer.Option(None, help="Results folder (default results/<preset>/)."),
     seed: int = typer.Option(0, help="The first seed (and the dataset's)."),
-    seeds: int = typer.Option(1, help="Train every cell with this many seeds (seed, seed + 1, ...)."),
+    seeds: str = typer.Option("1", help="Train every cell with this many seeds (seed, seed + 1, ...), or "
+                              "INPUT=N[,INPUT=N] for N seeds on those inputs' cells and 1 on the others "
+                              "(depth=3: the published Depth cells with 3 seeds)."),
     precision: str = typer.Option("auto", help="auto (bf16 where the device has it natively), fp32 or bf16."),
     backbone_weights: str | None = typer.Option(
         None, help="Override the preset's VGG16 start: hed, a .weights.h5, a torchvision .pth, or none (scratch)."),
@@ -409,7 +430,8 @@ def run_cmd(
         check_choice(PROG, "--input", input_, MODALITIES + ("all",))
     check_choice(PROG, "--experiment", experiment, EXPERIMENTS)
     check_choice(PROG, "--precision", precision, PRECISIONS)
-    check_positive(PROG, {"--seeds": seeds, "--batch": batch})
+    check_positive(PROG, {"--batch": batch})
+    n_seeds, input_seeds = parse_seeds(seeds, MODALITIES)
     p = get_preset(preset, pick_device(device).type)
     if class_weight_power is not None:
         if not class_weight_power >= 0:
@@ -424,10 +446,12 @@ def run_cmd(
                      "the --data folder" + (f", every {p.frame_step}th frame" if p.frame_step > 1 else ""))
         typer.echo(f"preset {p.name}: {p.width}x{p.height}, {data_text}, VGG width "
                    f"{p.vgg_width}, iterations {p.iterations}, backbone {backbone_weights or p.backbone or 'none'}, "
-                   f"seeds {seeds}" + (f", class weights {w}" if (w := class_weights_text(p.to_dict())) else ""))
+                   f"DA-RNN from {'the trained FCN' if p.recurrent_start == 'fcn' else 'the backbone'} on "
+                   f"{p.clip_length_for('darnn')}-frame clips, seeds {seeds}" + (f", class weights {w}" if (w := class_weights_text(p.to_dict())) else ""))
     spec = _spec(data or Path("data") / p.name, format_, intrinsics, depth_scale)
     cfg = RunConfig(p, tuple(inputs), experiment, Path(spec.path), out or Path("results") / p.name,
-                    seed, device, seeds, precision, backbone_weights, batch=batch, data_format=spec.format,
+                    seed, device, n_seeds, precision, backbone_weights, batch=batch, input_seeds=input_seeds,
+                    data_format=spec.format,
                     intrinsics=spec.intrinsics, depth_scale=spec.depth_scale)
     run(cfg, progress)
     if not main:

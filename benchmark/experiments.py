@@ -73,6 +73,7 @@ class RunConfig:
     depth_scale: float | None = None  # raw depth units per metre, for layouts without it
     fold: int = 1  # 2: the second fold of a two-fold cross-validation (train and test exchanged; Table 4)
     tag: str = ""  # cells made on another dataset than the run's own (the noisy twin: "noisy")
+    input_seeds: dict = dataclasses.field(default_factory=dict)  # inputs trained with another count (--seeds depth=3)
 
     @property
     def spec(self) -> DataSpec:
@@ -86,7 +87,12 @@ class RunConfig:
 
     @property
     def seed_list(self) -> list[int]:
-        return list(range(self.seed, self.seed + self.seeds))
+        """Every seed some cell trains."""
+        return list(range(self.seed, self.seed + max([self.seeds, *self.input_seeds.values()])))
+
+    def seeds_for(self, inp: str) -> list[int]:
+        """The seeds the cells of one input train: seed .. seed + N - 1."""
+        return list(range(self.seed, self.seed + self.input_seeds.get(inp, self.seeds)))
 
     @property
     def backbone_weights(self) -> str | None:
@@ -275,9 +281,9 @@ def summarise(evals: list[dict]) -> dict:
 
 def run_cell(cfg: RunConfig, ds: Dataset, model: str, inp: str, progress: bool, icp_poses: dict | None = None) -> dict:
     """Every seed of one (model, input), and their summary: the cell results.json and the tables use."""
-    runs = [run_seed(cfg, ds, model, inp, s, progress, icp_poses) for s in cfg.seed_list]
+    runs = [run_seed(cfg, ds, model, inp, s, progress, icp_poses) for s in cfg.seeds_for(inp)]
     first = runs[0]
-    cell = {"model": model, "input": inp, "seeds": cfg.seed_list, "git_revision": first.get("git_revision"),
+    cell = {"model": model, "input": inp, "seeds": cfg.seeds_for(inp), "git_revision": first.get("git_revision"),
             "train_config": first["train_config"],
             "train": first["train"], "train_seeds": [r["train"] for r in runs],
             "eval": summarise([r["eval"] for r in runs]),
@@ -539,6 +545,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     fmt.write_json_atomic(cfg.out / "run_config.json", {"preset": cfg.preset.to_dict(), "inputs": list(cfg.inputs),
                                                         "experiment": cfg.experiment, "data": cfg.spec.to_dict(),
                                                         "seed": cfg.seed, "seeds": cfg.seeds,
+                                                        "input_seeds": cfg.input_seeds,
                                                         "precision": cfg.precision, "backbone": cfg.backbone_weights,
                                                         "device": cfg.device, "batch": cfg.batch,
                                                         "ranks": world.size})

@@ -115,8 +115,9 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
         rows.append([cls.capitalize()] + [_pct(results["cells"][c]["eval"]["per_class_iou"].get(cls)) for c in cells])
     rows.append(["MEAN"] + [_pct(results["cells"][c]["eval"]["mean_iou"]) for c in cells])
     bold = _bold_max(rows)
-    if len(results.get("seeds", [0])) > 1:
-        rows.append(["MEAN, sd over seeds"] + [_pct(results["cells"][c]["eval"].get("mean_iou_seed_sd")) for c in cells])
+    if any(len(results["cells"][c].get("seeds", [0])) > 1 for c in cells):  # a cell of one seed has no sd
+        rows.append(["MEAN, sd over seeds"] + [_pct(results["cells"][c]["eval"].get("mean_iou_seed_sd"))
+                                               if len(results["cells"][c].get("seeds", [0])) > 1 else None for c in cells])
     comparisons = results.get("comparisons", {})
     if improvement:
         row = ["Improvement of DA-RNN over FCN"]
@@ -270,7 +271,33 @@ def _difference(c: dict) -> dict:
     return {**c, "difference": c["value"]}
 
 
-TABLE_NAMES = ("iou", "architectures", "points", "ablations", "runtime", "noise")
+TABLE_NAMES = ("iou", "architectures", "seeds", "points", "ablations", "runtime", "noise")
+
+
+def seeds_table(results: dict, cells: list[str]) -> Table | None:
+    """Each seed's mean IoU of every cell trained with several, their mean and sd; for DA-RNN also its margin
+    over the FCN of the same seed, and the interval over videos and seeds (benchmark.experiments.comparisons)."""
+    cells = [c for c in cells if c in results["cells"] and len(results["cells"][c].get("seeds", [0])) > 1]
+    if not cells:
+        return None
+    seeds = sorted({s for c in cells for s in results["cells"][c]["seeds"]})
+    rows = []
+
+    def row(name: str, per: dict, interval: str = "") -> list:
+        v = np.array(list(per.values()), dtype=np.float64)
+        return [name] + [_pct(per.get(s)) for s in seeds] + [_pct(v.mean()), _pct(v.std(ddof=1)), interval]
+
+    for c in cells:
+        cell = results["cells"][c]
+        per = dict(zip(cell["seeds"], cell["eval"]["mean_iou_seeds"]))
+        rows.append(row(f"{MODEL_NAMES[cell['model']]} {INPUT_NAMES[cell['input']]}", per))
+        fcn = results["cells"].get(f"fcn-{cell['input']}")
+        if cell["model"] == "darnn" and fcn and fcn.get("seeds") == cell["seeds"]:  # paired by seed
+            diff = {s: a - b for s, a, b in zip(cell["seeds"], cell["eval"]["mean_iou_seeds"], fcn["eval"]["mean_iou_seeds"])}
+            rows.append(row(f"DA-RNN - FCN {INPUT_NAMES[cell['input']]}", diff,
+                            interval_text(results.get("comparisons", {}).get(f"darnn-vs-fcn-{cell['input']}"))))
+    return Table("seeds", ["cell"] + [f"seed {s}" for s in seeds] + ["mean", "sd", "95% CI over videos and seeds"],
+                 rows, note="Mean IoU (%) of each seed; the interval resamples the test videos and the seeds.")
 
 
 def build_tables(results: dict) -> list[Table]:
@@ -281,7 +308,8 @@ def build_tables(results: dict) -> list[Table]:
     # Table 1 only when the architectures experiment ran (FCN and DA-RNN RGB alone are Table 3's columns)
     arch = [f"{m}-rgb" for m in ("fcn8s", "fcn", "gru", "darnn")] if {"fcn8s-rgb", "gru-rgb"} & set(cells) else []
     tables = [iou_table(results, inputs, "iou", True), iou_table(results, arch, "architectures", False),
-              points_table(results), ablation_table(results), runtime_table(results), noise_table(results)]
+              seeds_table(results, inputs + [c for c in arch if c not in inputs]), points_table(results),
+              ablation_table(results), runtime_table(results), noise_table(results)]
     return [t for t in tables if t is not None]
 
 
@@ -702,7 +730,7 @@ def build(root: Path | str, data=None) -> list[Path]:
     inputs_name = paper.inputs_table(results.get("protocol", "shapenet-scene"))[0]
     titles = {"iou": f"Pixel IoU by network input (the paper's {inputs_name})", "architectures":
               "Architectures on RGB (the paper's Table 1)", "points": "3D point precision / recall (the paper's Table 4)",
-              "ablations": "Ablations", "runtime": "Runtime",
+              "seeds": "Seeds", "ablations": "Ablations", "runtime": "Runtime",
               "noise": "Sensor noise: trained and tested on clean and on noisy depth (beyond the paper)"}
     blocks = sections(results, tables)
     for t in tables:

@@ -16,6 +16,7 @@ def smoke(tmp_path_factory):
                  "--no-progress")
     assert proc.returncode == 0, proc.stderr
     assert "preset smoke" in proc.stdout and "does not exist: rendering" in proc.stdout
+    assert "DA-RNN from the backbone on 2-frame clips" in proc.stdout
     return data, out
 
 
@@ -64,6 +65,12 @@ def test_smoke_run_writes_every_output(smoke):
     assert tex.startswith(r"\begin{tabular}") and tex.rstrip().endswith(r"\end{tabular}") and r"\textbf{" in tex
     assert "Improvement of DA-RNN over FCN" in tex and f"{100 * comp['difference']:+.1f} [" in tex
     assert "sd over seeds" in tex and "[" in (out / "ablations.csv").read_text()
+    seeds = {r[0]: r[1:] for r in csv.reader((out / "seeds.csv").open())}  # each seed's figure beside the mean
+    assert seeds["cell"] == ["seed 0", "seed 1", "mean", "sd", "95% CI over videos and seeds"]
+    for name, cell in (("FCN Depth", "fcn-depth"), ("DA-RNN Depth", "darnn-depth")):
+        per = results["cells"][cell]["eval"]["mean_iou_seeds"]
+        assert [float(v) for v in seeds[name][:3]] == pytest.approx([100 * v for v in per] + [50 * sum(per)], abs=0.051)
+    assert seeds["DA-RNN - FCN Depth"][4] == f"{100 * comp['difference']:+.1f} [{100 * comp['low']:+.1f}, {100 * comp['high']:+.1f}]"
     body = tex[tex.index(r"\midrule"):tex.index(r"\bottomrule")].splitlines()[1:]  # booktabs rules
     assert r"\toprule" in tex and [r.split(" & ")[0] for r in body][:len(results["classes"])] == [
         c.capitalize() for c in results["classes"]]  # one row per class, then MEAN, sd, improvement
@@ -253,7 +260,8 @@ def test_bad_input_is_a_one_line_error(smoke, tmp_path):
     broken.mkdir()
     (broken / "dataset.json").write_text("{not json")
     for args in (["--input", "thermal"], ["--preset", "huge"], ["--experiment", "table9"], ["--precision", "fp16"],
-                 ["--seeds", "0"], ["--class-weight-power", "-1"],
+                 ["--seeds", "0"], ["--seeds", "depth=0"], ["--seeds", "thermal=3"], ["--seeds", "depth=x"],
+                 ["--class-weight-power", "-1"],
                  ["--backbone-weights", str(tmp_path / "missing.h5"), "--out", str(tmp_path / "o2")],
                  ["--data", str(broken), "--out", str(tmp_path / "o")],
                  ["--data", str(data), "--out", str(tmp_path / "file" / "x")]):

@@ -1,6 +1,7 @@
 """The commands on the public layouts, as a user runs them: `darnn-bench run` on an RGB-D Scenes v2 folder
 (the paper's Tables 1, 2 and 4), `darnn-bench fuse` on a TUM sequence, `scenegen validate` and `convert`
 on each layout, and their one-line errors. The folders are written by `scenegen convert` from renders."""
+import csv
 import json
 import shutil
 
@@ -32,9 +33,21 @@ def test_run_on_rgbd_scenes_v2_makes_tables_1_2_and_4(folders, tmp_path, monkeyp
     monkeypatch.setenv("SCENEGEN_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "results"
     proc = bench("run", "--preset", "smoke", "--data", str(folders / "rgbd-scenes-v2"), "--input", "all",
-                 "--experiment", "all", "--out", str(out), "--no-progress")
+                 "--experiment", "all", "--seeds", "depth=2", "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr
     results = json.loads((out / "results.json").read_text())
+    # --seeds depth=2: the Depth cells with two seeds, every other with one; the Depth interval over both
+    assert {k: c["seeds"] for k, c in results["cells"].items() if c["seeds"] != [0]} == {
+        "fcn-depth": [0, 1], "darnn-depth": [0, 1]}
+    assert results["comparisons"]["darnn-vs-fcn-depth"]["seeds"] == 2 and results["comparisons"]["darnn-vs-fcn-rgb"]["seeds"] == 1
+    rows = {r[0]: r[1:] for r in csv.reader((out / "seeds.csv").open())}
+    assert set(rows) == {"cell", "FCN Depth", "DA-RNN Depth", "DA-RNN - FCN Depth"}
+    for name, key in (("FCN Depth", "fcn-depth"), ("DA-RNN Depth", "darnn-depth")):
+        per = results["cells"][key]["eval"]["mean_iou_seeds"]
+        assert [float(v) for v in rows[name][:2]] == pytest.approx([100 * v for v in per], abs=0.051)
+    sd = next(r for r in csv.reader((out / "iou.csv").open()) if r[0] == "MEAN, sd over seeds")
+    header = next(csv.reader((out / "iou.csv").open()))
+    assert sd[header.index("FCN Depth")] != "" and sd[header.index("FCN RGB")] == ""
     assert results["layout"] == "rgbd-scenes-v2" and results["protocol"] == "rgbd-scenes"
     assert results["data"]["path"] == str(folders / "rgbd-scenes-v2") and results["points_method"] == "vote"
     assert {f"{m}-{i}" for m in ("fcn", "darnn") for i in ("rgb", "depth", "normal", "rgbd")} <= set(results["cells"])
