@@ -11,6 +11,14 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# `make test` hands whole files to two processes (--dist loadfile) in collection order. The longest file
+# (cold inductor compiles of every fused kernel: about 15 of the suite's 35 CPU minutes) goes first, so
+# that it runs beside the rest instead of starting behind the first files and finishing last.
+LONGEST_FIRST = ("test_compiled.py",)
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)  # stable: the rest keep their order
 
 # The suite runs the fused kernels (darnn.compiled) as their eager torch functions: compiling them was
 # nearly all of its time (tests/test_sparse.py: 450 s compiled, 7.5 s eager, in every test process and
