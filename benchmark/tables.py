@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -115,9 +116,10 @@ def iou_table(results: dict, cells: list[str], name: str, improvement: bool) -> 
         rows.append([cls.capitalize()] + [_pct(results["cells"][c]["eval"]["per_class_iou"].get(cls)) for c in cells])
     rows.append(["MEAN"] + [_pct(results["cells"][c]["eval"]["mean_iou"]) for c in cells])
     bold = _bold_max(rows)
-    if any(len(results["cells"][c].get("seeds", [0])) > 1 for c in cells):  # a cell of one seed has no sd
-        rows.append(["MEAN, sd over seeds"] + [_pct(results["cells"][c]["eval"].get("mean_iou_seed_sd"))
-                                               if len(results["cells"][c].get("seeds", [0])) > 1 else None for c in cells])
+    several = [len(results["cells"][c].get("seeds", [0])) > 1 for c in cells]  # a cell of one seed has no sd
+    if any(several):
+        rows.append(["MEAN, sd over seeds"] + [_pct(results["cells"][c]["eval"].get("mean_iou_seed_sd")) if many
+                                               else None for c, many in zip(cells, several)])
     comparisons = results.get("comparisons", {})
     if improvement:
         row = ["Improvement of DA-RNN over FCN"]
@@ -183,17 +185,25 @@ def _range_text(x: dict) -> str:
     return f"[{Table.fmt(100 * x['low'])}, {Table.fmt(100 * x['high'])}]"
 
 
-#: a cell's start ablation (experiments.ABLATION_KEYS): its ablation-table column and its name in "... over FCN"
-START_ABLATIONS = {"paper_start": ("started from VGG16 (the paper)", "VGG16 start"),
-                   "fcn_start": ("fine-tuned from the FCN", "FCN start")}
-START_VS_FCN = {"paper_start": "paper-start-darnn-vs-fcn-{}", "fcn_start": "fcn-start-darnn-vs-fcn-{}"}
-START_LABELS = {"paper_start": "from VGG16", "fcn_start": "from the FCN"}
+class StartAblation(NamedTuple):
+    """How the tables name a cell's start ablation (its key: experiments.ABLATION_KEYS' values)."""
+    column: str  # the ablation table's column of its mean IoU
+    over: str  # its name in "... over FCN"
+    label: str  # beside the cell's name in the curves
+    vs_fcn: str  # its comparison with the FCN (experiments.COMPARISONS), {} the input
+
+
+START_ABLATIONS = {
+    "paper_start": StartAblation("started from VGG16 (the paper)", "VGG16 start", "from VGG16",
+                                 "paper-start-darnn-vs-fcn-{}"),
+    "fcn_start": StartAblation("fine-tuned from the FCN", "FCN start", "from the FCN", "fcn-start-darnn-vs-fcn-{}"),
+}
 
 
 def start_runs(results: dict) -> list[tuple[str, dict]]:
     """(label, training summary) of every start ablation in a run, e.g. ("darnn-depth (from the FCN)", ...)."""
-    return [(f"{k} ({START_LABELS[key]})", c[f"{key}_train"]) for k, c in results["cells"].items()
-            for key in START_LABELS if f"{key}_train" in c]
+    return [(f"{k} ({ab.label})", c[f"{key}_train"]) for k, c in results["cells"].items()
+            for key, ab in START_ABLATIONS.items() if f"{key}_train" in c]
 
 
 def ablation_table(results: dict) -> Table | None:
@@ -217,12 +227,12 @@ def ablation_table(results: dict) -> Table | None:
               "association's gain (95% CI)", "KinectFusion poses - dataset poses (95% CI)", "over FCN (95% CI)",
               "pixels associated (%)", "pairs on the same instance (%)"]
     starts = [c for c in results["cells"].values() if c["model"] == "darnn"]
-    for key, (column, over) in START_ABLATIONS.items():  # DA-RNN from the other start beside the preset's
+    for key, ab in START_ABLATIONS.items():  # DA-RNN from the other start beside the preset's
         if any(key in c for c in starts):
-            header += [column, "FCN start - VGG16 start (95% CI)", f"{over} over FCN (95% CI)"]
+            header += [ab.column, "FCN start - VGG16 start (95% CI)", f"{ab.over} over FCN (95% CI)"]
             for r, c in zip(rows, starts):
                 r += [_pct(c.get(key, {}).get("mean_iou")), interval_text(comp.get(f"fcn-start-darnn-{c['input']}")),
-                      interval_text(comp.get(START_VS_FCN[key].format(c["input"])))]
+                      interval_text(comp.get(ab.vs_fcn.format(c["input"])))]
     return Table("ablations", header, rows, _bold_max([r[:5] for r in rows]),
                  note="Differences: mean IoU points, 95% paired-bootstrap interval over test videos in brackets.")
 
@@ -493,13 +503,13 @@ def _paragraphs(results: dict) -> dict[str, str]:
                        f"paper's setting: preset {p['name']} ({p['width']}x{p['height']}, VGG width {p['vgg_width']}, "
                        f"backbone from {start}, {p['iterations'].get('fcn')} FCN / {p['iterations'].get('darnn')} "
                        f"DA-RNN iterations; the paper: 640x480, ImageNet VGG16, 40k iterations).")
-        clip = (p.get("clip_lengths") or {}).get("darnn", 3)
         if p.get("recurrent_start") == "fcn":
             text["iou"] += (f" DA-RNN (and GRU-RNN) start from the trained FCN of the same input and seed and are "
                             f"fine-tuned for {p['iterations'].get('darnn')} iterations at lr "
                             f"{p.get('lrs', {}).get('darnn', p['lr'])} (preset recurrent_start = fcn), a variant: the "
                             f"paper starts them from VGG16; that start is in the ablation table.")
         else:
+            clip = (p.get("clip_lengths") or {}).get("darnn", 3)  # as recorded; 3: TrainConfig's default
             text["iou"] += (f" DA-RNN (and GRU-RNN) start from VGG16 as in the paper, trained on {clip}-frame clips "
                             f"at lr {p.get('lrs', {}).get('darnn', p['lr'])}"
                             + (f"; DA-RNN fine-tuned from the trained FCN ({p['fcn_start_iterations']} iterations at "
