@@ -127,6 +127,22 @@ def call_key(fn, args: tuple, kwargs: dict, dynamic: tuple[str, ...] = ()) -> st
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
+def _signature(value):
+    """A hashable stand-in for ``_describe(value)``, cheaper to make (no strings, no hashing): two values with
+    equal signatures have equal descriptions. None for a kind not described."""
+    if isinstance(value, torch.Tensor):
+        return (value.dtype, value.device.type, tuple(s if s < 2 else 2 for s in value.shape),
+                value.is_contiguous(), value.requires_grad)
+    if value is None or isinstance(value, (bool, int, str)):
+        return (type(value), value)
+    if isinstance(value, float):
+        return (float, repr(value))  # -0.0 == 0.0, but their reprs (and so their keys) differ
+    if isinstance(value, (tuple, list)):
+        parts = tuple(_signature(v) for v in value)
+        return None if any(p is None for p in parts) else (type(value), parts)
+    return None
+
+
 class Fused:
     """``Fused(fn)``, or ``Fused.dynamic("n", ...)(fn)``: int arguments of those names (a sample count, an
     image or grid size used only in arithmetic) are symbols in the precompiled artifact, so one serves
@@ -138,6 +154,7 @@ class Fused:
         self._compiled = None
         self._failed = False
         self._precompiled: dict[str, object] = {}  # key -> loaded artifact (None: none can be made)
+        self._keys: dict[tuple, str | None] = {}  # the arguments' signatures -> call_key's answer
         functools.update_wrapper(self, fn)
 
     @classmethod
@@ -171,7 +188,14 @@ class Fused:
 
     def _call_precompiled(self, args: tuple, kwargs: dict):
         args, kwargs = tuple(_as_tensor(a) for a in args), {k: _as_tensor(v) for k, v in kwargs.items()}
-        key = call_key(self.fn, args, kwargs, self.dynamic_ints)
+        # call_key hashes text made from every argument (0.1 ms a call); a KinectFusion frame makes ~20
+        # calls with a handful of distinct signatures, so its answer is kept per signature
+        sig = self._call_signature(args, kwargs)
+        key = self._keys.get(sig, _MISSING) if sig is not None else _MISSING
+        if key is _MISSING:
+            key = call_key(self.fn, args, kwargs, self.dynamic_ints)
+            if sig is not None:
+                self._keys[sig] = key
         if key is None:
             return _MISSING
         if key not in self._precompiled:
@@ -188,6 +212,17 @@ class Fused:
             log.debug("%s: precompiled kernel's guards reject this call; compiling it just in time (%s)",
                       self.fn.__qualname__, str(e)[:200])
             return _MISSING
+
+    def _call_signature(self, args: tuple, kwargs: dict) -> tuple | None:
+        """What call_key depends on in this call, as ``_signature``s (dynamic ints by kind only); None where
+        call_key would find an argument it cannot describe."""
+        names = _parameter_names(self.fn) if self.dynamic_ints else ()
+        sig = lambda name, v: int if name in self.dynamic_ints and type(v) is int else _signature(v)  # noqa: E731
+        parts = [sig(names[i] if i < len(names) else None, a) for i, a in enumerate(args)]
+        parts += [(k, sig(k, v)) for k, v in sorted(kwargs.items())]
+        if None in parts[:len(args)] or any(p[1] is None for p in parts[len(args):]):
+            return None
+        return (torch.is_grad_enabled(), len(args), *parts)
 
     def _load_or_build(self, key: str, args: tuple, kwargs: dict):
         path = self.artifact_path(key)

@@ -10,9 +10,9 @@ import darnn
 from darnn.compiled import Fused
 from darnn.kinfu import KinFuConfig, SparseTSDFVolume, TSDFVolume, VolumeConfig
 from darnn.kinfu.icp import _frame_rows, _normal_equations
-from darnn.kinfu.preprocess import _bilateral, normal_map, vertex_map
+from darnn.kinfu.preprocess import _bilateral, _block_mean, normal_map, vertex_map
 from darnn.kinfu.raycast import _bracketed_crossing, _gradient_normals, _trilinear
-from darnn.kinfu.volume import _band_block_ids, _project_voxels, _running_average
+from darnn.kinfu.volume import _band_block_ids, _label_update, _project_voxels, _running_average
 from darnn.models import daru_update
 
 rc, sp = (importlib.import_module(f"darnn.kinfu.{m}") for m in ("raycast", "sparse"))  # (kinfu's raycast: a function)
@@ -127,7 +127,15 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
             (getattr(sp, f"_corners_{kind}"), (*args, svs, *near)),
         ]
     idx, wgt = sp._corners_table.fn(*lookups["table"], svs, *near)
+    bmin, dims = lookups["table"][1], lookups["table"][2]
     cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04)),
+              (sp._band_box_cells, (sdepth, sK, spose, svs, 0.04, bmin + 1, dims - 2)),  # some samples outside
+              (_block_mean, (depth, 0.09)),
+              (_label_update, (torch.rand(5, 4000), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.rand(5, 1200), torch.randint(0, 1200, (900,)), "average", 100.0)),
+              (_label_update, (torch.softmax(torch.randn(5, 4000), 0), torch.randint(0, 3, (4000,)).float(),
+                               torch.randperm(4000)[:900], torch.rand(5, 1200), torch.randint(0, 1200, (900,)), "bayes",
+                               100.0)),
               (sp._block_running_average, (torch.rand(60, 512) * 2 - 1, torch.rand(60, 512) * 60,
                                            torch.randn(60, 512) * 0.05, torch.rand(60, 512) > 0.4, 0.04, 50.0))]
     a, h, x = (torch.randn(2, 8, 12, 10) for _ in range(3))

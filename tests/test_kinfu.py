@@ -286,7 +286,7 @@ def test_se3_exp_is_rodrigues_then_the_translation():
     rng = np.random.default_rng(3)
     for xi in [np.zeros(6), np.array([1e-9, 0, 0, 0.1, 0.2, 0.3]), *rng.normal(0, 0.5, (5, 6)),
                np.array([np.pi - 1e-6, 0, 0, 0, 0, 0])]:
-        T = se3_exp(torch.tensor(xi, dtype=torch.float64)).numpy()
+        T = se3_exp(xi)
         np.testing.assert_allclose(T[:3, :3], Rotation.from_rotvec(xi[:3]).as_matrix(), atol=1e-9)
         np.testing.assert_allclose(T[:3, 3], xi[3:], atol=1e-12)  # not the SE(3) exponential's V t: documented
         np.testing.assert_array_equal(T[3], [0, 0, 0, 1])

@@ -158,6 +158,32 @@ def test_the_neighbour_table_written_in_place_finds_every_corner_as_the_sorted_k
     assert _corners_agree(index, rng) > 1000
 
 
+def test_the_band_blocks_marked_in_the_table_box_are_the_sorted_unique_keys():
+    """Integration finds the blocks a frame touches by marking cells of the neighbour table's box; where the
+    box holds them all that gives, in the same order, what sorting the samples' keys gives, and a frame
+    reaching past the box falls back to the sort."""
+    from darnn.kinfu.preprocess import scale_intrinsics
+    from darnn.kinfu.sparse import _band_block_keys
+
+    vol = SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"))
+    views = _views()
+    _fuse_sphere(vol, views[:2])
+    Ks = scale_intrinsics(torch.tensor(K), 2)
+    checked = {"box": 0, "sort": 0}
+    for pose in [*views, look_at(np.array([0.0, 3.0, 0.4]), np.array([0.0, 4.0, 0.0]))]:  # the last looks away
+        depth = torch.from_numpy(sphere_depth(pose, CENTRE, RADIUS))
+        if not (depth > 0).any():  # the sphere out of view: a wall 1 m ahead instead, far outside the box
+            depth = torch.ones(H, W)
+        d, p = depth[::2, ::2], torch.tensor(pose, dtype=torch.float32)
+        keys = _band_block_keys.fn(d, Ks, p, VS, vol.cfg.truncation)
+        expect = torch.unique(keys[keys >= 0])
+        _, bmin, dims = vol.index.table()
+        lo, hi = unpack(expect).amin(0), unpack(expect).amax(0)
+        checked["box" if bool(((lo >= bmin) & (hi < bmin + dims)).all()) else "sort"] += 1
+        assert torch.equal(vol._band_keys(d, Ks, p), expect)
+    assert checked["box"] >= 6 and checked["sort"] == 1
+
+
 def test_the_table_and_the_sorted_keys_give_the_same_map(monkeypatch):
     """Lookups by the dense table (the default) and by the sorted keys (boxes beyond TABLE_CAP): the same
     fused TSDF, raycast, labels and mesh."""

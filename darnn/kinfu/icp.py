@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from ..compiled import Fused
@@ -40,16 +41,16 @@ class TrackResult:
     levels: list = field(default_factory=list)
 
 
-def se3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """(6,) twist (rotation vector, translation) -> (4, 4) rigid transform (Rodrigues; the translation
-    applied after the rotation, which is what the linearisation solves for)."""
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """(6,) twist (rotation vector, translation), float64 -> (4, 4) rigid transform (Rodrigues; the
+    translation applied after the rotation, which is what the linearisation solves for)."""
     w, t = xi[:3], xi[3:]
-    theta = float(w.norm())
-    T = torch.eye(4, dtype=xi.dtype, device=xi.device)
+    theta = float(np.linalg.norm(w))
+    T = np.eye(4)
     if theta > 1e-12:
         k = w / theta
-        Kx = torch.tensor([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]], dtype=xi.dtype, device=xi.device)
-        T[:3, :3] = torch.eye(3, dtype=xi.dtype, device=xi.device) + math.sin(theta) * Kx + (1 - math.cos(theta)) * Kx @ Kx
+        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        T[:3, :3] = np.eye(3) + math.sin(theta) * Kx + (1 - math.cos(theta)) * Kx @ Kx
     T[:3, 3] = t
     return T
 
@@ -62,7 +63,7 @@ def _frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, tor
     return torch.stack(p + n).reshape(6, -1), ok.reshape(-1)
 
 
-_UPPER = torch.triu_indices(7, 7)  # the 28 distinct entries of the symmetric 7 x 7 system
+_UPPER = np.triu_indices(7)  # the 28 distinct entries of the symmetric 7 x 7 system
 
 
 @Fused.dynamic("h", "w")
@@ -100,7 +101,10 @@ def track(frame: list[tuple[torch.Tensor, torch.Tensor]], model: ModelMaps, mode
     M = model_pose.to(dev, torch.float64)
     # Solved in the model camera's frame: C = M^-1 T maps the frame's points there, where they are also
     # projected, so one transform per iteration serves both; T = M C at the end.
-    C = torch.linalg.inv(M) @ init_pose.to(dev, torch.float64)
+    # The 6x6 systems are solved on the host in float64 (numpy: a few microseconds a call, where torch's
+    # small-tensor ops cost 0.3 ms an iteration); the kernels get C as float32 on the device.
+    C = (torch.linalg.inv(M) @ init_pose.to(dev, torch.float64)).cpu().numpy()
+    Cf = torch.from_numpy(C.astype(np.float32)).to(dev)
     cos_max = math.cos(math.radians(cfg.max_angle_deg))
     result = TrackResult(init_pose.clone(), lost=True)
     h, w = model.depth.shape
@@ -124,27 +128,28 @@ def track(frame: list[tuple[torch.Tensor, torch.Tensor]], model: ModelMaps, mode
         done = 0
         for _ in range(cfg.iterations[level]):
             done += 1
-            sums, count_t = _normal_equations(C.float(), src, src_n, table, mvalid, Km, h, w, dmax2, cos_max)
+            sums, count_t = _normal_equations(Cf, src, src_n, table, mvalid, Km, h, w, dmax2, cos_max)
             count = int(count_t)
             if count < need:
                 result.reason = f"{count} correspondences at level {level} (need {need})"
                 return result
-            H = torch.zeros(7, 7, dtype=torch.float64, device=dev)
-            H[_UPPER[0], _UPPER[1]] = sums.double()
-            H = H + H.triu(1).T
+            H = np.zeros((7, 7))
+            H[_UPPER] = sums.double().cpu().numpy()
+            H = H + np.triu(H, 1).T
             A, b = H[:6, :6], -H[:6, 6]
-            eig = torch.linalg.eigvalsh(A)
-            cond = float(eig[-1] / eig[0].clamp_min(1e-30))
+            eig = np.linalg.eigvalsh(A)
+            cond = float(eig[-1] / max(eig[0], 1e-30))
             if cond > cfg.max_condition:
                 result.reason = f"ill-conditioned at level {level} (condition {cond:.3g})"
                 return result
-            xi = torch.linalg.solve(A, b)
+            xi = np.linalg.solve(A, b)
             C = se3_exp(xi) @ C
-            last = (count, float((H[6, 6] / count).sqrt()), cond)
-            if float(xi.abs().max()) < cfg.min_update:
+            Cf = torch.from_numpy(C.astype(np.float32)).to(dev)
+            last = (count, math.sqrt(H[6, 6] / count), cond)
+            if float(np.abs(xi).max()) < cfg.min_update:
                 break
         result.levels.append({"level": level, "iterations": done, "inliers": last[0], "rms": last[1]})
-    T = M @ C
+    T = M @ torch.from_numpy(C).to(dev)
     count, rms, cond = last
     result.inliers, result.rms, result.condition = count, rms, cond
     if rms > cfg.max_rms:

@@ -52,12 +52,19 @@ def downsample(depth: torch.Tensor, K: torch.Tensor, max_diff: float = 0.09) -> 
     """Half resolution: pixel (i, j) averages the valid pixels of block (2i..2i+1, 2j..2j+1) within
     ``max_diff`` (3 sigma_depth) of its top-left pixel, which fixes its position, so K halves exactly
     (fx/2, cx/2). depth (H, W) -> (H//2, W//2); K (3, 3) -> (3, 3)."""
+    return _block_mean(depth, max_diff), scale_intrinsics(K, 2)
+
+
+@Fused
+def _block_mean(depth: torch.Tensor, max_diff: float) -> torch.Tensor:
+    """``downsample``'s depth (compiled: one loop, where the eager block views and masks took 2 ms a level)."""
     h, w = depth.shape[0] // 2 * 2, depth.shape[1] // 2 * 2
-    blocks = depth[:h, :w].reshape(h // 2, 2, w // 2, 2).permute(0, 2, 1, 3).reshape(h // 2, w // 2, 4)
-    ref = blocks[..., :1]
-    ok = (blocks > 0) & ((blocks - ref).abs() < max_diff) & (ref > 0)
-    out = (blocks * ok).sum(-1) / ok.sum(-1).clamp_min(1)
-    return out, scale_intrinsics(K, 2)
+    blocks = [depth[dy:h:2, dx:w:2] for dy in (0, 1) for dx in (0, 1)]  # the top-left pixel first
+    ref = blocks[0]
+    ok = [(b > 0) & ((b - ref).abs() < max_diff) & (ref > 0) for b in blocks]
+    total = sum(torch.where(o, b, 0.0) for o, b in zip(ok, blocks))
+    count = sum(o.to(depth.dtype) for o in ok)
+    return total / count.clamp_min(1)
 
 
 def pyramid(depth: torch.Tensor, K: torch.Tensor, levels: int = 3) -> list[tuple[torch.Tensor, torch.Tensor]]:

@@ -81,8 +81,12 @@ def _first(lookup, vs: float, o, dirs, s0, s1, n: int):
     sample before it (the ray's start where it is the first). What ``_march`` finds with its minimum step
     everywhere: over a window of two truncations that is ~33 samples, one batched lookup instead of a
     loop of small ones. Returns (s (R,), found (R,))."""
+    r = s0.shape[0]
     s = s0[:, None] + (0.5 * vs) * torch.arange(n, device=s0.device, dtype=s0.dtype)[None, :]  # (R, n)
-    val = lookup([o[i] + s * dirs[:, i:i + 1] for i in range(3)])
+    # the lookups on flat (R n,) rows: compiled, the (R, n) layout made one loop per corner over a 2-D
+    # index space that ran 5-6x slower per sample (1,900 rays of 33 samples: 8 ms against 1.4)
+    flat = s.reshape(-1)
+    val = lookup([o[i] + flat * dirs[:, i:i + 1].expand(r, n).reshape(-1) for i in range(3)]).view(r, n)
     behind = (val <= 0) & (s < s1[:, None])
     found = behind.any(1)
     j = behind.int().argmax(1, keepdim=True)  # the first sample behind a surface

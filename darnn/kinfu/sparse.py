@@ -274,19 +274,38 @@ def _corner_labels(probs: torch.Tensor, idx: torch.Tensor, wgt: torch.Tensor) ->
     return _labels(p)
 
 
-@Fused
-def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float) -> torch.Tensor:
-    """Block keys (5 H W,) of 5 points per pixel over [d - trunc, d + trunc] along its ray (world frame),
-    each point's nearest voxel then its block, as integration visits voxels; -1 for pixels without depth."""
+def _band_blocks(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float):
+    """Block indices [bx, by, bz] ((5, H, W) int64 each) of 5 points per pixel over [d - trunc, d + trunc]
+    along its ray (world frame), each point's nearest voxel then its block, as integration visits voxels."""
     h, w = depth.shape
     v, u = torch.meshgrid(torch.arange(h, device=depth.device, dtype=depth.dtype),
                           torch.arange(w, device=depth.device, dtype=depth.dtype), indexing="ij")
     x, y = (u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]
     s = depth[None] + torch.linspace(-trunc, trunc, 5, device=depth.device, dtype=depth.dtype)[:, None, None]
     c = [(pose[i, 0] * x + pose[i, 1] * y + pose[i, 2]) * s + pose[i, 3] for i in range(3)]
-    b = torch.stack([torch.div(torch.round(ci / vs), BLOCK, rounding_mode="floor").long() for ci in c], -1)
-    keys = pack(b)
+    return [torch.div(torch.round(ci / vs), BLOCK, rounding_mode="floor").long() for ci in c]
+
+
+@Fused
+def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float) -> torch.Tensor:
+    """Block keys (5 H W,) of ``_band_blocks``; -1 for pixels without depth."""
+    keys = pack(torch.stack(_band_blocks(depth, K, pose, vs, trunc), -1))
     return torch.where((depth[None] > 0).expand_as(keys), keys, torch.full_like(keys, -1)).reshape(-1)
+
+
+@Fused
+def _band_box_cells(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float,
+                    bmin: torch.Tensor, dims: torch.Tensor):
+    """The blocks of ``_band_blocks`` as cells of a box of blocks (first block bmin (3,), dims (3,) blocks
+    along x, y, z): (cells (5 H W,) int64, x slowest and z fastest, so that ascending cells are ascending
+    keys; X Y Z for samples without depth or outside the box), and the number of samples with depth that
+    fall outside the box."""
+    b = _band_blocks(depth, K, pose, vs, trunc)
+    r = [b[i] - bmin[i] for i in range(3)]
+    valid = (depth[None] > 0).expand_as(r[0])
+    inside = valid & (r[0] >= 0) & (r[0] < dims[0]) & (r[1] >= 0) & (r[1] < dims[1]) & (r[2] >= 0) & (r[2] < dims[2])
+    cells = torch.where(inside, (r[0] * dims[1] + r[1]) * dims[2] + r[2], dims[0] * dims[1] * dims[2])
+    return cells.reshape(-1), (valid & ~inside).sum()
 
 
 @Fused
@@ -382,8 +401,7 @@ class SparseTSDFVolume:
         if not (depth > 0).any():
             return 0
         vs, trunc = self.cfg.voxel_size, self.cfg.truncation
-        keys = _band_block_keys(depth[::2, ::2], scale_intrinsics(K, 2), pose, vs, trunc)
-        keys = torch.unique(keys[keys >= 0])
+        keys = self._band_keys(depth[::2, ::2], scale_intrinsics(K, 2), pose)
         self._grow(len(self.index) + int((self.index.lookup(keys) < 0).sum()))  # before the index changes
         slots = self.index.insert(keys)
         first = BLOCK * unpack(keys)  # (M, 3) each block's first voxel
@@ -401,9 +419,31 @@ class SparseTSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
             li = slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
-            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, pix.index_select(0, near))
-            fuse_labels(self.probs, self.label_weight, li, obs, self.cfg.label_fusion, self.cfg.label_max_weight)
+            image = probs.to(self.device, torch.float32).reshape(self.num_classes, -1)
+            fuse_labels(self.probs, self.label_weight, li, image, self.cfg.label_fusion, self.cfg.label_max_weight,
+                        pix.index_select(0, near))
         return int(keep.sum())
+
+    def _band_keys(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """Sorted keys (M,) of the blocks the truncation band of depth (H, W) seen from ``pose`` passes through
+        (``_band_blocks``). Within the neighbour table's box (every frame but the first few) each touched
+        cell of the box is marked and the marks read back in order: linear in the samples, where
+        ``torch.unique`` sorted them (4 of a 640x480 frame's 24 ms of integration); else by the sort."""
+        vs, trunc = self.cfg.voxel_size, self.cfg.truncation
+        box = self.index.table()
+        if box is not None:
+            _, bmin, dims = box
+            cells, outside = _band_box_cells(depth, K, pose, vs, trunc, bmin, dims)
+            if not int(outside):
+                total = int(dims.prod())
+                marks = torch.zeros(total + 1, dtype=torch.bool, device=self.device).index_fill_(0, cells, True)
+                c = marks[:total].nonzero().squeeze(1)
+                yz = dims[1] * dims[2]
+                r = torch.stack([torch.div(c, yz, rounding_mode="floor"),
+                                 torch.div(c % yz, dims[2], rounding_mode="floor"), c % dims[2]], -1)
+                return pack(r + bmin)
+        keys = _band_block_keys(depth, K, pose, vs, trunc)
+        return torch.unique(keys[keys >= 0])
 
     def sample(self, points: torch.Tensor, what: str = "tsdf") -> torch.Tensor:
         """Trilinear samples at world points (P, 3): (P, 1) of ``tsdf`` or ``weight``, (P, C) of ``probs``;

@@ -22,23 +22,36 @@ _MIN_LIKELIHOOD = 1e-4  # a class the network gives ~0 is not ruled out for good
 
 
 def fuse_labels(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rule: str,
-                cap: float) -> None:
+                cap: float, pix: torch.Tensor | None = None) -> None:
     """Update voxels ``idx`` (L,) of the class probabilities ``probs`` (C, N) and their weights (N,) in place
-    with observed probabilities ``obs`` (C, L) (all zeros: no label at that pixel).
+    with observed probabilities ``obs`` (C, L), or with those of an image ``obs`` (C, H W) at pixels ``pix``
+    (L,) (all zeros: no label at that pixel).
 
     average (the paper's): the running mean, weight capped at ``cap``. bayes (SemanticFusion, Kimera): the
     voxel's distribution times the observation, renormalised, computed in log space, with observations
     floored at 1e-4; a voxel seen for the first time starts uniform. Both keep probabilities (summing to 1
     where labelled, 0 where never), so sampling and argmax read them alike; the weight counts observations."""
+    if pix is None:
+        pix = torch.arange(obs.shape[1], device=obs.device)
+    new, new_w = _label_update(probs, weight, idx, obs, pix, rule, cap)
+    probs.index_copy_(1, idx, new)
+    weight.index_copy_(0, idx, new_w)
+
+
+@Fused
+def _label_update(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, image: torch.Tensor,
+                  pix: torch.Tensor, rule: str, cap: float):
+    """``fuse_labels``'s new probabilities (C, L) and weights (L,), the gathers and the update in one loop
+    (eager, ten passes over the (C, L) values took 16 ms of a 640x480 frame with 8 classes)."""
     w_old = weight.index_select(0, idx)
     old = probs.index_select(1, idx)
+    obs = image.index_select(1, pix)
     if rule == "average":
         new = (old * w_old + obs) / (w_old + 1)
     else:
         prior = torch.where(w_old > 0, old, torch.full_like(old, 1.0 / probs.shape[0]))
         new = torch.softmax(torch.log(prior.clamp_min(1e-30)) + torch.log(obs.clamp_min(_MIN_LIKELIHOOD)), 0)
-    probs.index_copy_(1, idx, new)
-    weight.index_copy_(0, idx, (w_old + 1).clamp(max=cap))
+    return new, (w_old + 1).clamp(max=cap)
 
 
 @dataclass
@@ -240,9 +253,9 @@ class TSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (sdf.abs() < band).nonzero().squeeze(1)
             li, lp = idx.index_select(0, near), pix.index_select(0, near)
-            obs = probs.to(self.device, torch.float32).reshape(self.num_classes, -1).index_select(1, lp)
-            fuse_labels(self.probs.view(self.num_classes, -1), self.label_weight.view(-1), li, obs,
-                        self.cfg.label_fusion, self.cfg.label_max_weight)
+            image = probs.to(self.device, torch.float32).reshape(self.num_classes, -1)
+            fuse_labels(self.probs.view(self.num_classes, -1), self.label_weight.view(-1), li, image,
+                        self.cfg.label_fusion, self.cfg.label_max_weight, lp)
         return int(idx.numel())
 
     def surface_chunks(self):
