@@ -13,7 +13,7 @@ find their blocks in one row of 32 bytes (2.1x faster than a lookup per corner; 
 its margin of 1/8 of the extent each side included: about 45 MiB for a 4 x 4 x 3 m room at 5 mm, 180 MiB
 for 8 x 8 x 3 m; written in place as blocks are added, rebuilt with a margin when one falls outside the box). Where the table would exceed ``BlockIndex.TABLE_CAP`` entries (a video
 that wanders far), one ``torch.searchsorted`` on the sorted keys per corner. Both give the same slots
-(tested). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
+(tested). A frame's touched blocks are marked in the table's box (no sort). Storage grows by doubling: tsdf and weight (slots x 512), label weight, and
 class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSDF 1, weight 0, no labels.
 """
 from __future__ import annotations
