@@ -24,7 +24,7 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, tsdf_update
+from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, occupied_cells, tsdf_update
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -435,9 +435,7 @@ class SparseTSDFVolume:
             _, bmin, dims = box
             cells, outside = _band_box_cells(depth, K, pose, vs, trunc, bmin, dims)
             if not int(outside):
-                total = int(dims.prod())
-                marks = torch.zeros(total + 1, dtype=torch.bool, device=self.device).index_fill_(0, cells, True)
-                c = marks[:total].nonzero().squeeze(1)
+                c = occupied_cells(cells, int(dims.prod()))
                 yz = dims[1] * dims[2]
                 r = torch.stack([torch.div(c, yz, rounding_mode="floor"),
                                  torch.div(c % yz, dims[2], rounding_mode="floor"), c % dims[2]], -1)

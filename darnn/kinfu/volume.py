@@ -119,6 +119,13 @@ def _band_block_ids(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, or
     return torch.where(inside, (b[2] * nby + b[1]) * nbx + b[0], nbx * nby * nbz).reshape(-1)
 
 
+def occupied_cells(cells: torch.Tensor, total: int) -> torch.Tensor:
+    """The distinct values below ``total`` of cells (N,) int64 in [0, total], ascending (the value ``total``
+    collects samples to ignore): marked in a flag per cell and read back, linear in N where a sort is not."""
+    marks = torch.zeros(total + 1, dtype=torch.bool, device=cells.device).index_fill_(0, cells, True)
+    return marks[:total].nonzero().squeeze(1)
+
+
 @Fused
 def _project_voxels(corner: torch.Tensor, offsets: torch.Tensor, depth: torch.Tensor, K: torch.Tensor,
                     bilinear: bool, trunc: float):
@@ -213,9 +220,8 @@ class TSDFVolume:
         nb = [n // BLOCK for n in self.cfg.dims]
         ids = _band_block_ids(depth[::stride, ::stride], scale_intrinsics(K, stride), pose, self.origin,
                               self.cfg.voxel_size * BLOCK, self.cfg.truncation, nb[0], nb[1], nb[2])
-        occ = torch.zeros(nb[0] * nb[1] * nb[2] + 1, dtype=torch.bool, device=self.device)
-        occ[ids] = True  # the last slot collects the samples outside the box and the pixels without depth
-        flat = occ[:-1].nonzero().squeeze(1)
+        # the last cell collects the samples outside the box and the pixels without depth
+        flat = occupied_cells(ids, nb[0] * nb[1] * nb[2])
         return torch.stack([flat % nb[0], (flat // nb[0]) % nb[1], flat // (nb[0] * nb[1])], -1)
 
     def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
