@@ -87,9 +87,11 @@ class _Labeller:
         if self.source == "gt":
             label = torch.from_numpy(scene.label(index).astype(np.int64))
             n = len(self.classes)
-            one_hot = torch.zeros((n + 1, *label.shape))  # one more row for unlabelled pixels, dropped
-            one_hot.scatter_(0, label.clamp_max(n)[None], 1.0)  # 3 ms at 640x480 against one_hot + permute 11 ms
-            return one_hot[:n]  # (C, H, W); an unlabelled pixel fuses nothing (all zeros)
+            # pixel-major (a pixel's classes side by side), the layout label fusion gathers from
+            one_hot = torch.zeros(label.numel(), n)
+            known = ((label >= 0) & (label < n)).float().view(-1, 1)
+            one_hot.scatter_(1, label.clamp(0, n - 1).view(-1, 1), known)
+            return one_hot.view(*label.shape, n).permute(2, 0, 1)  # (C, H, W); an unlabelled pixel: all zeros
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
             logits = self.model(s.x[None].to(self.device))

@@ -131,10 +131,10 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
     cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04)),
               (sp._band_box_cells, (sdepth, sK, spose, svs, 0.04, bmin + 1, dims - 2)),  # some samples outside
               (_block_mean, (depth, 0.09)),
-              (_label_update, (torch.rand(5, 4000), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
-                               torch.rand(5, 1200), torch.randint(0, 1200, (900,)), "average", 100.0)),
-              (_label_update, (torch.softmax(torch.randn(5, 4000), 0), torch.randint(0, 3, (4000,)).float(),
-                               torch.randperm(4000)[:900], torch.rand(5, 1200), torch.randint(0, 1200, (900,)), "bayes",
+              (_label_update, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "average", 100.0)),
+              (_label_update, (torch.softmax(torch.randn(4000, 5), 1), torch.randint(0, 3, (4000,)).float(),
+                               torch.randperm(4000)[:900], torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "bayes",
                                100.0)),
               (sp._block_running_average, (torch.rand(60, 512) * 2 - 1, torch.rand(60, 512) * 60,
                                            torch.randn(60, 512) * 0.05, torch.rand(60, 512) > 0.4, 0.04, 50.0))]

@@ -59,7 +59,7 @@ def test_sparse_and_dense_hold_the_same_tsdf_on_shared_voxels():
     assert ((probs - dense.sample(off, "probs")).abs() < 2e-3).all(1).float().mean() > 0.99
     k, s = sparse.index.keys, sparse.index.slots
     for c in range(2):
-        assert torch.equal(probs[:, c], sparse_trilinear(sorted_lookup(k, s), sparse.probs[c], VS, list(off.T), 0.0))
+        assert torch.equal(probs[:, c], sparse_trilinear(sorted_lookup(k, s), sparse.probs[:, c], VS, list(off.T), 0.0))
     assert sparse.sample(pts, "weight").gt(0).all() and len(idx) > 10000
     # both render the same surface from a new view, and their meshes agree
     pose = torch.tensor(look_at(np.array([0.4, 1.0, 0.6]), CENTRE))
@@ -226,14 +226,39 @@ def test_max_blocks_stops_with_a_clear_error():
     assert isinstance(e.value, UserError)
 
 
+def test_label_fusion_reads_probabilities_in_either_memory_layout():
+    """Class-major (C, H, W) probabilities and pixel-major ones (a permuted (H, W, C) tensor, what the
+    ground-truth labeller hands over without a copy) fuse into the same map, in both volumes."""
+    from darnn.kinfu.volume import pixel_major
+
+    rng = torch.Generator().manual_seed(3)
+    frames = [(torch.from_numpy(sphere_depth(pose, CENTRE, RADIUS)), torch.tensor(pose),
+               torch.softmax(torch.randn(3, H, W, generator=rng), 0)) for pose in _views(3)]
+    hwc = frames[0][2].permute(1, 2, 0).contiguous()
+    assert pixel_major(hwc.permute(2, 0, 1), torch.device("cpu")).data_ptr() == hwc.data_ptr()  # a view
+    origin = -BLOCK * VS * 4 * np.ones(3)
+    for make in (lambda: TSDFVolume(VolumeConfig(voxel_size=VS, dims=(64, 64, 64)), origin, num_classes=3),
+                 lambda: SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), num_classes=3)):
+        maps = []
+        for layout in ("class-major", "pixel-major"):
+            vol = make()
+            for depth, pose, probs in frames:
+                if layout == "pixel-major":
+                    probs = probs.permute(1, 2, 0).contiguous().permute(2, 0, 1)
+                    assert not probs.is_contiguous()
+                vol.integrate(depth, torch.tensor(K), pose, probs)
+            maps.append((vol.probs.clone(), vol.label_weight.clone()))
+        assert maps[0][1].sum() > 1000 and torch.equal(maps[0][0], maps[1][0]) and torch.equal(maps[0][1], maps[1][1])
+
+
 def test_label_fusion_rules_on_known_answers():
     from darnn.kinfu.volume import fuse_labels
 
     def run(rule, observations, cap=100.0):
-        probs, weight = torch.zeros(2, 1), torch.zeros(1)
+        probs, weight = torch.zeros(1, 2), torch.zeros(1)
         for o in observations:
-            fuse_labels(probs, weight, torch.tensor([0]), torch.tensor(o, dtype=torch.float32)[:, None], rule, cap)
-        return probs[:, 0], weight[0]
+            fuse_labels(probs, weight, torch.tensor([0]), torch.tensor(o, dtype=torch.float32)[None], rule, cap)
+        return probs[0], weight[0]
 
     p, w = run("average", [[0.8, 0.2], [0.2, 0.8]])
     torch.testing.assert_close(p, torch.tensor([0.5, 0.5]))

@@ -24,7 +24,7 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, occupied_cells, tsdf_update
+from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, occupied_cells, pixel_major, tsdf_update
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -214,14 +214,16 @@ def _voxel_address(block_slot, ix, iy, iz):
 
 
 def sparse_trilinear(block_slot, flat, vs: float, p: list[torch.Tensor], outside: float) -> torch.Tensor:
-    """Values of ``flat`` (slots x 512,), or of each row of ``flat`` (C, slots x 512), trilinear between voxel
-    centres at world points p = [x, y, z] (each of one shape S): S, or (C, *S); unallocated corners count
+    """Values of ``flat`` (slots x 512,), or of each column of ``flat`` (slots x 512, C), trilinear between voxel
+    centres at world points p = [x, y, z] (each of one shape S): S, or (*S, C); unallocated corners count
     as ``outside`` (1: unobserved TSDF; no default: inside a compiled kernel torch.compile would make a float
     default an input, not a constant). ``block_slot``: see ``_voxel_address``. The corners are looked up
-    once for all C rows."""
+    once for all C columns."""
     out = None
     for idx, ok, wgt in _corner_terms(block_slot, vs, p):
-        val = flat.index_select(-1, idx.reshape(-1)).view(*flat.shape[:-1], *idx.shape)
+        val = flat.index_select(0, idx.reshape(-1)).view(*idx.shape, *flat.shape[1:])
+        if flat.dim() > 1:
+            ok, wgt = ok[..., None], wgt[..., None]
         term = torch.where(ok, val, outside) * wgt
         out = term if out is None else out + term
     return out
@@ -240,9 +242,9 @@ def _corner_terms(block_slot, vs: float, p: list[torch.Tensor]):
 
 
 def _labels(p: torch.Tensor) -> torch.Tensor:
-    """Class (P,) of class probabilities p (C, P); -1 where no label was fused nearby."""
-    lab = p.argmax(0)
-    return torch.where(p.sum(0) > 1e-6, lab, torch.full_like(lab, -1))
+    """Class (P,) of class probabilities p (P, C); -1 where no label was fused nearby."""
+    lab = p.argmax(1)
+    return torch.where(p.sum(1) > 1e-6, lab, torch.full_like(lab, -1))
 
 
 def _corners(block_slot, vs: float, p: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -267,10 +269,10 @@ def _corners_table(table, bmin, dims, vs: float, x, y, z):
 
 @Fused
 def _corner_labels(probs: torch.Tensor, idx: torch.Tensor, wgt: torch.Tensor) -> torch.Tensor:
-    """Class (S,) of probs (C, N) interpolated with corners idx, wgt (8, S) (``_corners``); -1 where none."""
-    p = probs[:, idx[0]] * wgt[0]
+    """Class (S,) of probs (N, C) interpolated with corners idx, wgt (8, S) (``_corners``); -1 where none."""
+    p = probs[idx[0]] * wgt[0][:, None]
     for k in range(1, 8):  # the corners' order of sparse_trilinear: the same sums
-        p = p + probs[:, idx[k]] * wgt[k]
+        p = p + probs[idx[k]] * wgt[k][:, None]
     return _labels(p)
 
 
@@ -320,9 +322,10 @@ def _block_running_average(tsdf: torch.Tensor, weight: torch.Tensor, sdf: torch.
 class SparseTSDFVolume:
     """TSDF, weights and (optionally) class probabilities in 8^3-voxel blocks allocated near the surface.
 
-    ``max_blocks`` (default ``cfg.max_blocks``) caps the blocks (memory: ``bytes_per_block`` each); a video that needs more stops with
-    ``MapFullError``. Attributes shared with ``TSDFVolume``: ``cfg``, ``device``, ``num_classes``, ``probs``
-    (None without labels), ``origin`` and ``extent`` (the allocated blocks' first and last voxel centres)."""
+    ``max_blocks`` (default ``cfg.max_blocks``) caps the blocks (memory: ``bytes_per_block`` each); a video that
+    needs more stops with ``MapFullError``. Attributes shared with ``TSDFVolume``: ``cfg``, ``device``,
+    ``num_classes``, ``probs`` (None without labels; here (slots x 512, C), where the dense grid's are
+    (C, nz, ny, nx)), ``origin`` and ``extent`` (the allocated blocks' first and last voxel centres)."""
 
     def __init__(self, cfg: VolumeConfig, num_classes: int = 0, device="cpu", max_blocks: int | None = None,
                  capacity: int = 1024):
@@ -333,7 +336,8 @@ class SparseTSDFVolume:
         self.capacity = 0
         self.tsdf = torch.zeros(0, device=self.device)
         self.weight = torch.zeros(0, device=self.device)
-        self.probs = torch.zeros(num_classes, 0, device=self.device) if num_classes else None
+        # (N, C): a voxel's classes side by side, as label fusion gathers them (volume.fuse_labels)
+        self.probs = torch.zeros(0, num_classes, device=self.device) if num_classes else None
         self.label_weight = torch.zeros(0, device=self.device) if num_classes else None
         self._grow(min(capacity, self.max_blocks or capacity))
         b = torch.arange(BLOCK, device=self.device)
@@ -366,7 +370,7 @@ class SparseTSDFVolume:
         extra = (cap - self.capacity) * VOXELS
 
         def grown(t: torch.Tensor, fill: float) -> torch.Tensor:
-            return torch.cat([t, torch.full((*t.shape[:-1], extra), fill, device=self.device)], -1)
+            return torch.cat([t, torch.full((extra, *t.shape[1:]), fill, device=self.device)])
 
         self.tsdf, self.weight = grown(self.tsdf, 1.0), grown(self.weight, 0.0)
         if self.num_classes:
@@ -419,9 +423,8 @@ class SparseTSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
             li = slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
-            image = probs.to(self.device, torch.float32).reshape(self.num_classes, -1)
-            fuse_labels(self.probs, self.label_weight, li, image, self.cfg.label_fusion, self.cfg.label_max_weight,
-                        pix.index_select(0, near))
+            fuse_labels(self.probs, self.label_weight, li, pixel_major(probs, self.device), self.cfg.label_fusion,
+                        self.cfg.label_max_weight, pix.index_select(0, near))
         return int(keep.sum())
 
     def _band_keys(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
@@ -453,7 +456,7 @@ class SparseTSDFVolume:
         if what == "weight":
             return sparse_trilinear(look, self.weight, vs, p, 0.0)[:, None]
         if what == "probs":
-            return sparse_trilinear(look, self.probs, vs, p, 0.0).T
+            return sparse_trilinear(look, self.probs, vs, p, 0.0)
         raise ValueError(f"unknown field {what!r}")
 
     def labels_at(self, points: torch.Tensor) -> torch.Tensor:
