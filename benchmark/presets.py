@@ -28,7 +28,7 @@ class Preset:
     # Where DA-RNN and GRU-RNN start: "backbone" (the VGG16 above, like the FCN: the paper) or "fcn" (the
     # trained FCN of the same input and seed, then ``iterations`` of fine-tuning at ``lr_for``: a variant)
     recurrent_start: str = "backbone"
-    clip_lengths: dict = field(default_factory=dict)  # frames per training clip, per recurrent model (default 3)
+    clip_lengths: dict = field(default_factory=dict)  # frames per training clip, per recurrent model (default TrainConfig's)
     # With recurrent_start "fcn": DA-RNN also trained the paper's way on these inputs, as an ablation
     paper_start_inputs: tuple[str, ...] = ()
     paper_start_iterations: int = 0
@@ -97,7 +97,9 @@ class Preset:
         return None
 
     def clip_length_for(self, model: str) -> int:
-        return self.clip_lengths.get(model, 3)
+        from darnn.train import TrainConfig  # its default is the one default (imported here: presets stay light)
+
+        return self.clip_lengths.get(model, TrainConfig.clip_length)
 
 
 PRESETS = {

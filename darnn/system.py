@@ -61,8 +61,9 @@ class PointsConfig:
 
 
 class _Labeller:
-    """Class probabilities (C, H, W) per frame: one-hot ground truth, or a network (recurrent ones carry
-    their states by data association with the poses KinectFusion uses, between frames or through the map)."""
+    """Per frame, the ground truth's class ids (H, W) or a network's class probabilities (C, H, W) (recurrent
+    ones carry their states by data association with the poses KinectFusion uses, between frames or through
+    the map)."""
 
     def __init__(self, source: str, ds: Dataset, association: str, device: torch.device, every: int = 1):
         self.source, self.ds, self.association, self.every = source, ds, association, every
@@ -85,13 +86,9 @@ class _Labeller:
         if self.source == "none" or index % self.every:  # between labelled frames the map carries the labels
             return None
         if self.source == "gt":
-            label = torch.from_numpy(scene.label(index).astype(np.int64))
-            n = len(self.classes)
-            # pixel-major (a pixel's classes side by side), the layout label fusion gathers from
-            one_hot = torch.zeros(label.numel(), n)
-            known = ((label >= 0) & (label < n)).float().view(-1, 1)
-            one_hot.scatter_(1, label.clamp(0, n - 1).view(-1, 1), known)
-            return one_hot.view(*label.shape, n).permute(2, 0, 1)  # (C, H, W); an unlabelled pixel: all zeros
+            # class ids (H, W): label fusion makes their one-hot rows as it reads them (an unlabelled pixel,
+            # IGNORE, fuses all zeros), where a one-hot image took 3 ms of a 640x480 frame
+            return torch.from_numpy(scene.label(index).astype(np.int64))
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
             logits = self.model(s.x[None].to(self.device))

@@ -133,6 +133,8 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
               (_block_mean, (depth, 0.09)),
               (_label_update, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
                                torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "average", 100.0)),
+              (_label_update, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.randint(0, 7, (1200,)), torch.randint(0, 1200, (900,)), "average", 100.0)),  # ids
               (_label_update, (torch.softmax(torch.randn(4000, 5), 1), torch.randint(0, 3, (4000,)).float(),
                                torch.randperm(4000)[:900], torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "bayes",
                                100.0)),

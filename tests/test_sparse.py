@@ -226,9 +226,10 @@ def test_max_blocks_stops_with_a_clear_error():
     assert isinstance(e.value, UserError)
 
 
-def test_label_fusion_reads_probabilities_in_either_memory_layout():
-    """Class-major (C, H, W) probabilities and pixel-major ones (a permuted (H, W, C) tensor, what the
-    ground-truth labeller hands over without a copy) fuse into the same map, in both volumes."""
+def test_label_fusion_reads_probabilities_in_either_memory_layout_and_class_ids():
+    """Class-major (C, H, W) probabilities and pixel-major ones (a permuted (H, W, C) tensor: no copy) fuse
+    into the same map, in both volumes and by both rules; and class ids (H, W) (what the ground-truth
+    labeller hands over, 255 unlabelled) into the map their one-hot images make."""
     from darnn.kinfu.volume import pixel_major
 
     rng = torch.Generator().manual_seed(3)
@@ -236,19 +237,30 @@ def test_label_fusion_reads_probabilities_in_either_memory_layout():
                torch.softmax(torch.randn(3, H, W, generator=rng), 0)) for pose in _views(3)]
     hwc = frames[0][2].permute(1, 2, 0).contiguous()
     assert pixel_major(hwc.permute(2, 0, 1), torch.device("cpu")).data_ptr() == hwc.data_ptr()  # a view
+
+    def one_hot(ids):
+        return torch.stack([(ids == c).float() for c in range(3)])  # 255: all zeros
+
     origin = -BLOCK * VS * 4 * np.ones(3)
-    for make in (lambda: TSDFVolume(VolumeConfig(voxel_size=VS, dims=(64, 64, 64)), origin, num_classes=3),
-                 lambda: SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse"), num_classes=3)):
-        maps = []
-        for layout in ("class-major", "pixel-major"):
-            vol = make()
-            for depth, pose, probs in frames:
-                if layout == "pixel-major":
-                    probs = probs.permute(1, 2, 0).contiguous().permute(2, 0, 1)
-                    assert not probs.is_contiguous()
-                vol.integrate(depth, torch.tensor(K), pose, probs)
-            maps.append((vol.probs.clone(), vol.label_weight.clone()))
-        assert maps[0][1].sum() > 1000 and torch.equal(maps[0][0], maps[1][0]) and torch.equal(maps[0][1], maps[1][1])
+    for rule in ("average", "bayes"):
+        for make in (lambda: TSDFVolume(VolumeConfig(voxel_size=VS, dims=(64, 64, 64), label_fusion=rule), origin,
+                                        num_classes=3),
+                     lambda: SparseTSDFVolume(VolumeConfig(voxel_size=VS, kind="sparse", label_fusion=rule),
+                                              num_classes=3)):
+            maps = []
+            for given in ("class-major", "pixel-major", "ids", "one-hot"):
+                vol = make()
+                for depth, pose, probs in frames:
+                    ids = torch.where(probs[0] > 0.6, 255, probs.argmax(0))  # some pixels unlabelled
+                    if given == "pixel-major":
+                        probs = probs.permute(1, 2, 0).contiguous().permute(2, 0, 1)
+                        assert not probs.is_contiguous()
+                    vol.integrate(depth, torch.tensor(K), pose,
+                                  {"ids": ids, "one-hot": one_hot(ids)}.get(given, probs))
+                maps.append((vol.probs.clone(), vol.label_weight.clone()))
+            for a, b in ((0, 1), (2, 3)):
+                assert torch.equal(maps[a][0], maps[b][0]) and torch.equal(maps[a][1], maps[b][1])
+            assert maps[0][1].sum() > 1000 and not torch.equal(maps[0][0], maps[2][0])
 
 
 def test_label_fusion_rules_on_known_answers():

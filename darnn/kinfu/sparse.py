@@ -24,7 +24,8 @@ from scenegen.errors import UserError
 
 from ..compiled import Fused
 from .preprocess import scale_intrinsics, vertex_map
-from .volume import BLOCK, VolumeConfig, _project_voxels, fuse_labels, occupied_cells, pixel_major, tsdf_update
+from .volume import (BLOCK, VolumeConfig, _project_voxels, fuse_labels, observation_rows, occupied_cells,
+                     tsdf_update)
 
 BITS = 21
 OFFSET = 1 << (BITS - 1)
@@ -423,7 +424,7 @@ class SparseTSDFVolume:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
             li = slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
-            fuse_labels(self.probs, self.label_weight, li, pixel_major(probs, self.device), self.cfg.label_fusion,
+            fuse_labels(self.probs, self.label_weight, li, observation_rows(probs, self.device), self.cfg.label_fusion,
                         self.cfg.label_max_weight, pix.index_select(0, near))
         return int(keep.sum())
 

@@ -27,11 +27,20 @@ def pixel_major(probs: torch.Tensor, device: torch.device) -> torch.Tensor:
     return probs.to(device, torch.float32).permute(1, 2, 0).reshape(-1, probs.shape[0]).contiguous()
 
 
+def observation_rows(labels: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """What a frame's labels give ``fuse_labels``: class probabilities (C, H, W) as (H W, C) float32 rows
+    (``pixel_major``), or class ids (H, W) (an integer tensor: hard labels, as ground truth) as (H W,) int64."""
+    if labels.dtype.is_floating_point:
+        return pixel_major(labels, device)
+    return labels.to(device, torch.int64).reshape(-1)
+
+
 def fuse_labels(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, obs: torch.Tensor, rule: str,
                 cap: float, pix: torch.Tensor | None = None) -> None:
     """Update voxels ``idx`` (L,) of the class probabilities ``probs`` (N, C) and their weights (N,) in place
     with observed probabilities ``obs`` (L, C), or with those of an image ``obs`` (H W, C) at pixels ``pix``
-    (L,) (all zeros: no label at that pixel).
+    (L,) (all zeros: no label at that pixel). ``obs`` may also hold class ids, (L,) or (H W,) int64: their
+    one-hot rows, made in the update's loop (an id outside [0, C): no label).
 
     average (the paper's): the running mean, weight capped at ``cap``. bayes (SemanticFusion, Kimera): the
     voxel's distribution times the observation, renormalised, computed in log space, with observations
@@ -54,7 +63,11 @@ def _label_update(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, 
     (eager, ten passes over the (L, C) values took 16 ms of a 640x480 frame with 8 classes)."""
     w_old = weight.index_select(0, idx)
     old = probs.index_select(0, idx)
-    obs = image.index_select(0, pix)
+    if image.dtype.is_floating_point:
+        obs = image.index_select(0, pix)
+    else:  # class ids: one-hot rows made here, not read from an (H W, C) image
+        ids = image.index_select(0, pix)
+        obs = (ids[:, None] == torch.arange(probs.shape[1], device=ids.device)).to(probs.dtype)
     if rule == "average":
         new = (old * w_old[:, None] + obs) / (w_old[:, None] + 1)
     else:
@@ -235,8 +248,8 @@ class TSDFVolume:
 
     def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
                   probs: torch.Tensor | None = None) -> int:
-        """Fuse one depth image (H, W) seen from ``pose``; with ``probs`` (C, H, W) also fuse class
-        probabilities into the voxels within one truncation of the surface. Only voxels in blocks the
+        """Fuse one depth image (H, W) seen from ``pose``; with ``probs`` (C, H, W) (or class ids (H, W), an
+        integer tensor) also fuse class probabilities into the voxels within one truncation of the surface. Only voxels in blocks the
         truncation band passes through are visited (as voxel-hashing systems do; free space farther away
         is not carved),
         and of those only the ones that project into the image with a measurement. Returns the number of
@@ -270,7 +283,7 @@ class TSDFVolume:
             li, lp = idx.index_select(0, near), pix.index_select(0, near)
             # (N, C) rows of the class-major grid (grid_sample reads it so): strided, as fuse_labels allows
             fuse_labels(self.probs.view(self.num_classes, -1).T, self.label_weight.view(-1), li,
-                        pixel_major(probs, self.device), self.cfg.label_fusion, self.cfg.label_max_weight, lp)
+                        observation_rows(probs, self.device), self.cfg.label_fusion, self.cfg.label_max_weight, lp)
         return int(idx.numel())
 
     def surface_chunks(self):
