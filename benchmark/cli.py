@@ -286,8 +286,8 @@ def fuse_cmd(
     out: Path = typer.Option(..., help="Folder for trajectory.txt, map.ply, stats.json."),
     voxel_size: float = typer.Option(0.005, help="Metres."),
     dims: str = typer.Option("256,256,256", help="Voxels along x, y, z (multiples of 8; dense volume)."),
-    volume: str = typer.Option("dense", help="dense (one box of --dims voxels) or sparse (8^3-voxel blocks "
-                               "allocated where the surface is: no box to size, rooms at 5 mm)."),
+    volume: str = typer.Option("sparse", help="sparse (8^3-voxel blocks allocated where the surface is: no box "
+                               "to size, rooms at 5 mm) or dense (one box of --dims voxels)."),
     max_blocks: int = typer.Option(0, help="sparse: at most this many blocks (0: no cap); a video that needs "
                                    "more stops with a one-line error."),
     label_fusion: str = typer.Option("average", help="average (the paper's running mean of the class "

@@ -51,7 +51,10 @@ class Preset:
     voxel_size: float = 0.005
     volume_dims: tuple[int, int, int] = (256, 256, 256)
     truncation: float = 0.04  # metres (PROTOCOL.md)
-    volume: str = "dense"  # the map: dense (a box of volume_dims) or sparse (blocks where the surface is)
+    # the map: sparse (blocks where the surface is; on the cpu preset's 30 test videos the same Table 4 as the
+    # dense box to 0.1 point, docs/results.md "Label fusion and the map at the cpu preset") or dense (a box of
+    # volume_dims: the presets for a GPU and for RGB-D Scenes, where the two were not compared)
+    volume: str = "sparse"
     # the map's box holds the scene's extent (its labelled cloud, or its meshes): voxels no smaller than
     # voxel_size but large enough for volume_dims to hold it, truncation at least 3 voxels (rooms)
     volume_fit: bool = False
@@ -146,20 +149,20 @@ PRESETS = {
                           gru_scale=20.0, gru_start="identity", class_weight_power=0.5,
                           class_weight_powers={"rgbd": 1.0}, val_every=250, val_scenes=2, checkpoint_every=125,
                           mapping_scenes=7, voxel_size=0.005, volume_dims=(256, 256, 256), volume_fit=True,
-                          frame_step=5, render_missing=False),
+                          volume="dense", frame_step=5, render_missing=False),
     # the same at the paper's size and schedule, for a GPU: every frame, the authors' 6 x 6 x 7 m box on
     # voxels of 1.37 cm (7 m / 512)
     "paper-rgbd-scenes": Preset("paper-rgbd-scenes", 640, 480, scenes=14, frames=0, vgg_width=1.0, dim=64,
                                 iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4,
                                 backbone="hed", val_every=2000, val_scenes=2, checkpoint_every=1000, mapping_scenes=7,
-                                voxel_size=7.0 / 512, volume_dims=(440, 440, 512), runtime_frames=100,
-                                render_missing=False),
+                                voxel_size=7.0 / 512, volume_dims=(440, 440, 512), volume="dense",
+                                runtime_frames=100, render_missing=False),
     # the paper's settings (PROTOCOL.md), for a GPU
     "paper": Preset("paper", 640, 480, scenes=100, frames=100, vgg_width=1.0, dim=64,
                     iterations={"fcn": 40000, "fcn8s": 40000, "darnn": 40000, "gru": 40000}, lr=1e-4, backbone="hed",
                     val_every=2000, val_scenes=5,
                     checkpoint_every=1000, mapping_scenes=50, voxel_size=0.005, volume_dims=(256, 256, 256),
-                    runtime_frames=100),
+                    volume="dense", runtime_frames=100),
 }
 
 

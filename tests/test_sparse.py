@@ -74,6 +74,14 @@ def test_sparse_and_dense_hold_the_same_tsdf_on_shared_voxels():
     assert len(mb.vertices) == len(ma.vertices) > 10000 and len(mb.faces) == len(ma.faces)
     gap = cKDTree(ma.vertices).query(mb.vertices)[0]
     assert np.percentile(gap, 99.5) < 1e-4 and gap.max() < VS / 2  # (the silhouette voxels again)
+    # coloured, each vertex by its map's class there: the sparse mesh's pieces all of them
+    colours = np.array([[200, 0, 0], [0, 0, 200]], np.uint8)
+    for vol in (dense, sparse):
+        mesh = semantic_mesh(vol, colours)
+        lab = vol.labels_at(torch.from_numpy(np.asarray(mesh.vertices, np.float32))).numpy()
+        want = np.where(lab[:, None] >= 0, colours[np.clip(lab, 0, None)], 128)
+        assert np.array_equal(np.asarray(mesh.visual.vertex_colors)[:, :3], want)
+        assert (lab == 0).mean() > 0.2 and (lab == 1).mean() > 0.2  # both classes on the sphere
 
 
 def test_blocks_are_allocated_only_near_the_surface_and_memory_follows_it():

@@ -107,7 +107,7 @@ def semantic_mesh(volume, colours: np.ndarray | None = None) -> trimesh.Trimesh:
     if len(parts) > 1:
         mesh.merge_vertices()
     if volume.probs is not None and colours is not None:
-        lab = point_labels(volume, world)
+        lab = point_labels(volume, np.asarray(mesh.vertices))  # every piece's (a sparse map's several)
         rgb = np.where(lab[:, None] >= 0, colours[np.clip(lab, 0, None)], 128).astype(np.uint8)
         mesh.visual.vertex_colors = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
     return mesh
