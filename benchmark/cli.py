@@ -173,19 +173,28 @@ def precision_cmd(
     lr: float = typer.Option(1e-3),
     width: float = typer.Option(1.0, help="VGG channel multiplier (the backbone needs 1.0)."),
     backbone_weights: str = typer.Option("hed", help="hed, a weights file, or none."),
-    steps: int = typer.Option(7, help="Timed rounds of one training step in each precision."),
+    steps: int = typer.Option(7, help="Timed rounds of one training step (with --checkpoint: one forward pass) "
+                              "in each precision."),
+    checkpoint: Path | None = typer.Option(None, help="Inference only: this trained network evaluated on --data's "
+                                           "test split in both precisions, its forward pass timed in both."),
     device: str = typer.Option("auto"),
     out: Path = typer.Option(Path("results/bench/precision"), help="Folder for precision.json and both runs."),
     progress: bool = typer.Option(True),
 ) -> None:
-    """bf16 against fp32 on the same schedule: test mean IoU (paired bootstrap) and training-step time."""
-    from .speed.precision import PrecisionConfig, report, run
+    """bf16 against fp32 on the same schedule: test mean IoU (paired bootstrap) and training-step time; with
+    --checkpoint, one trained network's inference in both."""
+    from .speed.precision import PrecisionConfig, report, run, run_inference
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--iterations": iterations, "--steps": steps})
     w, h = _size("--size", size)
     cfg = PrecisionConfig(scenes, frames, w, h, model=model, input=input_, iterations=iterations, lr=lr, vgg_width=width,
                           backbone=None if backbone_weights == "none" else backbone_weights, timing_steps=steps,
                           device=device)
+    if checkpoint is not None:
+        if data is None:
+            fail(PROG, "--checkpoint needs --data (the dataset whose test split it is evaluated on)")
+        _run_and_report(lambda: run_inference(cfg, checkpoint, data, out, progress), report, out / "precision.json")
+        return
     _run_and_report(lambda: run(cfg, data, out, progress), report, out / "precision.json")
 
 
@@ -301,6 +310,8 @@ def fuse_cmd(
                                "or vote (the paper's: the most frequent map label over the frames that see it)."),
     point_tolerance: float = typer.Option(0.005, help="Metres between a point's depth and a frame's for it to be "
                                           "visible (0: 1 cm + 1% of the depth, for sensor noise)."),
+    precision: str | None = typer.Option(None, help="The network's: auto (bf16 where the device has it "
+                                         "natively), fp32 or bf16 (default: the training's, where this device has it)."),
     device: str = typer.Option("auto"),
     progress: bool = typer.Option(True),
 ) -> None:
@@ -316,6 +327,8 @@ def fuse_cmd(
     check_choice(PROG, "--volume", volume, ("dense", "sparse"))
     check_choice(PROG, "--label-fusion", label_fusion, ("average", "bayes"))
     check_positive(PROG, {"--label-every": label_every})
+    if precision is not None:
+        check_choice(PROG, "--precision", precision, ("auto", "fp32", "bf16"))
     if max_blocks < 0:
         fail(PROG, f"--max-blocks must be >= 0, got {max_blocks}")
     check_positive(PROG, {"--voxel-size": voxel_size, "--truncation": truncation})
@@ -335,7 +348,7 @@ def fuse_cmd(
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
     s = fuse_scene(_spec(data, format_, intrinsics, depth_scale), scene, out, cfg, labels, association, device,
                    progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene",
-                   label_every=label_every)
+                   label_every=label_every, precision=precision)
     ate_text = f"ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm" if s["ate"] else "no ground truth (no ATE)"
     line = (f"{s['scene']}: {s['frames']} frames at {s['fps']:.2f} frames/s, {ate_text}, "
             f"{len(s['lost_frames'])} lost, map {s['map_bytes'] / 2 ** 20:.0f} MiB")

@@ -17,21 +17,28 @@ torch and Python versions, the CPU's instruction-set flags, grad mode, each tens
 device, rank, contiguity and which sizes are 0 or 1, and the other arguments' values: bools, strings,
 and ints but those a kernel declares dynamic (``Fused.dynamic``), which are symbols in the artifact;
 sizes that happen to be equal in the first call are not assumed equal), so a call whose
-arguments fit no saved artifact makes its own. Where an artifact cannot be made (a graph break) or its guards reject a
-call, the call runs the just-in-time compiled kernel as before; where compilation is unavailable or
+arguments fit no saved artifact makes its own. A key may hold several artifacts (``-<key>.bin``, ``-<key>.1.bin``,
+...): inductor can still guard on a size range it chose code by (a sum over more than 4096 elements gets a
+more accurate accumulator, so ICP's normal equations at a coarse pyramid level, under 4096 points, and at the
+finer ones need two), and a call whose guards no saved artifact passes makes the next one, up to
+``MAX_ALTERNATES``. Where an artifact cannot be made (a graph break), or the alternates run out, the call runs the
+just-in-time compiled kernel as before; where compilation is unavailable or
 fails (no C++ compiler, an unsupported device), ``fn`` runs eagerly, with one warning.
 ``DARNN_FUSED=0`` switches every fused kernel off (eager ops, same results to float rounding);
 ``DARNN_PRECOMPILED=0`` keeps them compiled just in time only; ``DARNN_KERNEL_CACHE`` moves the cache.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import inspect
+import json
 import logging
 import os
 import platform
 import re
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -40,6 +47,7 @@ import torch
 
 log = logging.getLogger("darnn.compiled")
 ARTIFACT_VERSION = 2  # bump when the key or the saved form changes
+MAX_ALTERNATES = 4  # artifacts one key may hold (guard regimes); calls that fit none beyond run just in time
 _MISSING = object()
 
 
@@ -70,6 +78,89 @@ def kernel_cache_dir() -> Path:
     root = Path(os.environ.get("DARNN_KERNEL_CACHE") or Path.home() / ".cache" / "darnn" / "kernels")
     machine = hashlib.sha256(f"{platform.machine()} {_cpu_flags()}".encode()).hexdigest()[:12]
     return root / f"torch{torch.__version__}-py{sys.version_info[0]}{sys.version_info[1]}-{machine}"
+
+
+def _compiler_identity() -> list | None:
+    """The C++ compiler inductor builds with (its default: $CXX, else g++): path, size and mtime; None if absent."""
+    path = shutil.which(os.environ.get("CXX") or "g++")
+    if path is None:
+        return None
+    st = os.stat(path)
+    return [os.path.realpath(path), st.st_size, int(st.st_mtime)]
+
+
+def _isa_candidates() -> list[str] | None:
+    """The vector ISAs inductor would probe on this x86 CPU (those whose flags it reports); None elsewhere or
+    where inductor's internals are not as expected (then nothing is recorded and inductor probes as usual)."""
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return None
+    try:
+        from torch._inductor import cpu_vec_isa
+
+        flags = cpu_vec_isa.x86_isa_checker()
+        return [str(isa) for isa in cpu_vec_isa.supported_vec_isa_list
+                if all(f in flags for f in str(isa).split())]
+    except (ImportError, AttributeError):
+        return None
+
+
+def _isa_record_path() -> Path:
+    return kernel_cache_dir() / "vec-isa.json"
+
+
+@functools.cache
+def _isas_known_good() -> bool:
+    """Whether an earlier process with this cache (one CPU, torch and Python) found every candidate ISA
+    building and loading, with the same compiler."""
+    try:
+        record = json.loads(_isa_record_path().read_text())
+    except (OSError, ValueError):
+        return False
+    cands = _isa_candidates()
+    return (cands is not None and record.get("candidates") == cands and record.get("valid") == cands
+            and record.get("compiler") == _compiler_identity())
+
+
+def _record_isas() -> None:
+    """Keep what inductor's probe found in this process (once it has probed) for later processes."""
+    if _isas_known_good():
+        return
+    try:
+        from torch._inductor import cpu_vec_isa
+
+        if not cpu_vec_isa.valid_vec_isa_list.cache_info().currsize:  # not probed in this process
+            return
+        valid = [str(isa) for isa in cpu_vec_isa.valid_vec_isa_list()]
+    except (ImportError, AttributeError):
+        return
+    cands = _isa_candidates()
+    if cands is None:
+        return
+    path = _isa_record_path()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"candidates": cands, "valid": valid, "compiler": _compiler_identity()}))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
+@contextlib.contextmanager
+def _isa_probe_skipped():
+    """Loading a saved kernel makes inductor probe each vector ISA the CPU reports, per process: it builds a
+    test library (cached) and dlopens it in a child Python, about 0.5 s of a short command's warm-up. The
+    answer depends on the CPU, torch and the compiler only, so once a process has seen every candidate pass,
+    later ones tell inductor so (``cpp.vec_isa_ok``, only while loading: just-in-time compilations keep
+    their cache keys). ``TORCHINDUCTOR_VEC_ISA_OK`` set by the user decides on its own."""
+    from torch._inductor import config as inductor_config
+
+    if inductor_config.cpp.vec_isa_ok is None and _isas_known_good():
+        with inductor_config.patch({"cpp.vec_isa_ok": True}):
+            yield
+    else:
+        yield
+        _record_isas()
 
 
 def _as_tensor(value):
@@ -143,6 +234,12 @@ def _signature(value):
     return None
 
 
+def _guards_pass(compiled, args: tuple, kwargs: dict) -> bool:
+    """Whether a precompiled kernel's guards accept the call (True where it cannot tell: the call decides)."""
+    check = getattr(compiled, "guard_check", None)
+    return True if check is None else bool(check(*args, **kwargs))
+
+
 class Fused:
     """``Fused(fn)``, or ``Fused.dynamic("n", ...)(fn)``: int arguments of those names (a sample count, an
     image or grid size used only in arithmetic) are symbols in the precompiled artifact, so one serves
@@ -153,7 +250,9 @@ class Fused:
         self.dynamic_ints = tuple(dynamic)
         self._compiled = None
         self._failed = False
-        self._precompiled: dict[str, object] = {}  # key -> loaded artifact (None: none can be made)
+        self._precompiled: dict[str, list] = {}  # key -> its artifacts loaded or made so far
+        self._closed: set[str] = set()  # keys that can hold no further artifact (made none, or MAX_ALTERNATES)
+        self._last: dict[str, int] = {}  # key -> the artifact that served its last call
         self._keys: dict[tuple, str | None] = {}  # the arguments' signatures -> call_key's answer
         functools.update_wrapper(self, fn)
 
@@ -182,9 +281,9 @@ class Fused:
                               f"{str(e)[:200]}); running eager torch ops", RuntimeWarning, stacklevel=2)
         return self.fn(*args, **kwargs)
 
-    def artifact_path(self, key: str) -> Path:
+    def artifact_path(self, key: str, alternate: int = 0) -> Path:
         name = re.sub(r"[^A-Za-z0-9_.]", "_", f"{self.fn.__module__}.{self.fn.__qualname__}")
-        return kernel_cache_dir() / f"{name}-{key}.bin"
+        return kernel_cache_dir() / f"{name}-{key}{f'.{alternate}' if alternate else ''}.bin"
 
     def _call_precompiled(self, args: tuple, kwargs: dict):
         args, kwargs = tuple(_as_tensor(a) for a in args), {k: _as_tensor(v) for k, v in kwargs.items()}
@@ -198,20 +297,40 @@ class Fused:
                 self._keys[sig] = key
         if key is None:
             return _MISSING
-        if key not in self._precompiled:
-            self._precompiled[key] = self._load_or_build(key, args, kwargs)
-        compiled = self._precompiled[key]
+        alts = self._precompiled.setdefault(key, [])
+        if len(alts) == 1:  # the common case: its own guard check, no second one
+            try:
+                return alts[0](*args, **kwargs)
+            except RuntimeError as e:
+                if "GuardManager check failed" not in str(e):
+                    raise
+        elif alts:
+            last = self._last.get(key, 0)
+            for i in [last] + [j for j in range(len(alts)) if j != last]:
+                if _guards_pass(alts[i], args, kwargs):
+                    self._last[key] = i
+                    return alts[i](*args, **kwargs)
+        # no artifact of this key so far fits the call (a size range or relation its guards assumed): the next
+        # saved one, else a new one
+        compiled = self._next_alternate(key, alts, args, kwargs)
         if compiled is None:
             return _MISSING
-        try:
-            return compiled(*args, **kwargs)
-        except RuntimeError as e:
-            if "GuardManager check failed" not in str(e):
-                raise
-            # the artifact's guards reject this call (a relation between sizes it assumed): just in time
-            log.debug("%s: precompiled kernel's guards reject this call; compiling it just in time (%s)",
-                      self.fn.__qualname__, str(e)[:200])
-            return _MISSING
+        self._last[key] = len(alts) - 1
+        return compiled(*args, **kwargs)
+
+    def _next_alternate(self, key: str, alts: list, args: tuple, kwargs: dict):
+        """Load the key's saved artifacts after those in ``alts`` until one passes the call's guards, else make
+        the next (appended to ``alts``); None where none can be (a graph break, MAX_ALTERNATES reached)."""
+        while key not in self._closed and len(alts) < MAX_ALTERNATES:
+            compiled = self._load_or_build(key, args, kwargs, len(alts))
+            if compiled is None:
+                self._closed.add(key)
+                break
+            alts.append(compiled)
+            if _guards_pass(compiled, args, kwargs):
+                return compiled
+        log.debug("%s: no precompiled kernel fits this call; compiling it just in time", self.fn.__qualname__)
+        return None
 
     def _call_signature(self, args: tuple, kwargs: dict) -> tuple | None:
         """What call_key depends on in this call, as ``_signature``s (dynamic ints by kind only); None where
@@ -224,11 +343,13 @@ class Fused:
             return None
         return (torch.is_grad_enabled(), len(args), *parts)
 
-    def _load_or_build(self, key: str, args: tuple, kwargs: dict):
-        path = self.artifact_path(key)
+    def _load_or_build(self, key: str, args: tuple, kwargs: dict, alternate: int = 0):
+        """The key's artifact number ``alternate``: loaded when saved (its guards may not fit this call),
+        else made from this call and saved; None when it cannot be made."""
+        path = self.artifact_path(key, alternate)
         if path.is_file():
             try:
-                with open(path, "rb") as f:
+                with open(path, "rb") as f, _isa_probe_skipped():
                     return torch.compiler.load_compiled_function(f, f_globals=self.fn.__globals__)
             except Exception as e:  # a torn or foreign file: made again
                 log.warning("%s: unreadable precompiled kernel %s (%s); compiling it again", self.fn.__qualname__,
@@ -241,6 +362,7 @@ class Fused:
 
             with fx_config.patch(use_duck_shape=False):
                 compiled = torch.compile(self.fn, dynamic=True, fullgraph=True).aot_compile((args, kwargs))
+            _record_isas()
         except Exception as e:  # a graph break, or no compiler: the just-in-time path decides
             log.debug("%s: no precompiled kernel (%s: %s)", self.fn.__qualname__, type(e).__name__, str(e)[:200])
             return None

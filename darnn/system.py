@@ -25,7 +25,7 @@ from scenegen.layouts import open_dataset
 
 from .association import carry
 from .data import load_sample
-from .device import pick_device
+from .device import autocast, pick_device, pick_precision
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
 from .inference import carry_states
@@ -65,10 +65,11 @@ class _Labeller:
     ones carry their states by data association with the poses KinectFusion uses, between frames or through
     the map)."""
 
-    def __init__(self, source: str, ds: Dataset, association: str, device: torch.device, every: int = 1):
+    def __init__(self, source: str, ds: Dataset, association: str, device: torch.device, every: int = 1,
+                 precision: str | None = None):
         self.source, self.ds, self.association, self.every = source, ds, association, every
         self.association_seconds = 0.0
-        self.model = self.cfg = None
+        self.model = self.cfg = self.precision = None
         self.classes = ds.classes if source == "gt" else []
         if source not in ("gt", "none"):
             self.model, self.cfg = load_checkpoint(source, str(device))
@@ -79,6 +80,9 @@ class _Labeller:
                 self.classes = self.model.class_list or _generic_classes(self.model.num_classes)
             self.device = next(self.model.parameters()).device
             self.K = torch.as_tensor(ds.K, dtype=torch.float32, device=self.device)
+            # evaluate's rule: None runs at the training's precision (bf16 only where the device has it natively)
+            self.precision = pick_precision(precision or ("auto" if self.cfg.precision == "bf16" else self.cfg.precision),
+                                            self.device)
         self.h = self.w = self.prev = None
 
     @torch.no_grad()
@@ -91,7 +95,8 @@ class _Labeller:
             return torch.from_numpy(scene.label(index).astype(np.int64))
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
-            logits = self.model(s.x[None].to(self.device))
+            with autocast(self.device, self.precision):  # the network alone in bf16 (darnn.inference)
+                logits = self.model(s.x[None].to(self.device))
         else:  # states carried from the last labelled frame, between frames or through the map, then the step
             t0 = time.perf_counter()
             if self.association == "frames" or self.prev is None:
@@ -100,9 +105,10 @@ class _Labeller:
                 a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
                 self.h, self.w = carry(a, self.h, self.w)
             self.association_seconds += time.perf_counter() - t0
-            logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
+            with autocast(self.device, self.precision):  # the DA-RU update leaves autocast (RecurrentFCN.step)
+                logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
-        return torch.softmax(logits[0], 0).cpu()
+        return torch.softmax(logits[0].float(), 0).cpu()
 
 
 def _generic_classes(n: int) -> list[dict]:
@@ -117,14 +123,16 @@ WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
 
 def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
-               points: PointsConfig | None = None, box_from_scene: bool = True, label_every: int = 1) -> dict:
+               points: PointsConfig | None = None, box_from_scene: bool = True, label_every: int = 1,
+               precision: str | None = None) -> dict:
     """Fuse one video of ``data`` (a folder in any layout, a ``scenegen.layouts.DataSpec`` or a Dataset);
     ``scene_name`` None: the dataset's one video. ``labels``: gt (the label pass), none (geometry only) or a
     checkpoint (its classes label the map; a dataset with labels must have the same ones).
     ``box_from_scene``: centre the volume on the scene's extent where the dataset knows it, unless cfg names
     a centre (otherwise KinectFusion centres it on the first frame's points). ``label_every`` K: the labels
     (network or ground truth) of every K-th frame only; the map carries them between, and a recurrent
-    network's states are carried from the last labelled frame."""
+    network's states are carried from the last labelled frame. ``precision`` (auto, fp32, bf16) the
+    network's; None: the one it was trained at, as ``evaluate`` does."""
     cfg = cfg or KinFuConfig()
     points = points or PointsConfig()
     if association not in ASSOCIATIONS:
@@ -165,7 +173,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         extent = ds.scene_extent(scene_name)
         if extent is not None:
             cfg = dataclasses.replace(cfg, box_centre=tuple(float(v) for v in (extent[0] + extent[1]) / 2))
-    labeller = _Labeller(labels, ds, association, dev, label_every)
+    labeller = _Labeller(labels, ds, association, dev, label_every, precision)
     classes = labeller.classes
     kf = KinectFusion(cfg, ds.K, ds.height, ds.width, len(classes) if labels != "none" else 0, dev)
     stage = {"preprocess": 0.0, "track": 0.0, "network": 0.0, "association": 0.0, "integrate": 0.0, "raycast": 0.0}
@@ -198,7 +206,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         "box": {"min": box_lo.tolist(), "max": kf.volume.extent.cpu().numpy().tolist()},
         "scene": scene_name, "layout": ds.layout, "frames": len(scene), "poses": cfg.poses, "labels": labels,
         "association": association, "volume": cfg.volume.kind, "label_fusion": cfg.volume.label_fusion,
-        "label_every": label_every,
+        "label_every": label_every, "precision": labeller.precision,
         "device": str(dev), "lost_frames": kf.lost,
         "seconds": total, "warmup_frames": warmup, "fps": n / steady if steady else 0.0,
         "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},

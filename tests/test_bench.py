@@ -81,17 +81,28 @@ def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
     assert bad.returncode == 2 and "--size" in bad.stderr
 
 
-def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "precision",
-                           "--scenes", "2", "--frames", "4", "--size", "64x48", "--width", "0.125", "--iterations", "3",
-                           "--backbone-weights", "none", "--steps", "2", "--device", "cpu", "--no-progress",
-                           "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path, tiny_data):
+    bench = [sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "precision", "--data", str(tiny_data),
+             "--steps", "2", "--device", "cpu", "--no-progress"]
+    proc = subprocess.run(bench + ["--width", "0.125", "--iterations", "3", "--backbone-weights", "none",
+                                   "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     r = json.loads((tmp_path / "precision.json").read_text())
-    assert r["bf16_minus_fp32"]["videos"] == 1  # the one test video of 2 scenes (the interval: tests/test_timing.py)
+    assert r["bf16_minus_fp32"]["videos"] == 1  # the one test video (the interval: tests/test_timing.py)
     for p in ("fp32", "bf16"):
         assert json.loads((tmp_path / p / "train_config.json").read_text())["precision"] == p
     assert r["bf16_speedup"] > 0
+    # inference only: the fp32 network evaluated in both precisions, its forward pass timed in both
+    proc = subprocess.run(bench + ["--checkpoint", str(tmp_path / "fp32" / "checkpoint.pt"), "--out",
+                                   str(tmp_path / "inference")], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    i = json.loads((tmp_path / "inference" / "precision.json").read_text())
+    assert i["mode"] == "inference" and i["network"]["trained_precision"] == "fp32"
+    assert i["mean_iou"]["fp32"] == pytest.approx(r["mean_iou"]["fp32"], abs=1e-9)  # the same network, the same videos
+    assert abs(i["mean_iou"]["bf16"] - i["mean_iou"]["fp32"]) < 0.2 and i["forward_seconds"]["bf16"] > 0
+    bad = subprocess.run(bench[:5] + ["--checkpoint", str(tmp_path / "fp32" / "checkpoint.pt")], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--checkpoint needs --data" in bad.stderr
 
 
 def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):

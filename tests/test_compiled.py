@@ -150,7 +150,7 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
         assert isinstance(fused, Fused) and fused.available
         close(fused(*args), fused.fn(*args))
         # served by a precompiled artifact (floats as 0-d tensors), not by the just-in-time fallback
-        assert any(c is not None for c in fused._precompiled.values()), fused.fn.__qualname__
+        assert any(fused._precompiled.values()), fused.fn.__qualname__
     assert (idx >= 0).all() and (wgt > 0).any() and (sp._corner_labels.fn(vol.probs, idx, wgt) >= 0).sum() > 100
 
 
@@ -262,18 +262,33 @@ def test_a_kernel_is_precompiled_once_and_a_later_process_loads_it_without_traci
     assert saved[0].stat().st_size > 100
 
 
-def test_a_call_the_artifact_does_not_fit_is_compiled_just_in_time(tmp_path, monkeypatch):
+def test_a_call_the_artifact_does_not_fit_gets_an_alternate_then_just_in_time(tmp_path, monkeypatch):
+    """A key whose artifact's guards reject a call (here a key too coarse; in KinectFusion a size range
+    inductor chose code by) gets a second artifact, saved beside the first, which a later process loads
+    and picks by the guards; past MAX_ALTERNATES the just-in-time kernel serves the call."""
     import darnn.compiled as dc
 
     monkeypatch.setenv("DARNN_KERNEL_CACHE", str(tmp_path))
     monkeypatch.setattr(dc, "call_key", lambda fn, args, kwargs, dynamic=(): "one-key-for-all")  # a key too coarse
-    fused = Fused(_bilateral.fn)
     depth = 0.5 + 0.1 * torch.rand(20, 24)
-    two = torch.nn.functional.pad(depth, (2,) * 4)
+    two, one = (torch.nn.functional.pad(depth, (r,) * 4) for r in (2, 1))  # radius 1: the radius-2 artifact rejects it
+    fused = Fused(_bilateral.fn)
     close(fused(two, 2, 4.5, 0.03), _bilateral.fn(two, 2, 4.5, 0.03))
-    one = torch.nn.functional.pad(depth, (1,) * 4)  # radius 1: the radius-2 artifact's guards reject it
     close(fused(one, 1, 4.5, 0.03), _bilateral.fn(one, 1, 4.5, 0.03))
-    assert fused._compiled is not None and fused.available  # the just-in-time kernel served it
+    assert fused._compiled is None and len(fused._precompiled["one-key-for-all"]) == 2
+    assert sorted(p.name.split("-")[-1] for p in tmp_path.rglob("*_bilateral-*.bin")) == ["all.1.bin", "all.bin"]
+    later = Fused(_bilateral.fn)  # a later process: both loaded from disk, each call served by the one that fits
+    with monkeypatch.context() as m:
+        m.setattr(torch, "compile", lambda *a, **k: pytest.fail("compiled although both were saved"))
+        for _ in range(2):
+            close(later(one, 1, 4.5, 0.03), _bilateral.fn(one, 1, 4.5, 0.03))
+            close(later(two, 2, 4.5, 0.03), _bilateral.fn(two, 2, 4.5, 0.03))
+    assert len(later._precompiled["one-key-for-all"]) == 2 and later._compiled is None
+    monkeypatch.setattr(dc, "MAX_ALTERNATES", 1)
+    capped = Fused(_bilateral.fn)
+    close(capped(two, 2, 4.5, 0.03), _bilateral.fn(two, 2, 4.5, 0.03))
+    close(capped(one, 1, 4.5, 0.03), _bilateral.fn(one, 1, 4.5, 0.03))
+    assert capped._compiled is not None and capped.available  # the just-in-time kernel served it
 
 
 def test_the_key_follows_arguments_and_code():
@@ -296,3 +311,37 @@ def test_the_key_follows_arguments_and_code():
             assert dc.package_digest() != real
     finally:
         dc.package_digest.cache_clear()
+
+
+@pytest.mark.skipif(__import__("platform").machine() not in ("x86_64", "AMD64"), reason="inductor probes x86 ISAs")
+def test_the_vector_isa_probe_is_recorded_once_and_then_skipped_while_loading(tmp_path, monkeypatch):
+    """Loading a saved kernel makes inductor probe each vector ISA in child processes; once one process
+    has seen them all pass (darnn.compiled._record_isas), later ones tell inductor (only while loading),
+    and a record made with another compiler, or with an ISA that failed, is not believed."""
+    import json
+
+    from torch._inductor import config as inductor_config, cpu_vec_isa
+
+    from darnn import compiled
+
+    monkeypatch.setenv("DARNN_KERNEL_CACHE", str(tmp_path))
+    monkeypatch.setattr(inductor_config.cpp, "vec_isa_ok", None)
+    compiled._isas_known_good.cache_clear()
+    cpu_vec_isa.valid_vec_isa_list()  # what a kernel's load or build runs (cached in the process)
+    compiled._record_isas()
+    record = json.loads(compiled._isa_record_path().read_text())
+    assert record["candidates"] == compiled._isa_candidates() and record["compiler"] == compiled._compiler_identity()
+    compiled._isas_known_good.cache_clear()
+    if record["valid"] != record["candidates"]:  # a compiler that cannot build one of them: never skipped
+        assert not compiled._isas_known_good()
+        return
+    assert compiled._isas_known_good()
+    with compiled._isa_probe_skipped():
+        assert inductor_config.cpp.vec_isa_ok is True
+    assert inductor_config.cpp.vec_isa_ok is None  # just-in-time compilations keep their cache keys
+    for change in ({"compiler": ["/elsewhere/g++", 1, 2]}, {"valid": record["valid"][1:]}):
+        compiled._isa_record_path().write_text(json.dumps({**record, **change}))
+        compiled._isas_known_good.cache_clear()
+        with compiled._isa_probe_skipped():
+            assert inductor_config.cpp.vec_isa_ok is None
+    compiled._isas_known_good.cache_clear()

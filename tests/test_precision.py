@@ -56,3 +56,26 @@ def test_under_bf16_the_recurrence_and_association_stay_fp32():
             assert h.dtype == w.dtype == logits.dtype == torch.float32
             out[precision] = h
     np.testing.assert_allclose(out["bf16"].numpy(), out["fp32"].numpy(), atol=0.05 * float(out["fp32"].abs().max()))
+
+
+def test_fuse_runs_the_network_at_the_precision_asked_and_else_at_the_trainings(tmp_path, tiny_data):
+    """fuse's labeller (darnn.system): bf16 changes the class probabilities a little (the network ran in
+    bf16) and fp32 is what an fp32-trained network runs at by default."""
+    from darnn.system import _Labeller
+    from darnn.train import TrainConfig, train
+    from scenegen.layouts import open_dataset
+
+    train(TrainConfig(model="darnn", input="rgbd", width=0.125, dim=16, iterations=2, lr=0.01, checkpoint_every=2,
+                      device="cpu", jitter=False, precision="fp32"), tiny_data, tmp_path / "net", progress=False)
+    ds = open_dataset(tiny_data)
+    scene = ds.scene(ds.scene_names("test")[0])
+    cpu = torch.device("cpu")
+    probs = {}
+    for asked in (None, "fp32", "bf16"):
+        lab = _Labeller(str(tmp_path / "net" / "checkpoint.pt"), ds, "frames", cpu, precision=asked)
+        assert lab.precision == (asked or "fp32")
+        probs[asked] = torch.stack([lab(scene, i, torch.from_numpy(scene.poses[i]), None) for i in range(3)])
+    assert probs["bf16"].dtype == torch.float32
+    np.testing.assert_array_equal(probs[None].numpy(), probs["fp32"].numpy())
+    diff = (probs["bf16"] - probs["fp32"]).abs().max()
+    assert 0 < diff < 0.05
