@@ -392,9 +392,10 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
     for fold_cfg, fold_ds in folds:
         ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"
         sha = file_sha256(ckpt)
-        for source in mapping_sources(cfg.preset):
-            poses, rule, every = parse_source(source)
-            for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
+        for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
+            point_cache = {}  # a video's maps share its reference points' projections into its frames
+            for source in mapping_sources(cfg.preset):
+                poses, rule, every = parse_source(source)
                 out = cfg.out / "mapping" / source / name
                 done = fmt.read_json(out / "stats.json") if (out / "stats.json").is_file() else None
                 # a map is kept only when the DA-RNN now in this folder labelled it (the cell can be retrained)
@@ -405,7 +406,7 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
                     kc = kinfu_config(cfg, fold_ds, name, poses)
                     kc.volume.label_fusion = rule
                     fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc,
-                               label_every=every)
+                               label_every=every, point_cache=point_cache)
                     done = fmt.read_json(out / "stats.json")
                 result.setdefault(source, {})[name] = done
     return result, extra

@@ -31,7 +31,7 @@ from .models.backbone import file_sha256
 from .inference import carry_states
 from .train import RECURRENT, check_classes, load_checkpoint
 from .kinfu.fusion import KinectFusion, KinFuConfig
-from .kinfu.semantic import point_labels, precision_recall, semantic_mesh, visible, vote_point_labels
+from .kinfu.semantic import Projections, point_labels, precision_recall, semantic_mesh, visible, vote_point_labels
 from .kinfu.trajectory import ate, rpe, write_tum
 
 ASSOCIATIONS = ("frames", "map")
@@ -124,7 +124,7 @@ WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
 def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
                points: PointsConfig | None = None, box_from_scene: bool = True, label_every: int = 1,
-               precision: str | None = None) -> dict:
+               precision: str | None = None, point_cache: dict | None = None) -> dict:
     """Fuse one video of ``data`` (a folder in any layout, a ``scenegen.layouts.DataSpec`` or a Dataset);
     ``scene_name`` None: the dataset's one video. ``labels``: gt (the label pass), none (geometry only) or a
     checkpoint (its classes label the map; a dataset with labels must have the same ones).
@@ -132,7 +132,9 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     a centre (otherwise KinectFusion centres it on the first frame's points). ``label_every`` K: the labels
     (network or ground truth) of every K-th frame only; the map carries them between, and a recurrent
     network's states are carried from the last labelled frame. ``precision`` (auto, fp32, bf16) the
-    network's; None: the one it was trained at, as ``evaluate`` does."""
+    network's; None: the one it was trained at, as ``evaluate`` does. ``point_cache``: a dict kept across
+    calls on the same video (Table 4's maps of it): its reference points and their projections into its
+    frames are made once (a call on another video starts it afresh)."""
     cfg = cfg or KinFuConfig()
     points = points or PointsConfig()
     if association not in ASSOCIATIONS:
@@ -221,9 +223,15 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         stats["classes"] = [c["name"] for c in classes]
         if ds.has_labels:
             stats["map_labels_2d"] = _map_iou(kf, scene, est, classes, depths)
-        ref = ds.reference_points(scene_name, points.spacing)
+        key = ("reference", str(ds.root), scene_name, points.spacing)
+        ref = point_cache.get(key) if point_cache is not None else None
+        if ref is None:
+            ref = ds.reference_points(scene_name, points.spacing)
+            if point_cache is not None:
+                point_cache.clear()  # one video's at a time
+                point_cache[key] = ref
         if ref is not None:
-            stats["points_3d"] = _points(ref, kf, depths, scene.poses, est, ds.K, classes, points)
+            stats["points_3d"] = _points(ref, kf, depths, scene.poses, est, ds.K, classes, points, point_cache)
     colours = np.asarray([c["color"] for c in classes], dtype=np.uint8) if classes else None
     mesh = semantic_mesh(kf.volume, colours if labels != "none" else None)
     tmp = out / ".map.ply.tmp"
@@ -253,19 +261,26 @@ def _map_iou(kf: KinectFusion, scene, poses: np.ndarray, classes: list[dict], de
             "unlabelled_fraction": float(cm.matrix[:, 0].sum() / max(cm.matrix.sum(), 1))}
 
 
-def _points(ref, kf: KinectFusion, depths, poses, est, K, classes: list[dict], cfg: PointsConfig) -> dict:
+def _points(ref, kf: KinectFusion, depths, poses, est, K, classes: list[dict], cfg: PointsConfig,
+            cache: dict | None = None) -> dict:
     """3D point precision and recall per class (the paper's Table 4) of the final map, at the dataset's
-    reference points (``PointsConfig``)."""
+    reference points (``PointsConfig``). ``cache``: fuse_scene's ``point_cache`` (the points' projections
+    into the dataset's frames kept for the video's next map)."""
     pts, truth = ref
     known = np.isfinite(poses).all(axis=(1, 2))
     ds_depths, ds_poses = [d for d, k in zip(depths, known) if k], poses[known]
+    proj = None
+    if cache is not None:
+        proj = cache.get("projections")
+        if proj is None or not proj.matches(pts, ds_depths, ds_poses, K, cfg.tolerance):
+            proj = cache["projections"] = Projections(pts, ds_depths, ds_poses, K, cfg.tolerance)
     if cfg.method == "map":
-        seen = visible(pts, ds_depths, ds_poses, K, cfg.tolerance)
+        seen = visible(pts, ds_depths, ds_poses, K, cfg.tolerance, proj)
         pred = point_labels(kf.volume, pts[seen])
     else:
         frames = (kf.volume.labels_for_frame(torch.from_numpy(d), kf.K, torch.from_numpy(p).float()).cpu().numpy()
                   for d, p, k in zip(depths, est, known) if k)  # one frame at a time: a long video's would not fit
-        seen, pred = vote_point_labels(pts, ds_depths, ds_poses, K, frames, len(classes), cfg.tolerance)
+        seen, pred = vote_point_labels(pts, ds_depths, ds_poses, K, frames, len(classes), cfg.tolerance, proj)
         pred = pred[seen]
     present = sorted(set(truth[seen].tolist()))
     pr = precision_recall(truth[seen], pred, present)

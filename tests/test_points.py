@@ -189,3 +189,15 @@ def test_vote_point_labels_over_the_cubes_in_view_equal_the_whole_cloud(monkeypa
     assert np.array_equal(culled[0], whole[0]) and np.array_equal(culled[1], whole[1])
     assert np.array_equal(seen_culled, semantic.visible(pts, depths, poses, K, 0.005))
     assert 1000 < whole[0].sum() < 0.5 * n and (whole[1] >= 0).sum() > 500
+    # the projections kept for a video's next map (Projections) give the same answer, made once
+    proj = semantic.Projections(pts, depths, poses, K, None)
+    calls = []
+    monkeypatch.setattr(semantic, "_project", lambda *a, _p=semantic._project: calls.append(1) or _p(*a))
+    for _ in range(2):
+        kept = semantic.vote_point_labels(pts, depths, poses, K, iter(frames), 5, None, proj)
+        assert np.array_equal(kept[0], whole[0]) and np.array_equal(kept[1], whole[1])
+    assert len(calls) == len(poses)  # projected once, voted twice
+    assert proj.matches(pts, [d.copy() for d in depths], poses.copy(), K, None)
+    moved = poses.copy()
+    moved[0, 0, 3] += 0.01
+    assert not proj.matches(pts, depths, moved, K, None) and not proj.matches(pts, depths, poses, K, 0.005)

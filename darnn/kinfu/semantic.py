@@ -37,37 +37,77 @@ def _cells(points: np.ndarray) -> CloudCells | None:
     return CloudCells(points) if len(points) > 50_000 else None
 
 
+class Projections:
+    """Each frame's visible points and their pixels (``_project``) for one set of points seen by one video,
+    made on first use and kept (int32: a room's 300,000 points a frame, 120 frames, about 290 MB): Table
+    4's maps of one video (dataset and KinectFusion poses, the ablations) see the same points from the
+    same dataset frames, and projecting a room's cloud took about half a second a frame.
+    points (P, 3); depths [(H, W)] metres; poses (N, 4, 4) camera to world (the dataset's)."""
+
+    def __init__(self, points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
+                 tolerance: float | None):
+        self.points, self.depths, self.poses, self.K, self.tolerance = points, depths, poses, K, tolerance
+        self._frames: list[tuple[np.ndarray, np.ndarray]] | None = None
+
+    def matches(self, points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
+                tolerance: float | None) -> bool:
+        """Whether these are the inputs it was made for (the same arrays, or equal ones)."""
+        same = lambda a, b: a is b or (a.shape == b.shape and np.array_equal(a, b))  # noqa: E731
+        return (tolerance == self.tolerance and same(points, self.points) and same(poses, self.poses)
+                and same(np.asarray(K), np.asarray(self.K)) and len(depths) == len(self.depths)
+                and all(same(a, b) for a, b in zip(depths, self.depths)))
+
+    def __iter__(self):
+        if self._frames is None:
+            cells = _cells(self.points)
+            self._frames = []
+            for depth, pose in zip(self.depths, self.poses):
+                idx, pix = _project(self.points, depth, pose, self.K, self.tolerance, cells)
+                self._frames.append((idx.astype(np.int32), pix.astype(np.int32)))
+        return iter(self._frames)
+
+
 def visible(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
-            tolerance: float | None = 0.005) -> np.ndarray:
+            tolerance: float | None = 0.005, projections: Projections | None = None) -> np.ndarray:
     """(P,) bool: the point projects into some frame where the frame's depth is within ``tolerance``
-    of the point's (the paper's visibility test). depths: [(H, W)] metres; poses (N, 4, 4) camera to world."""
+    of the point's (the paper's visibility test). depths: [(H, W)] metres; poses (N, 4, 4) camera to world.
+    ``projections``: those of these inputs, made earlier (``Projections``)."""
     seen = np.zeros(len(points), dtype=bool)
-    cells = _cells(points)
-    for depth, pose in zip(depths, poses):
-        seen[_project(points, depth, pose, K, tolerance, cells)[0]] = True
+    for idx, _ in projections if projections is not None else _OneUse(points, depths, poses, K, tolerance):
+        seen[idx] = True
     return seen
 
 
 def vote_point_labels(points: np.ndarray, depths: list[np.ndarray], poses: np.ndarray, K: np.ndarray,
                       frame_labels: Iterable[np.ndarray], num_classes: int,
-                      tolerance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      tolerance: float | None = None,
+                      projections: Projections | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The paper's 3D point labels (Table 4): each point (P, 3) projected into every frame with the
     dataset's poses (N, 4, 4), visible where ``_project`` says so, votes there for the map's label of its
     pixel in ``frame_labels`` [(H, W) ints, -1 none: the map rendered into the frame with the map's own
     poses; read one at a time, a generator will do]; its label is the most frequent vote. Returns visible
-    (P,) bool and labels (P,) int64, -1 for a point never visible or with no vote."""
+    (P,) bool and labels (P,) int64, -1 for a point never visible or with no vote. ``projections``:
+    those of these inputs, made earlier (``Projections``)."""
     votes = np.zeros(len(points) * num_classes, dtype=np.int32)  # (P, C) flat: np.add.at's fast 1-D path
     seen = np.zeros(len(points), dtype=bool)
-    cells = _cells(points)
-    for depth, pose, labels in zip(depths, poses, frame_labels):
-        idx, pix = _project(points, depth, pose, K, tolerance, cells)
+    if projections is None:
+        projections = _OneUse(points, depths, poses, K, tolerance)
+    for (idx, pix), labels in zip(projections, frame_labels):
         seen[idx] = True
         lab = labels.reshape(-1)[pix]
         vote = (lab >= 0) & (lab < num_classes)
-        np.add.at(votes, idx[vote] * num_classes + lab[vote], 1)
+        np.add.at(votes, idx[vote].astype(np.int64) * num_classes + lab[vote], 1)
     votes = votes.reshape(len(points), num_classes)
     out = np.where(votes.sum(1) > 0, votes.argmax(1), -1)
     return seen, out
+
+
+class _OneUse(Projections):
+    """Projections made frame by frame and not kept (a call without a cache holds one frame's at a time)."""
+
+    def __iter__(self):
+        cells = _cells(self.points)
+        return (_project(self.points, d, p, self.K, self.tolerance, cells) for d, p in zip(self.depths, self.poses))
 
 
 def precision_recall(truth: np.ndarray, predicted: np.ndarray, class_ids: list[int]) -> dict[int, dict]:
