@@ -5,6 +5,7 @@ and the layout's index files are written: an interrupted conversion leaves OUT u
 command again resumes after the last finished scene."""
 from __future__ import annotations
 
+import inspect
 import os
 import shutil
 import time
@@ -35,6 +36,12 @@ def partial_dir(out: Path) -> Path:
     return out.parent / f".{out.name}.partial"
 
 
+def writer_options(to: str) -> list[str]:
+    """The keyword options layout ``to``'s writer takes (its ``write_scene``'s after ``progress``)."""
+    params = list(inspect.signature(LAYOUTS[to].write_scene).parameters)
+    return params[params.index("progress") + 1:] if "progress" in params else []
+
+
 def convert(src: DataSpec, out: Path | str, to: str, progress: bool = True, options: dict | None = None) -> ConvertSummary:
     """Convert the dataset ``src`` into layout ``to`` at ``out`` (which must not exist, or be empty);
     ``options``: keyword arguments of the target layout's writer (rgbd-scenes-v2: ``cloud_voxel``)."""
@@ -46,6 +53,10 @@ def convert(src: DataSpec, out: Path | str, to: str, progress: bool = True, opti
     need = REQUIRES.get(to)
     if need and need not in ds.passes:
         raise DatasetError(f"{to} needs {need}s; this {ds.layout} dataset has none (it has {', '.join(ds.passes)})")
+    takes = writer_options(to)
+    if set(options) - set(takes):
+        raise DatasetError(f"{to} takes no option {', '.join(sorted(set(options) - set(takes)))} "
+                           f"({'its options: ' + ', '.join(takes) if takes else 'it takes none'})")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DatasetError(f"{out} exists and is not empty; convert into a new folder")
     if Path(src.path).resolve() == out.resolve():

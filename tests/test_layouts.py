@@ -95,6 +95,12 @@ def test_v2_cloud_voxel_option_coarser_cloud_same_frames(native, tmp_path):
         bad = run_cli("convert", str(native), str(tmp_path / "bad"), *args, "--no-progress")
         assert bad.returncode == 2 and "--cloud-voxel" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "bad").exists()
+    # the library call: an option the target's writer does not take is named, before anything is written
+    with pytest.raises(DatasetError, match="native takes no option cloud_voxel"):
+        convert(DataSpec(str(native)), tmp_path / "bad", "native", progress=False, options={"cloud_voxel": 0.01})
+    with pytest.raises(DatasetError, match="its options: cloud_voxel"):
+        convert(DataSpec(str(native)), tmp_path / "bad", "rgbd-scenes-v2", progress=False, options={"voxel": 0.01})
+    assert not (tmp_path / "bad").exists()
 
 
 def test_cloud_cells_give_the_labels_of_the_whole_cloud(native, tmp_path):

@@ -123,8 +123,8 @@ class KinectFusion:
 
     def fuse(self, probs: torch.Tensor | None = None) -> FrameResult:
         """Integrate the tracked frame (and its class probabilities (C, H, W), or class ids (H, W) as an
-        integer tensor) and raycast the model from
-        its pose. A lost frame is not integrated and keeps the last model maps."""
+        integer tensor) and raycast the model from its pose. A lost frame is not integrated and keeps the
+        last model maps."""
         result, depth = self._pending
         t0 = time.perf_counter()
         if not result.lost:

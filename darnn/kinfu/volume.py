@@ -249,11 +249,10 @@ class TSDFVolume:
     def integrate(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor,
                   probs: torch.Tensor | None = None) -> int:
         """Fuse one depth image (H, W) seen from ``pose``; with ``probs`` (C, H, W) (or class ids (H, W), an
-        integer tensor) also fuse class probabilities into the voxels within one truncation of the surface. Only voxels in blocks the
-        truncation band passes through are visited (as voxel-hashing systems do; free space farther away
-        is not carved),
-        and of those only the ones that project into the image with a measurement. Returns the number of
-        voxels updated."""
+        integer tensor) also fuse class probabilities into the voxels within one truncation of the surface.
+        Only voxels in blocks the truncation band passes through are visited (as voxel-hashing systems do;
+        free space farther away is not carved), and of those only the ones that project into the image with
+        a measurement. Returns the number of voxels updated."""
         K = K.to(self.device, torch.float32)
         pose = pose.to(self.device, torch.float32)
         depth = depth.to(self.device, torch.float32)
