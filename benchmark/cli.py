@@ -29,11 +29,24 @@ def _depth_scale_option():
                         "checked against its clouds; tum 5000).")
 
 
-def _spec(data: Path, format_: str | None, intrinsics: str | None, depth_scale: float | None):
-    """The dataset and its reading options as one DataSpec (a bad option is a one-line error)."""
+def _view_size_option():
+    return typer.Option(None, "--size", help="Read the frames at WxH (resized as darnn-bench run reads them: a "
+                        "network trained by a preset is evaluated at its size, e.g. 160x120 for rgbd-scenes).")
+
+
+def _frame_step_option():
+    return typer.Option(1, help="Read every N-th frame of each video (the rgbd-scenes presets: 5).")
+
+
+def _spec(data: Path, format_: str | None, intrinsics: str | None, depth_scale: float | None,
+          size: str | None = None, frame_step: int = 1):
+    """The dataset and its reading options as one DataSpec (a bad option is a one-line error); ``size`` WxH
+    and ``frame_step``: the view a preset reads it through."""
     from scenegen.layouts import DataSpec
 
-    return DataSpec.from_options(data, format_, intrinsics, depth_scale)
+    check_positive(PROG, {"--frame-step": frame_step})
+    views = {"frame_step": frame_step, **({"size": _size("--size", size)} if size else {})}
+    return DataSpec.from_options(data, format_, intrinsics, depth_scale, **views)
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="The DA-RNN paper's experiments: train, evaluate and fuse networks, make and compare the "
                        "tables; `bench` holds the speed, memory and scale benchmarks.")
@@ -166,7 +179,8 @@ def precision_cmd(
     data: Path | None = typer.Option(None, help="A scenegen dataset (default: render --scenes x --frames)."),
     scenes: int = typer.Option(20),
     frames: int = typer.Option(10),
-    size: str = typer.Option("160x120", help="Image size WxH of the rendered dataset."),
+    size: str | None = typer.Option(None, help="WxH of the rendered dataset (default 160x120); with --checkpoint, "
+                                    "the size --data is read at (default: its own)."),
     model: str = typer.Option("fcn"),
     input_: str = typer.Option("depth", "--input"),
     iterations: int = typer.Option(300, help="Training iterations in each precision."),
@@ -177,6 +191,8 @@ def precision_cmd(
                               "in each precision."),
     checkpoint: Path | None = typer.Option(None, help="Inference only: this trained network evaluated on --data's "
                                            "test split in both precisions, its forward pass timed in both."),
+    frame_step: int = typer.Option(1, help="With --checkpoint: read every N-th frame of --data's videos (--size "
+                                   "is the size they are read at)."),
     device: str = typer.Option("auto"),
     out: Path = typer.Option(Path("results/bench/precision"), help="Folder for precision.json and both runs."),
     progress: bool = typer.Option(True),
@@ -186,14 +202,15 @@ def precision_cmd(
     from .speed.precision import PrecisionConfig, report, run, run_inference
 
     check_positive(PROG, {"--scenes": scenes, "--frames": frames, "--iterations": iterations, "--steps": steps})
-    w, h = _size("--size", size)
+    w, h = _size("--size", size or "160x120")
     cfg = PrecisionConfig(scenes, frames, w, h, model=model, input=input_, iterations=iterations, lr=lr, vgg_width=width,
                           backbone=None if backbone_weights == "none" else backbone_weights, timing_steps=steps,
                           device=device)
     if checkpoint is not None:
         if data is None:
             fail(PROG, "--checkpoint needs --data (the dataset whose test split it is evaluated on)")
-        _run_and_report(lambda: run_inference(cfg, checkpoint, data, out, progress), report, out / "precision.json")
+        spec = _spec(data, None, None, None, size, frame_step)
+        _run_and_report(lambda: run_inference(cfg, checkpoint, spec, out, progress), report, out / "precision.json")
         return
     _run_and_report(lambda: run(cfg, data, out, progress), report, out / "precision.json")
 
@@ -264,6 +281,8 @@ def evaluate_cmd(
     format_: str | None = _format_option(),
     intrinsics: str | None = _intrinsics_option(),
     depth_scale: float | None = _depth_scale_option(),
+    size: str | None = _view_size_option(),
+    frame_step: int = _frame_step_option(),
     out: Path = typer.Option(..., help="Folder for metrics.json (and predictions/)."),
     split: str = typer.Option("test"),
     save_predictions: bool = typer.Option(False, help="Write predictions/<scene>/<frame>.png (class ids)."),
@@ -274,8 +293,8 @@ def evaluate_cmd(
     """Per-class IoU and mean IoU over a split, videos run frame by frame with states carried."""
     from darnn.evaluate import evaluate
 
-    r = evaluate(checkpoint, _spec(data, format_, intrinsics, depth_scale), out, split, save_predictions, device,
-                 progress, precision=precision)
+    r = evaluate(checkpoint, _spec(data, format_, intrinsics, depth_scale, size, frame_step), out, split,
+                 save_predictions, device, progress, precision=precision)
     classes = ", ".join(f"{k} {v:.3f}" for k, v in r["per_class_iou"].items() if v is not None)
     typer.echo(f"{r['model']}-{r['input']} on {r['frames']} {split} frames: mean IoU {r['mean_iou']:.3f} ({classes})")
 
@@ -288,6 +307,8 @@ def fuse_cmd(
     format_: str | None = _format_option(),
     intrinsics: str | None = _intrinsics_option(),
     depth_scale: float | None = _depth_scale_option(),
+    size: str | None = _view_size_option(),
+    frame_step: int = _frame_step_option(),
     poses: str = typer.Option("icp", help="icp (tracked) or gt (the dataset's)."),
     labels: str = typer.Option("gt", help="gt (the label pass), none (geometry only), or a checkpoint.pt whose "
                                "network labels the map (its classes, on a dataset without labels)."),
@@ -346,7 +367,7 @@ def fuse_cmd(
     vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None,
                       kind=volume, max_blocks=max_blocks or None, label_fusion=label_fusion)
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
-    s = fuse_scene(_spec(data, format_, intrinsics, depth_scale), scene, out, cfg, labels, association, device,
+    s = fuse_scene(_spec(data, format_, intrinsics, depth_scale, size, frame_step), scene, out, cfg, labels, association, device,
                    progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene",
                    label_every=label_every, precision=precision)
     ate_text = f"ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm" if s["ate"] else "no ground truth (no ATE)"

@@ -330,3 +330,16 @@ def test_evaluate_from_the_command_line_on_the_train_split_saves_its_predictions
         union = tp[c] + fp[c] + fn[c]
         got = metrics["per_class_iou"][cls["name"]]
         assert (got is None) if union == 0 else got == pytest.approx(tp[c] / union)
+    # --size and --frame-step: the view a preset reads the data through (every 2nd frame at 32x24)
+    view = tmp_path / "view"
+    proc = run_bench("evaluate", "--checkpoint", str(tmp_path / "run" / "checkpoint.pt"), "--data", str(tiny_data),
+                     "--out", str(view), "--split", "train", "--size", "32x24", "--frame-step", "2",
+                     "--save-predictions", "--device", "cpu", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((view / "metrics.json").read_text())["frames"] == sum(
+        (len(ds.scene(n)) + 1) // 2 for n in train_scenes)
+    some = next((view / "predictions" / train_scenes[0]).iterdir())
+    assert fmt.read_png(some).shape == (24, 32)
+    bad = run_bench("evaluate", "--checkpoint", str(tmp_path / "run" / "checkpoint.pt"), "--data", str(tiny_data),
+                    "--out", str(tmp_path / "bad"), "--size", "32", "--no-progress")
+    assert bad.returncode == 2 and "--size" in bad.stderr and not (tmp_path / "bad").exists()

@@ -97,11 +97,11 @@ def run(cfg: PrecisionConfig, data: Path | None, out: Path, progress: bool = Tru
     return result
 
 
-def run_inference(cfg: PrecisionConfig, checkpoint: Path, data: Path, out: Path, progress: bool = True) -> dict:
+def run_inference(cfg: PrecisionConfig, checkpoint: Path, data, out: Path, progress: bool = True) -> dict:
     """A trained network (``checkpoint``) on ``data``'s test split in fp32 and in bf16: mean IoU of each, their
     paired difference over the test videos, evaluation frames/s, and one frame's forward pass (the network
-    alone: the FCN, or DA-RNN's step from zero states) timed in both, interleaved. ``cfg``: timing_steps,
-    device."""
+    alone: the FCN, or DA-RNN's step from zero states) timed in both, interleaved. ``data``: a folder or a
+    ``DataSpec`` (the view a preset read it through). ``cfg``: timing_steps, device."""
     device = pick_device(cfg.device)
     out.mkdir(parents=True, exist_ok=True)
     model, tc = load_checkpoint(checkpoint, cfg.device)
@@ -118,7 +118,8 @@ def run_inference(cfg: PrecisionConfig, checkpoint: Path, data: Path, out: Path,
     diff = paired_bootstrap(np.asarray(mats["bf16"]), np.asarray(mats["fp32"]))
     ratio = round_ratios(times["fp32"], times["bf16"])
     result = {
-        "mode": "inference", "checkpoint": str(checkpoint), "data": str(data),
+        "mode": "inference", "checkpoint": str(checkpoint),
+        "data": data.to_dict() if hasattr(data, "to_dict") else str(data),
         "network": {"model": tc.model, "input": tc.input, "vgg_width": tc.width, "trained_precision": tc.precision},
         "size": [ds.width, ds.height], "config": asdict(cfg), "device": str(device),
         "native_bf16": pick_precision("auto", device) == "bf16",  # else oneDNN emulates it (slower)
