@@ -14,8 +14,9 @@ from darnn.distributed import World, world_from_env
 from darnn.train import TrainConfig, train
 from scenegen.errors import UserError
 
+# fp32 on every CPU: auto picks bf16 where the CPU has it natively, whose roundings depend on how a batch is split
 TINY = ["--model", "darnn", "--input", "rgb", "--width", "0.125", "--lr", "0.02", "--lr-step", "1000",
-        "--device", "cpu", "--no-progress"]
+        "--device", "cpu", "--precision", "fp32", "--no-progress"]
 
 
 def torchrun(*args, ranks=2, popen=False):
@@ -48,7 +49,8 @@ def test_two_ranks_of_batch_1_equal_one_process_of_batch_2(tmp_path, tiny_data):
                    "--checkpoint-every", "1", "--batch", "1", *TINY).stdout
     assert out.count("trained darnn-rgb to iteration 4") == 1 and "2 ranks x batch 1" in out  # rank 0 alone prints
     one = train(TrainConfig(model="darnn", input="rgb", width=0.125, iterations=4, lr=0.02, lr_step=1000,
-                            checkpoint_every=1, device="cpu", batch=2), tiny_data, tmp_path / "one", progress=False)
+                            checkpoint_every=1, device="cpu", batch=2, precision="fp32"), tiny_data, tmp_path / "one",
+                  progress=False)
     a, b = weights(ddp / "checkpoint.pt"), weights(tmp_path / "one" / "checkpoint.pt")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
