@@ -339,6 +339,7 @@ def fuse_cmd(
     """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label
     scores. Any layout (TUM sequences with --labels none or a checkpoint); rooms need a box that holds them
     (--voxel-size, --dims)."""
+    from darnn.device import PRECISIONS
     from darnn.kinfu import KinFuConfig, VolumeConfig
     from darnn.system import PointsConfig, fuse_scene
 
@@ -349,7 +350,7 @@ def fuse_cmd(
     check_choice(PROG, "--label-fusion", label_fusion, ("average", "bayes"))
     check_positive(PROG, {"--label-every": label_every})
     if precision is not None:
-        check_choice(PROG, "--precision", precision, ("auto", "fp32", "bf16"))
+        check_choice(PROG, "--precision", precision, PRECISIONS)
     if max_blocks < 0:
         fail(PROG, f"--max-blocks must be >= 0, got {max_blocks}")
     check_positive(PROG, {"--voxel-size": voxel_size, "--truncation": truncation})

@@ -240,6 +240,19 @@ def _guards_pass(compiled, args: tuple, kwargs: dict) -> bool:
     return True if check is None else bool(check(*args, **kwargs))
 
 
+def _call_guarded(compiled, args: tuple, kwargs: dict, check_first: bool):
+    """A precompiled kernel's result, or _MISSING where its guards reject the call (checked first, or found by
+    the error the call raises)."""
+    if check_first and not _guards_pass(compiled, args, kwargs):
+        return _MISSING
+    try:
+        return compiled(*args, **kwargs)
+    except RuntimeError as e:
+        if "GuardManager check failed" not in str(e):
+            raise
+        return _MISSING
+
+
 class Fused:
     """``Fused(fn)``, or ``Fused.dynamic("n", ...)(fn)``: int arguments of those names (a sample count, an
     image or grid size used only in arithmetic) are symbols in the precompiled artifact, so one serves
@@ -298,18 +311,14 @@ class Fused:
         if key is None:
             return _MISSING
         alts = self._precompiled.setdefault(key, [])
-        if len(alts) == 1:  # the common case: its own guard check, no second one
-            try:
-                return alts[0](*args, **kwargs)
-            except RuntimeError as e:
-                if "GuardManager check failed" not in str(e):
-                    raise
-        elif alts:
-            last = self._last.get(key, 0)
-            for i in [last] + [j for j in range(len(alts)) if j != last]:
-                if _guards_pass(alts[i], args, kwargs):
-                    self._last[key] = i
-                    return alts[i](*args, **kwargs)
+        last = self._last.get(key, 0)
+        for i in ([last] + [j for j in range(len(alts)) if j != last]) if alts else []:
+            # one artifact (the common case) checks its own guards; among several, a failed check is cheaper
+            # than the error a rejected call raises
+            out = _call_guarded(alts[i], args, kwargs, check_first=len(alts) > 1)
+            if out is not _MISSING:
+                self._last[key] = i
+                return out
         # no artifact of this key so far fits the call (a size range or relation its guards assumed): the next
         # saved one, else a new one
         compiled = self._next_alternate(key, alts, args, kwargs)

@@ -59,6 +59,12 @@ def pick_precision(preference: str, device: torch.device) -> str:
     return "bf16" if device.type == "cpu" and _cpu_has_native_bf16() else "fp32"
 
 
+def inference_precision(asked: str | None, trained: str, device: torch.device) -> str:
+    """The precision a trained network runs at: ``asked`` (auto, fp32, bf16), else the one it was trained at,
+    a bf16-trained one falling back to fp32 where this device has no native bf16."""
+    return pick_precision(asked or ("auto" if trained == "bf16" else trained), device)
+
+
 def autocast(device: torch.device, precision: str):
     """The context the network's forward runs in: bf16 autocast, or a disabled one for fp32."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")

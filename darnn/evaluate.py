@@ -15,7 +15,7 @@ from scenegen.errors import UserError
 from scenegen.layouts import open_dataset
 
 from .association import association_quality
-from .device import pick_precision
+from .device import inference_precision
 from .inference import Variant, label_videos_variants, pad_to_grid
 from .metrics import ConfusionMatrix
 from .train import RECURRENT, check_classes, load_checkpoint
@@ -56,7 +56,7 @@ def evaluate_variants(checkpoint: Path | str, data, variants: dict[str, Variant]
     shared work (loading, FCN half, scoring) plus its own association and recurrence."""
     model, cfg = load_checkpoint(checkpoint, device)
     dev = next(model.parameters()).device
-    prec = pick_precision(precision or ("auto" if cfg.precision == "bf16" else cfg.precision), dev)
+    prec = inference_precision(precision, cfg.precision, dev)
     ds = open_dataset(data)
     if not ds.has_labels:
         raise UserError(f"{ds.root} ({ds.layout}) has no labels to score against")

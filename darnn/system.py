@@ -25,10 +25,10 @@ from scenegen.layouts import open_dataset
 
 from .association import carry
 from .data import load_sample
-from .device import autocast, pick_device, pick_precision
+from .device import autocast, inference_precision, pick_device
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
-from .inference import carry_states
+from .inference import carry_states, frame_logits
 from .train import RECURRENT, check_classes, load_checkpoint
 from .kinfu.fusion import KinectFusion, KinFuConfig
 from .kinfu.semantic import Projections, point_labels, precision_recall, semantic_mesh, visible, vote_point_labels
@@ -80,9 +80,7 @@ class _Labeller:
                 self.classes = self.model.class_list or _generic_classes(self.model.num_classes)
             self.device = next(self.model.parameters()).device
             self.K = torch.as_tensor(ds.K, dtype=torch.float32, device=self.device)
-            # evaluate's rule: None runs at the training's precision (bf16 only where the device has it natively)
-            self.precision = pick_precision(precision or ("auto" if self.cfg.precision == "bf16" else self.cfg.precision),
-                                            self.device)
+            self.precision = inference_precision(precision, self.cfg.precision, self.device)  # as evaluate
         self.h = self.w = self.prev = None
 
     @torch.no_grad()
@@ -95,8 +93,7 @@ class _Labeller:
             return torch.from_numpy(scene.label(index).astype(np.int64))
         s = dataclasses.replace(load_sample(self.ds, scene, index, self.cfg.input), pose=pose.double().cpu())
         if self.cfg.model not in RECURRENT:
-            with autocast(self.device, self.precision):  # the network alone in bf16 (darnn.inference)
-                logits = self.model(s.x[None].to(self.device))
+            logits = frame_logits(self.model, s, self.device, self.precision)
         else:  # states carried from the last labelled frame, between frames or through the map, then the step
             t0 = time.perf_counter()
             if self.association == "frames" or self.prev is None:

@@ -17,9 +17,8 @@ import torch
 from scenegen.dataset import Dataset
 from scenegen.layouts import open_dataset
 
-from darnn.data import TrainSampler
+from darnn.data import TrainSampler, load_sample
 from darnn.device import pick_device, pick_precision
-from darnn.data import load_sample
 from darnn.evaluate import evaluate
 from darnn.inference import frame_logits
 from darnn.metrics import paired_bootstrap
