@@ -12,7 +12,7 @@ from darnn.kinfu import KinFuConfig, SparseTSDFVolume, TSDFVolume, VolumeConfig
 from darnn.kinfu.icp import _frame_rows, _normal_equations
 from darnn.kinfu.preprocess import _bilateral, _block_mean, normal_map, vertex_map
 from darnn.kinfu.raycast import _bracketed_crossing, _gradient_normals, _trilinear
-from darnn.kinfu.volume import _band_block_ids, _label_update, _project_voxels, _running_average
+from darnn.kinfu.volume import _band_block_ids, _fuse_labels_, _project_voxels, _running_average
 from darnn.models import daru_update
 
 rc, sp = (importlib.import_module(f"darnn.kinfu.{m}") for m in ("raycast", "sparse"))  # (kinfu's raycast: a function)
@@ -131,24 +131,35 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
     cases += [(sp._corner_labels, (vol.probs, idx, wgt)), (sp._band_block_keys, (sdepth, sK, spose, svs, 0.04)),
               (sp._band_box_cells, (sdepth, sK, spose, svs, 0.04, bmin + 1, dims - 2)),  # some samples outside
               (_block_mean, (depth, 0.09)),
-              (_label_update, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
-                               torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "average", 100.0)),
-              (_label_update, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
-                               torch.randint(0, 7, (1200,)), torch.randint(0, 1200, (900,)), "average", 100.0)),  # ids
-              (_label_update, (torch.softmax(torch.randn(4000, 5), 1), torch.randint(0, 3, (4000,)).float(),
+              (_fuse_labels_, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "average", 100.0, 5)),
+              (_fuse_labels_, (torch.rand(4000, 5), torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.randint(0, 7, (1200,)), torch.randint(0, 1200, (900,)), "average", 100.0, 5)),  # ids
+              (_fuse_labels_, (torch.softmax(torch.randn(4000, 5), 1), torch.randint(0, 3, (4000,)).float(),
                                torch.randperm(4000)[:900], torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "bayes",
-                               100.0)),
-              (sp._block_running_average, (torch.rand(60, 512) * 2 - 1, torch.rand(60, 512) * 60,
-                                           torch.randn(60, 512) * 0.05, torch.rand(60, 512) > 0.4, 0.04, 50.0))]
+                               100.0, 5)),
+              (_fuse_labels_, (torch.rand(5, 4000).T, torch.randint(0, 3, (4000,)).float(), torch.randperm(4000)[:900],
+                               torch.rand(1200, 5), torch.randint(0, 1200, (900,)), "average", 100.0, 5)),  # the dense grid's
+              (sp._block_running_average_, (torch.rand(80 * 512) * 2 - 1, torch.rand(80 * 512) * 60, torch.randperm(80)[:60],
+                                            torch.randn(60 * 512) * 0.05, torch.rand(60 * 512) > 0.4, 0.04, 50.0)),
+              (sp._voxel_slots, (torch.randperm(80)[:60], torch.randperm(60 * 512)[:5000].sort().values))]
     a, h, x = (torch.randn(2, 8, 12, 10) for _ in range(3))
     w = torch.rand(2, 8, 12, 10) * 5
     h_new = daru_update.FORWARD.fn(a, h, w, x, 1e-6)[0]
     cases += [(daru_update.FORWARD, (a, h, w, x, 1e-6)),
               (daru_update.BACKWARD, (torch.randn_like(a), torch.randn_like(a), a, h, w, x, h_new, 1e-6))]
     assert {f for f, _ in cases} == _all_fused()  # a new kernel gets its case here
+    copies = lambda args: [a.clone() if isinstance(a, torch.Tensor) else a for a in args]  # noqa: E731
     for fused, args in cases:
         assert isinstance(fused, Fused) and fused.available
-        close(fused(*args), fused.fn(*args))
+        compiled_args, eager_args = copies(args), copies(args)
+        out, expected = fused(*compiled_args), fused.fn(*eager_args)
+        if out is None:  # an in-place kernel: what it wrote is its answer
+            assert any(not torch.equal(a, b) for a, b in zip(compiled_args, args) if isinstance(a, torch.Tensor))
+        else:
+            close(out, expected)
+        tensors = lambda args: tuple(a for a in args if isinstance(a, torch.Tensor))  # noqa: E731
+        close(tensors(compiled_args), tensors(eager_args))  # the inputs as the eager function leaves them
         # served by a precompiled artifact (floats as 0-d tensors), not by the just-in-time fallback
         assert any(fused._precompiled.values()), fused.fn.__qualname__
     assert (idx >= 0).all() and (wgt > 0).any() and (sp._corner_labels.fn(vol.probs, idx, wgt) >= 0).sum() > 100

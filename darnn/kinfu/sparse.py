@@ -312,12 +312,24 @@ def _band_box_cells(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs
 
 
 @Fused
-def _block_running_average(tsdf: torch.Tensor, weight: torch.Tensor, sdf: torch.Tensor, keep: torch.Tensor,
-                           trunc: float, max_weight: float):
-    """New TSDF and weight rows (M, 512) of M blocks after one observation sdf (M, 512) at the voxels kept
-    (M, 512) bool, the others as they were: the dense volume's update (``tsdf_update``), a block at a time."""
-    new, new_w = tsdf_update(tsdf, weight, sdf, trunc, max_weight)
-    return torch.where(keep, new, tsdf), torch.where(keep, new_w, weight)
+def _block_running_average_(tsdf: torch.Tensor, weight: torch.Tensor, slots: torch.Tensor, sdf: torch.Tensor,
+                            keep: torch.Tensor, trunc: float, max_weight: float) -> None:
+    """In place, the TSDF and weights (slots x 512,) of the blocks in ``slots`` (M,) after one observation
+    sdf (M 512,) at the voxels kept (M 512,) bool, the others as they were: the dense volume's update
+    (``tsdf_update``), a block's row (512 voxels, contiguous in storage) read and written whole, in the
+    kernel's one loop (row copies instead of gathering and scattering the kept voxels one by one)."""
+    rows_t, rows_w = tsdf.view(-1, VOXELS), weight.view(-1, VOXELS)  # 512 a constant: no division per voxel
+    old_t, old_w = rows_t.index_select(0, slots), rows_w.index_select(0, slots)
+    keep = keep.view(-1, VOXELS)
+    new, new_w = tsdf_update(old_t, old_w, sdf.view(-1, VOXELS), trunc, max_weight)
+    rows_t.index_put_((slots,), torch.where(keep, new, old_t))
+    rows_w.index_put_((slots,), torch.where(keep, new_w, old_w))
+
+
+@Fused
+def _voxel_slots(slots: torch.Tensor, near: torch.Tensor) -> torch.Tensor:
+    """Storage positions (L,) of voxels ``near`` (L,), flat positions among the blocks ``slots`` (M,) x 512."""
+    return slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
 
 
 class SparseTSDFVolume:
@@ -413,17 +425,11 @@ class SparseTSDFVolume:
         R, t = pose[:3, :3], pose[:3, 3]
         corner = R.T @ (vs * first.float() - t).T  # (3, M) camera coordinates of the first voxels
         sdf, pix, keep = _project_voxels(corner, vs * R.T @ self._block_xyz.T, depth, K, self.cfg.bilinear_depth, trunc)
-        # the touched blocks' rows (512 voxels each, contiguous in storage) read, updated where kept, written
-        # back: row copies instead of gathering and scattering the kept voxels one by one
-        rows_t, rows_w = self.tsdf.view(-1, VOXELS), self.weight.view(-1, VOXELS)
-        new, new_w = _block_running_average(rows_t.index_select(0, slots), rows_w.index_select(0, slots),
-                                            sdf.view(-1, VOXELS), keep.view(-1, VOXELS), trunc, self.cfg.max_weight)
-        rows_t.index_copy_(0, slots, new)
-        rows_w.index_copy_(0, slots, new_w)
+        _block_running_average_(self.tsdf, self.weight, slots, sdf, keep, trunc, self.cfg.max_weight)
         if probs is not None and self.probs is not None:
             band = trunc if self.cfg.label_band is None else self.cfg.label_band
             near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
-            li = slots.index_select(0, torch.div(near, VOXELS, rounding_mode="floor")) * VOXELS + near % VOXELS
+            li = _voxel_slots(slots, near)
             fuse_labels(self.probs, self.label_weight, li, observation_rows(probs, self.device), self.cfg.label_fusion,
                         self.cfg.label_max_weight, pix.index_select(0, near))
         return int(keep.sum())

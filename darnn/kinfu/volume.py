@@ -51,16 +51,27 @@ def fuse_labels(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, ob
     640x480 frame, 8 classes)."""
     if pix is None:
         pix = torch.arange(obs.shape[0], device=obs.device)
-    new, new_w = _label_update(probs, weight, idx, obs, pix, rule, cap)
-    probs.index_copy_(0, idx, new)
-    weight.index_copy_(0, idx, new_w)
+    _fuse_labels_(probs, weight, idx, obs, pix, rule, cap, probs.shape[1])
 
 
 @Fused
+def _fuse_labels_(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, image: torch.Tensor,
+                  pix: torch.Tensor, rule: str, cap: float, classes: int) -> None:
+    """``fuse_labels`` in place: the gathers, the update and the writes in one loop (a separate index_copy_
+    of the new rows took a third of the update's time). ``classes`` (C) is a constant of the kernel: with C
+    a symbol every element's row and class took an integer division (1.5x the time, 7 classes)."""
+    probs = probs.view(-1, classes)
+    if image.dtype.is_floating_point:
+        image = image.view(-1, classes)
+    new, new_w = _label_update(probs, weight, idx, image, pix, rule, cap)
+    probs.index_put_((idx,), new)
+    weight.index_put_((idx,), new_w)
+
+
 def _label_update(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, image: torch.Tensor,
                   pix: torch.Tensor, rule: str, cap: float):
-    """``fuse_labels``'s new probabilities (L, C) and weights (L,), the gathers and the update in one loop
-    (eager, ten passes over the (L, C) values took 16 ms of a 640x480 frame with 8 classes)."""
+    """``fuse_labels``'s new probabilities (L, C) and weights (L,) (eager, ten passes over the (L, C) values
+    took 16 ms of a 640x480 frame with 8 classes: it runs inside ``_fuse_labels_``'s kernel)."""
     w_old = weight.index_select(0, idx)
     old = probs.index_select(0, idx)
     if image.dtype.is_floating_point:
@@ -156,6 +167,9 @@ def _project_voxels(corner: torch.Tensor, offsets: torch.Tensor, depth: torch.Te
     (V = 512 M, block-major): projective sdf (V,) (depth minus z, along the optical axis), the nearest
     pixel (V,), and whether the voxel is updated (V,): in front of the camera, inside the image, with a
     measurement, and no more than one truncation behind it."""
+    # a block's 512 voxels as a constant of the kernel: with a symbol, each voxel's block and place in it took
+    # two integer divisions and its offsets a gather (1.3x the time of a 160x120 frame's 1600 blocks)
+    offsets = offsets.reshape(3, BLOCK ** 3)
     cam = (corner[:, :, None] + offsets[:, None, :]).reshape(3, -1)  # rows: the fast layout on a CPU
     z = cam[2]
     h, w = depth.shape
