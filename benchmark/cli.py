@@ -337,8 +337,8 @@ def fuse_cmd(
     progress: bool = typer.Option(True),
 ) -> None:
     """KinectFusion over one video with label fusion: trajectory, semantic mesh, ATE/RPE, 2D and 3D label
-    scores. Any layout (TUM sequences with --labels none or a checkpoint); rooms need a box that holds them
-    (--voxel-size, --dims)."""
+    scores. Any layout (TUM sequences with --labels none or a checkpoint); rooms too: the map is sparse
+    voxel blocks where the surface is, no box to size (--volume dense: one box of --dims voxels)."""
     from darnn.device import PRECISIONS
     from darnn.kinfu import KinFuConfig, VolumeConfig
     from darnn.system import PointsConfig, fuse_scene
