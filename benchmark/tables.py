@@ -399,7 +399,9 @@ def recorded_data(results: dict, data=None):
 
 
 def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3, data=None) -> bool:
-    """RGB, depth, ground truth, FCN and DA-RNN labels for a few test frames (one input with both)."""
+    """RGB, depth, ground truth, FCN and DA-RNN labels for a few test frames (one input with both). Without the
+    dataset or the frames' predictions (a folder of committed outputs only) an earlier figure stays. Whether
+    there is one."""
     import matplotlib.pyplot as plt
 
     from scenegen.layouts import open_dataset
@@ -409,20 +411,22 @@ def plot_qualitative(results: dict, path: Path, root: Path, frames: int = 3, dat
     try:
         ds = open_dataset(recorded_data(results, data))
     except UserError:
-        return False
+        return path.is_file()
     if not pairs:
         return False
     inp = pairs[0]
     scene_name = results["cells"][f"fcn-{inp}"]["test_scenes"][0]
     scene = ds.scene(scene_name)
     idx = np.linspace(0, len(scene) - 1, frames).astype(int)
+    pred = lambda m, i: root / "predictions" / f"{m}-{inp}" / f"seed{results['seed']}" / scene_name / f"{i:06d}.png"  # noqa: E731
+    if not all(pred(m, int(i)).is_file() for m in ("fcn", "darnn") for i in idx):
+        return path.is_file()
     colours = _colours(results, ds.classes)
     cols = ["RGB", "depth", "ground truth", f"FCN {INPUT_NAMES[inp]}", f"DA-RNN {INPUT_NAMES[inp]}"]
     fig, axes = plt.subplots(frames, 5, figsize=(12, 2.2 * frames), squeeze=False)
     for r, i in enumerate(idx):
         f = scene.frame(int(i))
-        preds = [fmt.read_png(root / "predictions" / f"{m}-{inp}" / f"seed{results['seed']}" / scene_name / f"{i:06d}.png")
-                 for m in ("fcn", "darnn")]
+        preds = [fmt.read_png(pred(m, int(i))) for m in ("fcn", "darnn")]
         for c, img in enumerate([f.color, f.depth, colours[f.label], colours[preds[0]], colours[preds[1]]]):
             axes[r, c].imshow(img, cmap="viridis" if c == 1 else None)
             axes[r, c].set_axis_off()

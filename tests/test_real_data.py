@@ -76,6 +76,14 @@ def test_run_on_rgbd_scenes_v2_makes_tables_1_2_and_4(folders, tmp_path, monkeyp
     proc = bench("tables", str(out), "--data", str(moved))
     assert proc.returncode == 0 and (out / "qualitative.png").is_file(), proc.stderr
     assert (out / "report.md").read_text() == report
+    # a folder of the committed outputs only (no predictions/, the dataset still in place): the tables rebuild,
+    # the figure and the report's line for it stay
+    kept = tmp_path / "kept"
+    shutil.copytree(out, kept, ignore=shutil.ignore_patterns("predictions", "train", "mapping"))
+    figure = (kept / "qualitative.png").read_bytes()
+    proc = bench("tables", str(kept))
+    assert proc.returncode == 0, proc.stderr
+    assert (kept / "qualitative.png").read_bytes() == figure and "![qualitative.png]" in (kept / "report.md").read_text()
 
 
 def test_fuse_a_tum_sequence_without_labels(folders, tmp_path):
