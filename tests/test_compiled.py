@@ -150,6 +150,7 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
               (daru_update.BACKWARD, (torch.randn_like(a), torch.randn_like(a), a, h, w, x, h_new, 1e-6))]
     assert {f for f, _ in cases} == _all_fused()  # a new kernel gets its case here
     copies = lambda args: [a.clone() if isinstance(a, torch.Tensor) else a for a in args]  # noqa: E731
+    tensors = lambda args: tuple(a for a in args if isinstance(a, torch.Tensor))  # noqa: E731
     for fused, args in cases:
         assert isinstance(fused, Fused) and fused.available
         compiled_args, eager_args = copies(args), copies(args)
@@ -158,7 +159,6 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
             assert any(not torch.equal(a, b) for a, b in zip(compiled_args, args) if isinstance(a, torch.Tensor))
         else:
             close(out, expected)
-        tensors = lambda args: tuple(a for a in args if isinstance(a, torch.Tensor))  # noqa: E731
         close(tensors(compiled_args), tensors(eager_args))  # the inputs as the eager function leaves them
         # served by a precompiled artifact (floats as 0-d tensors), not by the just-in-time fallback
         assert any(fused._precompiled.values()), fused.fn.__qualname__
