@@ -95,13 +95,14 @@ class _Labeller:
         if self.cfg.model not in RECURRENT:
             logits = frame_logits(self.model, s, self.device, self.precision)
         else:  # states carried from the last labelled frame, between frames or through the map, then the step
-            t0 = time.perf_counter()
+            t0, cast0 = time.perf_counter(), kf.cast_seconds
             if self.association == "frames" or self.prev is None:
                 self.h, self.w, _ = carry_states(self.model, s, self.prev, self.h, self.w, self.K, self.device)
             else:  # frame t+1 back-projected with its pose, tested against the map seen from t
                 a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
                 self.h, self.w = carry(a, self.h, self.w)
-            self.association_seconds += time.perf_counter() - t0
+            # the map's raycast, when this read it first, is the raycast stage's
+            self.association_seconds += time.perf_counter() - t0 - (kf.cast_seconds - cast0)
             with autocast(self.device, self.precision):  # the DA-RU update leaves autocast (RecurrentFCN.step)
                 logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
@@ -188,9 +189,9 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
         depths.append(depth)
         res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
-        t0, a0 = time.perf_counter(), labeller.association_seconds
+        t0, a0, c0 = time.perf_counter(), labeller.association_seconds, kf.cast_seconds
         probs = labeller(scene, i, res.pose, kf)
-        stage["network"] += time.perf_counter() - t0 - (labeller.association_seconds - a0)
+        stage["network"] += time.perf_counter() - t0 - (labeller.association_seconds - a0) - (kf.cast_seconds - c0)
         kf.fuse(probs)
         for k, v in res.seconds.items():
             stage[k] += v

@@ -131,6 +131,22 @@ def test_raycasting_the_fused_volume_reproduces_the_input_depth(pair):
     assert ((maps.normals[both] * rays).sum(-1) < 0).float().mean() > 0.98
 
 
+def test_the_model_is_raycast_only_when_read_and_then_from_the_last_fused_pose(pair):
+    scene = pair.scene(pair.scene_names()[0])
+    kf = _fused(pair, scene, [0, 1])  # dataset poses: nothing reads the model between frames
+    assert kf.cast_seconds == 0.0
+    f = scene.frame(1)
+    want = kf.model_maps(torch.from_numpy(f.pose).float(), torch.from_numpy(f.depth), kf.cfg.raycast_stride)
+    maps = kf.maps
+    assert kf.cast_seconds > 0.0 and kf.maps is maps  # cast once, on the first read
+    assert torch.equal(maps.depth, want.depth) and torch.equal(maps.normals, want.normals)
+    # tracking reads it every frame: the cast's seconds are reported as the raycast stage, not tracking's
+    icp = _fused(pair, scene, [0], poses="icp")
+    icp.track(torch.from_numpy(f.depth))
+    res = icp.fuse()
+    assert res.seconds["raycast"] > 0.0 and res.seconds["raycast"] == icp.cast_seconds
+
+
 def test_icp_recovers_a_known_motion_and_flags_a_frame_without_depth(pair):
     scene = pair.scene(pair.scene_names()[0])
     kf = _fused(pair, scene, [0], poses="icp")

@@ -62,7 +62,10 @@ class KinectFusion:
         self.device = torch.device(device)
         self.K = torch.as_tensor(K, dtype=torch.float32, device=self.device)
         self.volume: TSDFVolume | SparseTSDFVolume | None = None
-        self.maps: ModelMaps | None = None  # the model raycast from the last pose
+        self._maps: ModelMaps | None = None  # the model raycast from the last pose (``maps``)
+        self._cast_due: tuple[torch.Tensor, torch.Tensor] | None = None  # (pose, depth) of a raycast not made yet
+        self.cast_seconds = 0.0  # raycasting so far (it runs when its maps are first read: ``maps``)
+        self._cast_reported = 0.0  # of which already in a FrameResult
         self.poses: list[torch.Tensor] = []
         self.lost: list[int] = []
         self._velocity = torch.eye(4, dtype=torch.float64, device=self.device)
@@ -109,10 +112,11 @@ class KinectFusion:
             smooth = bilateral_filter(depth, self.cfg.bilateral_radius, self.cfg.sigma_space, self.cfg.sigma_depth)
             pyr = pyramid(smooth, self.K, self.cfg.levels)
             times["preprocess"] = time.perf_counter() - t0
-            t0 = time.perf_counter()
             last = self.poses[-1]
             init = last.double() @ self._velocity if self.cfg.constant_velocity else last.double()
-            res = track(pyr, self.maps, last, init.float(), self.cfg.icp)
+            maps = self.maps  # the last frame's raycast, made now (its seconds are the raycast's, not tracking's)
+            t0 = time.perf_counter()
+            res = track(pyr, maps, last, init.float(), self.cfg.icp)
             times["track"] = time.perf_counter() - t0
             lost, reason = res.lost, res.reason
             new_pose = last if lost else res.pose
@@ -130,15 +134,27 @@ class KinectFusion:
         if not result.lost:
             self.volume.integrate(depth, self.K, result.pose, probs)
         result.seconds["integrate"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        if not result.lost:
-            self.maps = self.model_maps(result.pose, depth, self.cfg.raycast_stride)
+        if not result.lost:  # the model seen from this pose: cast when something reads it (``maps``)
+            self._cast_due = (result.pose, depth)
             self._last_depth = depth
-        result.seconds["raycast"] = time.perf_counter() - t0
+        result.seconds["raycast"] = self.cast_seconds - self._cast_reported  # casts made since the last fuse
+        self._cast_reported = self.cast_seconds
         if result.lost:
             self.lost.append(len(self.poses))
         self.poses.append(result.pose)
         return result
+
+    @property
+    def maps(self) -> ModelMaps | None:
+        """The map's surface seen from the last fused frame's pose (``raycast_stride``), for ICP and map-based
+        association. Cast on first read after each fuse, not in it: with the dataset's poses and association
+        between frames nothing reads it, and its 2.3 ms a 160x120 frame were spent for nothing."""
+        if self._cast_due is not None:
+            t0 = time.perf_counter()
+            pose, depth = self._cast_due
+            self._maps, self._cast_due = self.model_maps(pose, depth, self.cfg.raycast_stride), None
+            self.cast_seconds += time.perf_counter() - t0
+        return self._maps
 
     def model_maps(self, pose: torch.Tensor, hint: torch.Tensor | None, stride: int = 1) -> ModelMaps:
         """The map's surface seen from ``pose``, at 1/stride of the frame size (pixels (stride i, stride j),
@@ -173,6 +189,9 @@ class KinectFusion:
         """(H, W) depth of the map's surface seen from the last pose, at the frame's full size."""
         if self.cfg.raycast_stride == 1:
             return self.maps.depth
-        if self._full[0] is not self.maps:  # cast once per frame, on demand
-            self._full = (self.maps, self.model_maps(self.poses[-1], self._last_depth).depth)
+        maps = self.maps
+        if self._full[0] is not maps:  # cast once per frame, on demand
+            t0 = time.perf_counter()
+            self._full = (maps, self.model_maps(self.poses[-1], self._last_depth).depth)
+            self.cast_seconds += time.perf_counter() - t0
         return self._full[1]
