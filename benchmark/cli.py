@@ -308,7 +308,9 @@ def fuse_cmd(
     intrinsics: str | None = _intrinsics_option(),
     depth_scale: float | None = _depth_scale_option(),
     size: str | None = _view_size_option(),
-    frame_step: int = _frame_step_option(),
+    frame_step: int = typer.Option(1, help="Map every N-th frame of the video (the rgbd-scenes presets: 5); with "
+                                   "--poses icp KinectFusion tracks the frames between too (tracking every N-th "
+                                   "frame of a handheld video loses it)."),
     poses: str = typer.Option("icp", help="icp (tracked) or gt (the dataset's)."),
     labels: str = typer.Option("gt", help="gt (the label pass), none (geometry only), or a checkpoint.pt whose "
                                "network labels the map (its classes, on a dataset without labels)."),
@@ -368,9 +370,10 @@ def fuse_cmd(
     vc = VolumeConfig(voxel_size=voxel_size, dims=(nx, ny, nz), truncation=truncation, label_band=label_band or None,
                       kind=volume, max_blocks=max_blocks or None, label_fusion=label_fusion)
     cfg = KinFuConfig(volume=vc, poses=poses, box_centre=centre)
-    s = fuse_scene(_spec(data, format_, intrinsics, depth_scale, size, frame_step), scene, out, cfg, labels, association, device,
+    check_positive(PROG, {"--frame-step": frame_step})
+    s = fuse_scene(_spec(data, format_, intrinsics, depth_scale, size), scene, out, cfg, labels, association, device,
                    progress, PointsConfig(points, tolerance=point_tolerance or None), box_from_scene=box_centre == "scene",
-                   label_every=label_every, precision=precision)
+                   label_every=label_every, precision=precision, frame_step=frame_step)
     ate_text = f"ATE RMSE {s['ate']['rmse'] * 1000:.2f} mm" if s["ate"] else "no ground truth (no ATE)"
     line = (f"{s['scene']}: {s['frames']} frames at {s['fps']:.2f} frames/s, {ate_text}, "
             f"{len(s['lost_frames'])} lost, map {s['map_bytes'] / 2 ** 20:.0f} MiB")

@@ -319,16 +319,25 @@ def kinfu_config(cfg: RunConfig, ds: Dataset, name: str, poses: str = "icp"):
     return KinFuConfig(volume=volume, poses=poses, box_centre=centre)
 
 
+def every_frame(cfg: RunConfig) -> Dataset:
+    """The run's dataset with every frame of each video, for tracking: a preset that reads every N-th frame
+    (``frame_step``) maps and labels those, but KinectFusion tracks them all (a handheld walk tracked every
+    5th frame loses track)."""
+    return open_dataset(dataclasses.replace(cfg.spec, frame_step=1))
+
+
 def track_video(cfg: RunConfig, ds: Dataset, name: str) -> np.ndarray:
-    """KinectFusion's (icp) camera-to-world poses (N, 4, 4) of one video with the preset's map, depth only."""
+    """KinectFusion's (icp) camera-to-world poses (N, 4, 4) of one video's frames in ``ds`` (the preset's
+    view: every ``frame_step``-th frame) with the preset's map, depth only, tracked over every frame."""
     from darnn.kinfu import KinectFusion
 
-    scene = ds.scene(name)
+    step = cfg.preset.frame_step
+    scene = (every_frame(cfg) if step > 1 else ds).scene(name)
     kf = KinectFusion(kinfu_config(cfg, ds, name), ds.K, ds.height, ds.width, device=pick_device(cfg.device))
     for i in range(len(scene)):
         pose = scene.poses[i]
         kf.process(torch.from_numpy(scene.depth(i)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
-    return torch.stack(kf.poses).double().cpu().numpy()
+    return torch.stack(kf.poses[::step]).double().cpu().numpy()
 
 
 def icp_trajectories(cfg: RunConfig, ds: Dataset, progress: bool) -> dict:
@@ -389,7 +398,9 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
         print(f"{cfg.data} ({ds.layout}) has no labelled 3D points: its videos are mapped, but there is no Table 4 "
               f"(RGB-D Scenes v2's pc/ clouds, or rendered meshes, give it)")
     result = {}
+    step = cfg.preset.frame_step
     for fold_cfg, fold_ds in folds:
+        full = every_frame(fold_cfg) if step > 1 else fold_ds
         ckpt = cfg.out / "train" / fold_cfg.cell_name("darnn", "rgbd") / f"seed{cfg.seed}" / "checkpoint.pt"
         sha = file_sha256(ckpt)
         for name in test_scenes(fold_cfg, fold_ds)[:cfg.preset.mapping_scenes]:
@@ -402,11 +413,13 @@ def run_mapping(cfg: RunConfig, ds: Dataset, progress: bool) -> tuple[dict, dict
                 # and it was made and scored the way this run does
                 if (not done or done.get("labels_sha256") != sha or done.get("points_3d", {}).get("method", "map") != pc.method
                         or done.get("label_fusion", "average") != rule or done.get("volume", "dense") != cfg.preset.volume
-                        or done.get("label_every", 1) != every):
+                        or done.get("label_every", 1) != every or done.get("frame_step", 1) != step):
                     kc = kinfu_config(cfg, fold_ds, name, poses)
                     kc.volume.label_fusion = rule
-                    fuse_scene(fold_ds, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc,
-                               label_every=every, point_cache=point_cache)
+                    # the video at its every frame: the map is made of the preset's every step-th, the icp
+                    # poses tracked over all
+                    fuse_scene(full, name, out, kc, str(ckpt), "frames", cfg.device, progress, points=pc,
+                               label_every=every, point_cache=point_cache, frame_step=step)
                     done = fmt.read_json(out / "stats.json")
                 result.setdefault(source, {})[name] = done
     return result, extra

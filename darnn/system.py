@@ -22,6 +22,7 @@ from scenegen.allocator import retain_freed_memory
 from scenegen.dataset import Dataset
 from scenegen.errors import UserError
 from scenegen.layouts import open_dataset
+from scenegen.layouts.views import FrameStep
 
 from .association import carry
 from .data import load_sample
@@ -122,7 +123,7 @@ WARMUP_FRAMES = 2  # frames left out of frames/s: they compile the fused kernels
 def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig | None = None,
                labels: str = "gt", association: str = "frames", device: str = "auto", progress: bool = True,
                points: PointsConfig | None = None, box_from_scene: bool = True, label_every: int = 1,
-               precision: str | None = None, point_cache: dict | None = None) -> dict:
+               precision: str | None = None, point_cache: dict | None = None, frame_step: int = 1) -> dict:
     """Fuse one video of ``data`` (a folder in any layout, a ``scenegen.layouts.DataSpec`` or a Dataset);
     ``scene_name`` None: the dataset's one video. ``labels``: gt (the label pass), none (geometry only) or a
     checkpoint (its classes label the map; a dataset with labels must have the same ones).
@@ -132,7 +133,11 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     network's states are carried from the last labelled frame. ``precision`` (auto, fp32, bf16) the
     network's; None: the one it was trained at, as ``evaluate`` does. ``point_cache``: a dict kept across
     calls on the same video (Table 4's maps of it): its reference points and their projections into its
-    frames are made once (a call on another video starts it afresh)."""
+    frames are made once (a call on another video starts it afresh). ``frame_step`` N: the map is made
+    of every N-th frame (0, N, 2N, ...: they are integrated, labelled and scored); with icp poses
+    KinectFusion tracks the frames between too, without integrating them, since a handheld video tracked
+    every N-th frame only loses track (``frames`` in the stats: the mapped ones; ``tracked_frames``: all
+    that were tracked; ``lost_frames``: the video's frame numbers)."""
     cfg = cfg or KinFuConfig()
     points = points or PointsConfig()
     if association not in ASSOCIATIONS:
@@ -142,9 +147,10 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     except ValueError as e:
         raise UserError(str(e)) from None
     points.validate()
-    if label_every < 1:
-        raise UserError(f"--label-every must be >= 1, got {label_every}")
-    ds = open_dataset(data)
+    if label_every < 1 or frame_step < 1:
+        raise UserError(f"--label-every and --frame-step must be >= 1, got {label_every} and {frame_step}")
+    video = open_dataset(data)  # every frame: what tracking reads
+    ds = FrameStep(video, frame_step) if frame_step > 1 else video  # the frames the map is made of
     if scene_name is None:
         names = ds.scene_names()
         if len(names) != 1:
@@ -165,7 +171,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     dev = pick_device(device)
     if dev.type == "cpu":
         retain_freed_memory()  # per-frame temporaries would page-fault anew (scenegen.allocator)
-    scene = ds.scene(scene_name)
+    scene, full = ds.scene(scene_name), video.scene(scene_name)
     known = np.isfinite(scene.poses).all(axis=(1, 2))
     if cfg.poses == "gt" and not known.all():
         raise UserError(f"{scene_name}: {int((~known).sum())} frames have no reference pose; fuse with --poses icp")
@@ -180,12 +186,19 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
     t_start = t_steady = time.perf_counter()
-    depths = []
+    depths, mapped, tracked = [], [], []  # per mapped frame its depth and index in kf.poses; kf.poses' frames
     for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
         if i == warmup:
             t_steady = time.perf_counter()
             stage = dict.fromkeys(stage, 0.0)
             labeller.association_seconds = 0.0
+        if cfg.poses == "icp" and i:  # the frames since the last mapped one, tracked only
+            for f in range((i - 1) * frame_step + 1, i * frame_step):
+                pose = full.poses[f]
+                kf.track(torch.from_numpy(full.depth(f)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
+                for k, v in kf.fuse(integrate=False).seconds.items():
+                    stage[k] += v
+                tracked.append(f)
         depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
         depths.append(depth)
         res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
@@ -195,11 +208,13 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         kf.fuse(probs)
         for k, v in res.seconds.items():
             stage[k] += v
+        mapped.append(len(tracked))
+        tracked.append(i * frame_step)
     end = time.perf_counter()
     stage["association"] = labeller.association_seconds
     total, steady = end - t_start, end - t_steady
     n = len(scene) - warmup  # frames timed for frames/s
-    est = torch.stack(kf.poses).double().cpu().numpy()
+    est = torch.stack([kf.poses[k] for k in mapped]).double().cpu().numpy()
     write_tum(out / "trajectory.txt", est, scene.stamps)
     box_lo = kf.volume.origin.cpu().numpy()
     stats = {
@@ -207,7 +222,8 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         "scene": scene_name, "layout": ds.layout, "frames": len(scene), "poses": cfg.poses, "labels": labels,
         "association": association, "volume": cfg.volume.kind, "label_fusion": cfg.volume.label_fusion,
         "label_every": label_every, "precision": labeller.precision,
-        "device": str(dev), "lost_frames": kf.lost,
+        "frame_step": frame_step, "tracked_frames": len(tracked),
+        "device": str(dev), "lost_frames": [tracked[k] for k in kf.lost],  # the video's frame numbers
         "seconds": total, "warmup_frames": warmup, "fps": n / steady if steady else 0.0,
         "stage_seconds": stage, "stage_fps": {k: (n / v if v > 0 else None) for k, v in stage.items()},
         "reference_poses": int(known.sum()),

@@ -1,5 +1,6 @@
 """`darnn-bench run --preset smoke` end to end, the tables rebuilt from results.json, and bad input."""
 import csv
+import dataclasses
 import json
 
 import pytest
@@ -181,8 +182,9 @@ def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
 def test_a_map_is_kept_only_while_the_folders_darnn_labelled_it(smoke, tmp_path):
     import hashlib
 
-    from benchmark.experiments import RunConfig, mapping_sources, run
+    from benchmark.experiments import RunConfig, mapping_sources, run, run_mapping
     from benchmark.presets import PRESETS
+    from scenegen.layouts import open_dataset
 
     data, _ = smoke
     cfg = RunConfig(preset=PRESETS["smoke"], inputs=("rgbd",), experiment="mapping", data=data, out=tmp_path)
@@ -203,6 +205,17 @@ def test_a_map_is_kept_only_while_the_folders_darnn_labelled_it(smoke, tmp_path)
     assert [m.stat().st_mtime_ns != t for m, t in zip(maps, stamps)] == [True] + [False] * (len(maps) - 1)
     assert json.loads(stats.read_text())["labels_sha256"] == sha
     assert {st["labels_sha256"] for v in again["mapping"].values() for st in v.values()} == {sha}
+    # a preset that maps every 2nd frame (as rgbd-scenes every 5th): each map made again of those frames,
+    # KinectFusion's poses tracked over every frame up to the last mapped one
+    step = dataclasses.replace(cfg, preset=dataclasses.replace(PRESETS["smoke"], frame_step=2))
+    stepped, _ = run_mapping(step, open_dataset(step.spec), False)
+    assert all(m.stat().st_mtime_ns != t for m, t in zip(maps, stamps))
+    for source, by_video in stepped.items():
+        for name, st in by_video.items():
+            n = len(open_dataset(data).scene(name))
+            mapped = -(-n // 2)
+            assert st["frame_step"] == 2 and st["frames"] == mapped, (source, st["frames"])
+            assert st["tracked_frames"] == (2 * (mapped - 1) + 1 if source == "icp" else mapped), source
 
 
 def test_a_moved_results_folder_keeps_its_cells(smoke, tmp_path):

@@ -11,7 +11,7 @@ from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex
 from darnn.system import fuse_scene
 from darnn.kinfu.trajectory import ate, horn_alignment, read_tum, rpe, write_tum
 from darnn.association import association_quality
-from scenegen.layouts import open_dataset
+from scenegen.layouts import DataSpec, open_dataset
 from scenegen.errors import UserError
 from scenegen.geometry import intrinsics_matrix, look_at
 
@@ -180,6 +180,24 @@ def test_fusing_ground_truth_labels_gives_3d_points_above_95_percent(tmp_path, v
     _, poses = read_tum(tmp_path / "icp" / "trajectory.txt")
     assert poses.shape == (30, 4, 4)
     assert (tmp_path / "gt" / "map.ply").stat().st_size > 1000
+
+
+def test_a_map_of_every_nth_frame_is_tracked_over_every_frame(tmp_path, video):
+    # the dataset's poses: the same map, labels and scores as the video read every 10th frame
+    a = fuse_scene(video, "scene_0001", tmp_path / "a", KinFuConfig(poses="gt"), "gt", progress=False, frame_step=10)
+    b = fuse_scene(DataSpec(str(video), frame_step=10), "scene_0001", tmp_path / "b", KinFuConfig(poses="gt"), "gt",
+                   progress=False)
+    assert a["frames"] == b["frames"] == 3 and a["tracked_frames"] == 3
+    assert (tmp_path / "a" / "map.ply").read_bytes() == (tmp_path / "b" / "map.ply").read_bytes()
+    assert a["points_3d"] == b["points_3d"] and a["map_labels_2d"] == b["map_labels_2d"]
+    # KinectFusion's poses: 25 degrees of orbit between mapped frames lose the track when only they are
+    # tracked; tracking the frames between (0-20) keeps it
+    icp = fuse_scene(video, "scene_0001", tmp_path / "icp", KinFuConfig(poses="icp"), "none", progress=False, frame_step=10)
+    alone = fuse_scene(DataSpec(str(video), frame_step=10), "scene_0001", tmp_path / "alone", KinFuConfig(poses="icp"),
+                       "none", progress=False)
+    assert icp["frames"] == 3 and icp["tracked_frames"] == 21 and icp["lost_frames"] == []
+    assert icp["ate"]["rmse"] < 0.002 and alone["ate"]["rmse"] > 0.05, (icp["ate"], alone["ate"])
+    assert read_tum(tmp_path / "icp" / "trajectory.txt")[1].shape == (3, 4, 4)  # the mapped frames' poses
 
 
 @pytest.mark.parametrize("stride", [1, 2])

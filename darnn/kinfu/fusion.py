@@ -125,13 +125,15 @@ class KinectFusion:
         self._pending = FrameResult(new_pose, lost, reason, times), depth
         return self._pending[0]
 
-    def fuse(self, probs: torch.Tensor | None = None) -> FrameResult:
+    def fuse(self, probs: torch.Tensor | None = None, integrate: bool = True) -> FrameResult:
         """Integrate the tracked frame (and its class probabilities (C, H, W), or class ids (H, W) as an
         integer tensor) and raycast the model from its pose. A lost frame is not integrated and keeps the
-        last model maps."""
+        last model maps. ``integrate`` False: a frame tracked only (one between the frames a map is made
+        of): its pose is kept and the next frame tracked against the model seen from it, as a handheld
+        video needs every frame tracked even where only every N-th is mapped."""
         result, depth = self._pending
         t0 = time.perf_counter()
-        if not result.lost:
+        if not result.lost and integrate:
             self.volume.integrate(depth, self.K, result.pose, probs)
         result.seconds["integrate"] = time.perf_counter() - t0
         if not result.lost:  # the model seen from this pose: cast when something reads it (``maps``)
