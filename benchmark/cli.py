@@ -526,10 +526,18 @@ def tables_cmd(
     depth_scale: float | None = _depth_scale_option(),
     docs: bool = typer.Option(False, help="Also rewrite the sections of README.md and docs/ marked with this "
                               "folder (<!-- results: FOLDER NAME -->) from its results.json."),
+    publish: Path | None = typer.Option(None, help="First copy the run's small outputs (results.json, tables, "
+                                        "report, figures, cells, trajectories, training settings; no checkpoints "
+                                        "or predictions) into this folder (e.g. results/cpu), and rebuild there."),
 ) -> None:
     """Rebuild every table, plot and report.md from results.json, without training."""
     from .tables import build
 
+    if publish is not None:
+        from .published import publish as copy_small
+
+        typer.echo(f"published {len(copy_small(results, publish))} files of {results} in {publish}")
+        results = publish
     written = build(results, _spec(data, format_, intrinsics, depth_scale) if data else None)
     typer.echo(f"written {len(written)} files in {results}")
     if docs:

@@ -4,12 +4,14 @@ A section is opened by ``<!-- results: FOLDER NAME -->`` and closed by ``<!-- /r
 results folder relative to the checkout (its results.json committed), NAME one of ``tables.sections``
 (a table, the paper's numbers beside it, or ``provenance``). ``darnn-bench tables FOLDER --docs``
 rewrites every section naming FOLDER; ``stale_sections`` lists the sections that differ from what their
-folder gives today (a test fails on any), so a table in the docs cannot drift from its run.
+folder gives today (a test fails on any), so a table in the docs cannot drift from its run. ``publish``
+copies a run's small outputs into such a folder (``darnn-bench tables RUN --publish FOLDER``).
 """
 from __future__ import annotations
 
 import os
 import re
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,3 +95,44 @@ def rewrite(folder: Path, root: Path = ROOT) -> list[Section]:
             tmp.write_text(new)
             os.replace(tmp, f)
     return changed
+
+
+#: What a published folder holds of a run: its record, tables, report and figures, each cell's record, the
+#: KinectFusion trajectories and each training's settings and curves; never checkpoints, predictions or maps
+PUBLISHED = ("*.json", "*.csv", "*.tex", "*.md", "*.png", "cells/*.json", "kinfu/*.txt",
+             "train/*/seed*/train_config.json", "train/*/seed*/losses.json")
+MAX_PUBLISHED_BYTES = 4 * 2 ** 20  # a file larger than this is not a small output
+
+
+def publish(run: Path, dest: Path) -> list[Path]:
+    """Copy the small outputs of the results folder ``run`` (``PUBLISHED``) into ``dest``, replacing a
+    folder published before; files of ``dest`` the run does not have (a hand-written RUN.md, logs/) are
+    kept. Written beside ``dest`` and renamed into place, so a failure leaves ``dest`` as it was. Returns
+    the copied files' paths in ``dest``."""
+    run, dest = Path(run), Path(dest)
+    if not (run / "results.json").is_file():
+        raise UserError(f"{run} has no results.json: not a results folder of darnn-bench run")
+    if dest.resolve() == run.resolve():
+        raise UserError(f"--publish {dest} is the run's own folder")
+    if dest.exists() and not (dest / "results.json").is_file() and any(dest.iterdir()):
+        raise UserError(f"{dest} exists and is not a published run (no results.json): not overwritten")
+    files = sorted({p.relative_to(run) for pat in PUBLISHED for p in run.glob(pat) if p.is_file()})
+    big = [f for f in files if (run / f).stat().st_size > MAX_PUBLISHED_BYTES]
+    if big:
+        raise UserError(f"{run / big[0]} is {(run / big[0]).stat().st_size / 2 ** 20:.1f} MiB: a published run "
+                        f"holds small outputs only (at most {MAX_PUBLISHED_BYTES // 2 ** 20} MiB a file)")
+    tmp, old = (dest.with_name(f".{dest.name}.{kind}-{os.getpid()}") for kind in ("tmp", "old"))
+    shutil.rmtree(tmp, ignore_errors=True)
+    for f in files:
+        (tmp / f).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(run / f, tmp / f)
+    if dest.exists():
+        for p in dest.rglob("*"):
+            rel = p.relative_to(dest)
+            if p.is_file() and not (tmp / rel).exists():  # the folder's own notes
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(p, tmp / rel)
+        dest.rename(old)
+    tmp.rename(dest)
+    shutil.rmtree(old, ignore_errors=True)
+    return [dest / f for f in files]

@@ -161,6 +161,32 @@ def test_tables_rebuild_from_results_json_and_a_second_run_resumes(smoke, tmp_pa
     assert again.returncode == 0 and (out / "iou.csv").read_text() == before  # finished cells are kept
 
 
+def test_publish_copies_the_small_outputs_and_keeps_the_folders_notes(smoke, tmp_path):
+    _, out = smoke
+    dest = tmp_path / "published"
+    proc = bench("tables", str(out), "--publish", str(dest))
+    assert proc.returncode == 0, proc.stderr
+    assert (dest / "results.json").read_bytes() == (out / "results.json").read_bytes()
+    assert (dest / "report.md").read_text() == (out / "report.md").read_text()  # rebuilt there, the same
+    kinds = {p.relative_to(dest).parts[0] for p in dest.rglob("*") if p.is_file()}
+    assert {"cells", "train", "iou.csv", "iou.tex", "results.json"} <= kinds
+    assert not list(dest.rglob("*.pt")) and not (dest / "predictions").exists()
+    assert sorted(p.name for p in (dest / "train" / "fcn-depth" / "seed0").iterdir()) == ["losses.json", "train_config.json"]
+    (dest / "RUN.md").write_text("what ran\n")  # the folder's own notes survive a second publish
+    (dest / "iou.csv").write_text("stale\n")
+    proc = bench("tables", str(out), "--publish", str(dest))
+    assert proc.returncode == 0, proc.stderr
+    assert (dest / "RUN.md").read_text() == "what ran\n" and (dest / "iou.csv").read_text() == (out / "iou.csv").read_text()
+    # not a run, or a folder that is not a published one: one line, nothing touched
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep\n")
+    for src, to in ((tmp_path / "nothing", dest), (out, other)):
+        proc = bench("tables", str(src), "--publish", str(to))
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert (other / "mine.txt").read_text() == "keep\n" and (dest / "RUN.md").is_file()
+
+
 def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
