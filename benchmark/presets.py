@@ -119,8 +119,13 @@ PRESETS = {
     # paper, on 2-frame clips (1500 iterations at 1e-3: on val DA-RNN Depth FCN + 3.0 [+2.1, +4.2], where 3-frame
     # clips for 1000 iterations, the same compute, gave +0.6 [-0.9, +2.4]); DA-RNN fine-tuned from the trained
     # FCN (150 iterations at 1e-4, the preset's default until then) is trained on depth as an ablation.
+    # FCN 3000 and DA-RNN 2250 iterations since issue 29's val runs (bf16, which the val runs showed to
+    # train as fp32 does, +0.4 [-0.1, +1.0] and +0.2 [-0.6, +0.9]): FCN Depth +1.7 [+1.3, +2.2] over 2000,
+    # DA-RNN Depth +2.4 [+1.9, +3.1] over 1500; 3000 DA-RNN iterations add +0.9 [+0.4, +1.5] more for 42%
+    # more of its time, left out for the 3-hour budget of --input all --experiment all. FCN-8s keeps the
+    # FCN's iterations, GRU-RNN DA-RNN's (not measured on val).
     "cpu": Preset("cpu", 160, 120, scenes=120, frames=12, vgg_width=1.0, dim=64,
-                  iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 1500, "gru": 1500}, lr=1e-3,
+                  iterations={"fcn": 3000, "fcn8s": 3000, "darnn": 2250, "gru": 2250}, lr=1e-3,
                   # FCN-8s at 1e-3 did not learn (its random 4096-wide fc6/fc7 start with logits near 100);
                   # at 1e-4 it does (docs/results.md "FCN-8s at this preset")
                   lrs={"fcn8s": 1e-4}, backbone="hed", clip_lengths={"darnn": 2, "gru": 2},
@@ -141,7 +146,7 @@ PRESETS = {
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # RGB-D Scenes v2 (the paper's real data, Tables 1, 2, 4) on a CPU: 640x480 Kinect video read at 160x120,
     # every 5th frame (6 frames/s; KinectFusion tracks the frames between), the cpu preset's networks and
-    # schedule; a map box that holds a room (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm
+    # schedule as its twin run had it (FCN 2000, DA-RNN 1500 iterations); a map box that holds a room (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm
     # voxels, a table-top ~6 mm). The
     # schedule is the cpu preset's, chosen on ShapeNet Scene renders, not on this data.
     "rgbd-scenes": Preset("rgbd-scenes", 160, 120, scenes=14, frames=0, vgg_width=1.0, dim=64,

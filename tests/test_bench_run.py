@@ -127,7 +127,7 @@ def test_each_start_trains_the_other_as_its_ablation():
         main, ab = train_config(cfg, "darnn", "depth", 3), train_config(cfg, "darnn", "depth", 3, start)
         fcn = str(Path("o") / "train" / "fcn-depth" / "seed3" / "checkpoint.pt")
         assert (main.init_from == fcn) == main_init and (ab.init_from == fcn) != main_init
-        assert (main.iterations, main.lr) == ((150, 1e-4) if main_init else (1500, 1e-3))
+        assert (main.iterations, main.lr) == ((150, 1e-4) if main_init else (cpu.iterations["darnn"], 1e-3))
         assert (ab.iterations, ab.lr) == ((400, 1e-3) if main_init else (150, 1e-4))
         assert main.clip_length == ab.clip_length == 2 and train_config(cfg, "fcn", "depth", 3).init_from is None
     assert cells_for(RunConfig(preset=cpu, inputs=("rgb",), data=Path("d"), out=Path("o"), experiment="mapping")) == [
