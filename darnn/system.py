@@ -99,8 +99,10 @@ class _Labeller:
             t0, cast0 = time.perf_counter(), kf.cast_seconds
             if self.association == "frames" or self.prev is None:
                 self.h, self.w, _ = carry_states(self.model, s, self.prev, self.h, self.w, self.K, self.device)
-            else:  # frame t+1 back-projected with its pose, tested against the map seen from t
-                a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape))
+            else:  # frame t+1 back-projected with its pose, tested against the map seen from t (the last
+                # labelled frame: the states are on its pixels, and frames between may have been fused)
+                a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape),
+                                       prev_pose=self.prev.pose if self.every > 1 else None)
                 self.h, self.w = carry(a, self.h, self.w)
             # the map's raycast, when this read it first, is the raycast stage's
             self.association_seconds += time.perf_counter() - t0 - (kf.cast_seconds - cast0)

@@ -212,6 +212,18 @@ def test_map_association_agrees_with_the_instances(video, stride):
     q = association_quality(a, torch.from_numpy(f.depth)[None], torch.from_numpy(f.instance.astype(np.int64))[None],
                             torch.from_numpy(prev.instance.astype(np.int64))[None])
     assert q["associated_fraction"] > 0.9 and q["instance_agreement"] > 0.9, q
+    # labels every 2nd frame: frame 7 associated with frame 5 (the states' pixels), frame 6 fused between
+    kf.fuse()
+    f6, f7 = scene.frame(6), scene.frame(7)
+    kf.process(torch.from_numpy(f6.depth), torch.from_numpy(f6.pose))
+    res = kf.track(torch.from_numpy(f7.depth), torch.from_numpy(f7.pose))
+    inst = lambda fr: torch.from_numpy(fr.instance.astype(np.int64))[None]  # noqa: E731
+    back = kf.map_association(torch.from_numpy(f7.depth), res.pose, prev_pose=kf.poses[5])
+    q5 = association_quality(back, torch.from_numpy(f7.depth)[None], inst(f7), inst(f))
+    last = kf.map_association(torch.from_numpy(f7.depth), res.pose)  # the last frame's (6) pixels, not 5's
+    q6 = association_quality(last, torch.from_numpy(f7.depth)[None], inst(f7), inst(f))
+    assert q5["associated_fraction"] > 0.9 and q5["instance_agreement"] > 0.9, q5
+    assert not torch.equal(back.u0, last.u0) and q5["instance_agreement"] > q6["instance_agreement"], (q5, q6)
 
 
 def test_ate_is_horn_aligned_and_rpe_measures_steps(tmp_path):

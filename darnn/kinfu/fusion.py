@@ -172,19 +172,27 @@ class KinectFusion:
         return self.fuse(probs)
 
     def map_association(self, depth_cur: torch.Tensor, pose_cur: torch.Tensor,
-                        grid: tuple[int, int] | None = None) -> Association:
+                        grid: tuple[int, int] | None = None, prev_pose: torch.Tensor | None = None) -> Association:
         """The paper's map-based data association of the next frame (tracked, not yet fused) with the
         last one: its depth back-projected with ``pose_cur`` into the map and projected with the last pose,
-        the depth test made against the map's surface seen from the last pose. ``grid`` (H', W'): both
-        depths zero-padded at the bottom and right to a network's state grid first."""
+        the depth test made against the map's surface seen from the last pose. ``prev_pose`` (4, 4): with
+        an earlier frame than the last instead (the last labelled one, when frames between are fused
+        unlabelled), the map's surface cast from it. ``grid`` (H', W'): both depths zero-padded at the
+        bottom and right to a network's state grid first."""
         if self.maps is None:
             raise ValueError("map_association needs a processed frame first")
         d = torch.as_tensor(depth_cur, dtype=torch.float32, device=self.device)
-        prev = self.surface_depth()
+        if prev_pose is None:
+            ref, prev = self.poses[-1], self.surface_depth()
+        else:
+            t0 = time.perf_counter()
+            ref = torch.as_tensor(prev_pose, dtype=torch.float32, device=self.device)
+            prev = self.model_maps(ref, None).depth
+            self.cast_seconds += time.perf_counter() - t0
         if grid is not None:
             pad = lambda t: F.pad(t, (0, grid[1] - t.shape[1], 0, grid[0] - t.shape[0]))  # noqa: E731
             d, prev = pad(d), pad(prev)
-        rel = relative_pose(self.poses[-1].double(), torch.as_tensor(pose_cur, device=self.device).double()).float()
+        rel = relative_pose(ref.double(), torch.as_tensor(pose_cur, device=self.device).double()).float()
         return associate(d[None], prev[None], self.K, rel)
 
     def surface_depth(self) -> torch.Tensor:
