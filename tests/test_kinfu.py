@@ -292,6 +292,13 @@ def test_fuse_through_the_map_with_a_darnn_from_the_command_line(tmp_path_factor
     assert stats["association"] == "map" and stats["frames"] == 5 and (out / "map.ply").stat().st_size > 1000
     assert stats["stage_seconds"]["association"] > 0  # frames 2-5 were associated through the map
     assert 0 <= stats["map_labels_2d"]["pixel_accuracy"] <= 1
+    # every 2nd frame labelled: the states go from frame 0 to 2 to 4 through the map seen from 0 and 2
+    from darnn.kinfu import KinFuConfig, VolumeConfig
+
+    kc = KinFuConfig(volume=VolumeConfig(voxel_size=0.01, dims=(128, 128, 128), kind="dense"), poses="gt")
+    every = fuse_scene(data, "scene_0001", tmp_path / "every2", kc, str(tmp_path / "net" / "checkpoint.pt"), "map",
+                       "cpu", False, label_every=2)
+    assert every["label_every"] == 2 and every["stage_seconds"]["association"] > 0
 
 
 def test_tsdf_running_average_of_two_depths_and_the_weight_cap():
