@@ -96,7 +96,8 @@ class _Labeller:
         if self.cfg.model not in RECURRENT:
             logits = frame_logits(self.model, s, self.device, self.precision)
         else:  # states carried from the last labelled frame, between frames or through the map, then the step
-            t0, cast0 = time.perf_counter(), kf.cast_seconds
+            cast = lambda: kf.cast_seconds if kf is not None else 0.0  # noqa: E731 (no map: no raycast)
+            t0, cast0 = time.perf_counter(), cast()
             if self.association == "frames" or self.prev is None:
                 self.h, self.w, _ = carry_states(self.model, s, self.prev, self.h, self.w, self.K, self.device)
             else:  # frame t+1 back-projected with its pose, tested against the map seen from t (the last
@@ -105,7 +106,7 @@ class _Labeller:
                                        prev_pose=self.prev.pose if self.every > 1 else None)
                 self.h, self.w = carry(a, self.h, self.w)
             # the map's raycast, when this read it first, is the raycast stage's
-            self.association_seconds += time.perf_counter() - t0 - (kf.cast_seconds - cast0)
+            self.association_seconds += time.perf_counter() - t0 - (cast() - cast0)
             with autocast(self.device, self.precision):  # the DA-RU update leaves autocast (RecurrentFCN.step)
                 logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
