@@ -145,10 +145,10 @@ PRESETS = {
                   val_every=250, val_scenes=12, checkpoint_every=125, test_scenes=30, mapping_scenes=30,
                   voxel_size=0.005, volume_dims=(256, 256, 256)),
     # RGB-D Scenes v2 (the paper's real data, Tables 1, 2, 4) on a CPU: 640x480 Kinect video read at 160x120,
-    # every 5th frame (6 frames/s; KinectFusion tracks the frames between), the cpu preset's networks and
-    # schedule as its twin run had it (FCN 2000, DA-RNN 1500 iterations); a map box that holds a room (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm
-    # voxels, a table-top ~6 mm). The
-    # schedule is the cpu preset's, chosen on ShapeNet Scene renders, not on this data.
+    # every 5th frame (6 frames/s; KinectFusion tracks the frames between), the cpu preset's networks; a map
+    # box that holds a room (dims 256^3 fitted to the scene's cloud: a 6 m room gets ~2.6 cm voxels, a
+    # table-top ~6 mm). The schedule is the cpu preset's as its twin run had it (FCN 2000, DA-RNN 1500
+    # iterations), chosen on ShapeNet Scene renders, not on this data.
     "rgbd-scenes": Preset("rgbd-scenes", 160, 120, scenes=14, frames=0, vgg_width=1.0, dim=64,
                           iterations={"fcn": 2000, "fcn8s": 2000, "darnn": 1500, "gru": 1500}, lr=1e-3,
                           lrs={"fcn8s": 1e-4}, backbone="hed", clip_lengths={"darnn": 2, "gru": 2},

@@ -96,17 +96,17 @@ class _Labeller:
         if self.cfg.model not in RECURRENT:
             logits = frame_logits(self.model, s, self.device, self.precision)
         else:  # states carried from the last labelled frame, between frames or through the map, then the step
-            cast = lambda: kf.cast_seconds if kf is not None else 0.0  # noqa: E731 (no map: no raycast)
-            t0, cast0 = time.perf_counter(), cast()
+            t0, cast = time.perf_counter(), 0.0
             if self.association == "frames" or self.prev is None:
                 self.h, self.w, _ = carry_states(self.model, s, self.prev, self.h, self.w, self.K, self.device)
             else:  # frame t+1 back-projected with its pose, tested against the map seen from t (the last
                 # labelled frame: the states are on its pixels, and frames between may have been fused)
+                cast0 = kf.cast_seconds
                 a = kf.map_association(s.depth, s.pose, grid=self.model.pad_shape(*s.depth.shape),
                                        prev_pose=self.prev.pose if self.every > 1 else None)
+                cast = kf.cast_seconds - cast0  # the map's raycast, when this read it first: the raycast stage's
                 self.h, self.w = carry(a, self.h, self.w)
-            # the map's raycast, when this read it first, is the raycast stage's
-            self.association_seconds += time.perf_counter() - t0 - (cast() - cast0)
+            self.association_seconds += time.perf_counter() - t0 - cast
             with autocast(self.device, self.precision):  # the DA-RU update leaves autocast (RecurrentFCN.step)
                 logits, self.h, self.w = self.model.step(s.x[None].to(self.device), self.h, self.w)
         self.prev = s
@@ -189,7 +189,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     # The first frames compile the fused kernels (darnn.compiled): frames/s are those of the frames after them.
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
     t_start = t_steady = time.perf_counter()
-    depths, mapped, tracked = [], [], []  # per mapped frame its depth and index in kf.poses; kf.poses' frames
+    depths, tracked = [], []  # the mapped frames' depths; the video's frame number of each pose in kf.poses
     for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
         if i == warmup:
             t_steady = time.perf_counter()
@@ -211,13 +211,12 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         kf.fuse(probs)
         for k, v in res.seconds.items():
             stage[k] += v
-        mapped.append(len(tracked))
         tracked.append(i * frame_step)
     end = time.perf_counter()
     stage["association"] = labeller.association_seconds
     total, steady = end - t_start, end - t_steady
     n = len(scene) - warmup  # frames timed for frames/s
-    est = torch.stack([kf.poses[k] for k in mapped]).double().cpu().numpy()
+    est = torch.stack([p for p, f in zip(kf.poses, tracked) if f % frame_step == 0]).double().cpu().numpy()
     write_tum(out / "trajectory.txt", est, scene.stamps)
     box_lo = kf.volume.origin.cpu().numpy()
     stats = {
