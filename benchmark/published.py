@@ -123,15 +123,20 @@ def publish(run: Path, dest: Path) -> list[Path]:
                         f"holds small outputs only (at most {MAX_PUBLISHED_BYTES // 2 ** 20} MiB a file)")
     tmp, old = (dest.with_name(f".{dest.name}.{kind}-{os.getpid()}") for kind in ("tmp", "old"))
     shutil.rmtree(tmp, ignore_errors=True)
-    for f in files:
-        (tmp / f).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(run / f, tmp / f)
+    try:
+        for f in files:
+            (tmp / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(run / f, tmp / f)
+        if dest.exists():
+            for p in dest.rglob("*"):
+                rel = p.relative_to(dest)
+                if p.is_file() and not (tmp / rel).exists():  # the folder's own notes
+                    (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(p, tmp / rel)
+    except OSError as e:  # a full disk, an unreadable file: dest untouched, no half-copied folder left
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise UserError(f"--publish {dest}: copying failed ({e}); {dest} is as it was") from None
     if dest.exists():
-        for p in dest.rglob("*"):
-            rel = p.relative_to(dest)
-            if p.is_file() and not (tmp / rel).exists():  # the folder's own notes
-                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(p, tmp / rel)
         dest.rename(old)
     tmp.rename(dest)
     shutil.rmtree(old, ignore_errors=True)

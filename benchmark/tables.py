@@ -658,11 +658,14 @@ def validation_videos(results: dict) -> str:
 
 
 def sections(results: dict, tables: list[Table] | None = None) -> dict[str, str]:
-    """The run's published pieces as markdown, by name: each table (``iou``, ``architectures``, ``points``,
-    ``ablations``, ``runtime``, ``noise``), the paper's numbers beside ours (``iou-paper``; on RGB-D Scenes
-    ``iou-paper-classes`` and ``architectures-paper-classes``) and ``provenance`` (what ran, where, how long).
-    report.md and the marked sections of README and docs/ (benchmark.published) are made from these."""
+    """The run's published pieces as markdown, by name: each table (``iou``, ``architectures``, ``seeds``,
+    ``points``, ``ablations``, ``runtime``, ``noise``) and what the report says under it (``iou-notes``, ...),
+    the paper's numbers beside ours (``iou-paper``; on RGB-D Scenes ``iou-paper-classes`` and
+    ``architectures-paper-classes``), the validation curves (``validation``), which of the paper's findings
+    hold (``claims``) and ``provenance`` (what ran, where, how long). report.md and the marked sections of
+    README and docs/ (benchmark.published) are made from these."""
     tables = build_tables(results) if tables is None else tables
+    paras = _paragraphs(results)
     real = results.get("protocol") == "rgbd-scenes"
     inputs_name, inputs_numbers = paper.inputs_table(results.get("protocol", "shapenet-scene"))
     out = {t.name: t.markdown() for t in tables}
@@ -678,8 +681,29 @@ def sections(results: dict, tables: list[Table] | None = None) -> dict[str, str]
         pc = _paper_class_table(results, ["fcn8s-rgb", "fcn-rgb", "gru-rgb", "darnn-rgb"], paper.TABLE1, "Table 1")
         if pc:
             out["architectures-paper-classes"] = pc.markdown()
+    for t in tables:
+        notes = [x for x in (t.note, paras.get(t.name)) if x]
+        if notes:
+            out[f"{t.name}-notes"] = "\n\n".join(notes) + "\n"
+    val = validation_table(results)
+    if val:
+        out["validation"] = (f"Mean IoU (%) on {validation_videos(results)} during training (the first seed); a "
+                             "curve that falls while the loss keeps falling is overfitting.\n\n" + val.markdown())
+    out["claims"] = "".join(f"- {line}\n" for line in claims(results))
     out["provenance"] = provenance_text(results)
     return out
+
+
+def validation_table(results: dict) -> Table | None:
+    """Each training's validation curve (mean IoU by iteration), the start ablations' too; None without."""
+    curves = {k: c["train"].get("validation") for k, c in results["cells"].items() if c["train"].get("validation")}
+    curves.update({k: tr["validation"] for k, tr in start_runs(results) if tr.get("validation")})
+    if not curves:
+        return None
+    its = sorted({v["iteration"] for val in curves.values() for v in val})
+    rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]
+            for k, val in curves.items()]
+    return Table("validation", ["cell"] + [str(i) for i in its], rows)
 
 
 def provenance_text(results: dict) -> str:
@@ -725,7 +749,6 @@ def build(root: Path | str, data=None) -> list[Path]:
     if plot_map(results, root):
         plots.append("map.png")
     written += [root / p for p in plots]
-    paras = _paragraphs(results)
     p = results["preset"]
     data_text = (f"data {results['dataset']}, read at {p['width']}x{p['height']}"
                  + (f", every {p['frame_step']}th frame" if p.get("frame_step", 1) > 1 else "")
@@ -754,20 +777,11 @@ def build(root: Path | str, data=None) -> list[Path]:
         if f"{t.name}-paper-classes" in blocks:
             which = inputs_name if t.name == "iou" else "Table 1"
             md += [f"Per class beside the paper's {which} (classes both have):", "", blocks[f"{t.name}-paper-classes"]]
-        if t.note:
-            md += [t.note, ""]
-        if t.name in paras:
-            md += [paras[t.name], ""]
-    curves = {k: c["train"].get("validation") for k, c in results["cells"].items() if c["train"].get("validation")}
-    curves.update({k: tr["validation"] for k, tr in start_runs(results) if tr.get("validation")})
-    if curves:
-        its = sorted({v["iteration"] for val in curves.values() for v in val})
-        rows = [[k] + [next((_pct(v["mean_iou"]) for v in val if v["iteration"] == i), None) for i in its]
-                for k, val in curves.items()]
-        md += ["## Validation curves", "", f"Mean IoU (%) on {validation_videos(results)} during training (the first "
-               "seed); a curve that falls while the loss keeps falling is overfitting.", "",
-               Table("validation", ["cell"] + [str(i) for i in its], rows).markdown()]
-    md += ["## The paper's claims", "", *[f"- {line}" for line in claims(results)], ""]
+        if f"{t.name}-notes" in blocks:
+            md += [blocks[f"{t.name}-notes"]]
+    if "validation" in blocks:
+        md += ["## Validation curves", "", blocks["validation"]]
+    md += ["## The paper's claims", "", blocks["claims"]]
     for pl in plots:
         md += [f"![{pl}]({pl})", ""]
     _write(root / "report.md", "\n".join(md))

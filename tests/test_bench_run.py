@@ -187,6 +187,32 @@ def test_publish_copies_the_small_outputs_and_keeps_the_folders_notes(smoke, tmp
     assert (other / "mine.txt").read_text() == "keep\n" and (dest / "RUN.md").is_file()
 
 
+def test_a_publish_that_fails_mid_copy_leaves_the_folder_as_it_was(smoke, tmp_path, monkeypatch):
+    import shutil
+
+    from benchmark import published
+    from scenegen.errors import UserError
+
+    _, out = smoke
+    dest = tmp_path / "published"
+    published.publish(out, dest)
+    (dest / "RUN.md").write_text("what ran\n")
+    before = {p.relative_to(dest): p.read_bytes() for p in dest.rglob("*") if p.is_file()}
+    copy, calls = shutil.copy2, []
+
+    def copy_then_fail(src, dst):  # the disk fills after a few files
+        calls.append(src)
+        if len(calls) > 3:
+            raise OSError(28, "No space left on device")
+        return copy(src, dst)
+
+    monkeypatch.setattr(published.shutil, "copy2", copy_then_fail)
+    with pytest.raises(UserError, match="copying failed .*No space left on device.* is as it was"):
+        published.publish(out, dest)
+    assert {p.relative_to(dest): p.read_bytes() for p in dest.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["published"]  # no half-copied folder beside it
+
+
 def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
@@ -386,6 +412,22 @@ def test_the_validation_curve_ran_on_the_rendered_val_split_never_on_test(smoke)
         assert run["train_config"]["validation_split"] == "val"
         assert run["train_config"]["validation_scenes"] == splits["val"][:1] and run["train"]["validation"]
     assert f"the 1 val video(s) ({splits['val'][0]})" in (out / "report.md").read_text()
+
+
+def test_the_report_is_made_of_the_published_pieces(smoke):
+    """Every piece a doc page can show (tables, their notes, validation curves, claims) is in report.md word
+    for word, so a generated doc section and the run's report cannot say different things."""
+    from benchmark.tables import sections
+
+    _, out = smoke
+    blocks = sections(json.loads((out / "results.json").read_text()))
+    report = (out / "report.md").read_text()
+    assert {"iou", "iou-notes", "ablations", "ablations-notes", "validation", "claims", "provenance"} <= set(blocks)
+    assert blocks["validation"].startswith("Mean IoU (%) on the 1 val video(s)") and "| cell " in blocks["validation"]
+    assert blocks["claims"].startswith("- DA-RNN beats FCN on Depth") and blocks["claims"].endswith("\n")
+    for name, text in blocks.items():
+        if name != "provenance":  # the report says that in its own words (its header)
+            assert text.strip() in report, name
 
 
 def test_marked_doc_sections_are_rewritten_from_a_run_and_stale_ones_found(smoke, tmp_path):
