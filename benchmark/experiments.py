@@ -40,7 +40,7 @@ from darnn.train import TrainConfig, config_as_today, train
 
 from .points import parse_source
 from .presets import Preset
-from .provenance import git_revision, now, provenance
+from .provenance import CallRecord, git_revision, now, provenance, with_interrupted
 from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all", "noise")
@@ -503,6 +503,16 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     # Under torchrun the ranks train together (darnn.train); everything else is rank 0's, the others wait.
     world = distributed.init(pick_device(cfg.device))
     main = world.main
+    # an earlier call that ended without results.json (killed) still counts; this call keeps its own record
+    interrupted = CallRecord.interrupted(cfg.out) if main else None
+    call = CallRecord(cfg.out, revision, started) if main else None
+    cell_seconds: dict[str, float] = {}
+
+    def spent(name: str, t: float) -> None:
+        cell_seconds[name] = time.perf_counter() - t
+        if call:
+            call.cell(name, cell_seconds[name])
+
     ds = ensure_data(cfg, progress) if main else None  # rendered once, by rank 0
     distributed.barrier()
     if ds is None:
@@ -513,11 +523,10 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     todo = cells_for(cfg)
     # ablation: the DA-RNNs' association also from KinectFusion's poses instead of the dataset's
     icp = icp_trajectories(cfg, ds, progress) if main and any(m == "darnn" for m, _ in todo) else None
-    cell_seconds = {}
     for model, inp in todo:
         t = time.perf_counter()
         cells[f"{model}-{inp}"] = run_cell(cfg, ds, model, inp, progress, icp["poses"] if icp else None)
-        cell_seconds[f"{model}-{inp}"] = time.perf_counter() - t
+        spent(f"{model}-{inp}", t)
     mapping, fold2 = results.get("mapping", {}), results.get("fold2_cells", {})
     if cfg.experiment in ("mapping", "all") and mapping_folds(cfg, ds) == 2:
         # Table 4's second fold: DA-RNN RGB-D (and the FCN it starts from) trained on the test videos, on
@@ -525,20 +534,20 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         cfg2 = dataclasses.replace(cfg, fold=2)
         t = time.perf_counter()
         run_cell(cfg2, open_dataset(cfg2.spec), "darnn", "rgbd", progress)
-        cell_seconds["darnn-rgbd-fold2"] = time.perf_counter() - t
+        spent("darnn-rgbd-fold2", t)
     noise = results.get("noise")
     if cfg.experiment == "noise":  # trains on every rank under torchrun, like the cells above
         from .noise_experiment import run_noise
 
         t = time.perf_counter()
         noise = run_noise(cfg, progress)
-        cell_seconds["noise"] = time.perf_counter() - t
+        spent("noise", t)
     if not main:
         return {}
     if cfg.experiment in ("mapping", "all"):
         t = time.perf_counter()
         mapping, fold2 = run_mapping(cfg, ds, progress)
-        cell_seconds["mapping"] = time.perf_counter() - t
+        spent("mapping", t)
     results = {
         "preset": cfg.preset.to_dict(), "seed": cfg.seed, "seeds": cfg.seed_list, "precision": cfg.precision,
         "backbone": backbone, "data": cfg.spec.to_dict(), "layout": ds.layout, "protocol": protocol_of(ds),
@@ -552,10 +561,11 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
         "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),
         "seconds_this_call": time.perf_counter() - t0,
-        "provenance": provenance(results.get("provenance"), revision, started, time.perf_counter() - t0,
-                                 cell_seconds),
+        "provenance": provenance(with_interrupted(results.get("provenance"), interrupted), revision, started,
+                                 time.perf_counter() - t0, cell_seconds),
     }
     fmt.write_json_atomic(results_path, results)
+    call.close()
     fmt.write_json_atomic(cfg.out / "run_config.json", {"preset": cfg.preset.to_dict(), "inputs": list(cfg.inputs),
                                                         "experiment": cfg.experiment, "data": cfg.spec.to_dict(),
                                                         "seed": cfg.seed, "seeds": cfg.seeds,

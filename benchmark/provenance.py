@@ -1,5 +1,7 @@
 """What ran, where, when and for how long: the ``provenance`` block of a run's results.json. A resumed run
-adds to it: the first call's start, the last call's end, every call's command, and the seconds spent."""
+adds to it: the first call's start, the last call's end, every call's command, and the seconds spent. A
+call in progress keeps its own record beside results.json (``CallRecord``, ``call.json``), so a call that
+is killed before it writes results.json still counts when the run is resumed."""
 from __future__ import annotations
 
 import datetime as dt
@@ -8,6 +10,8 @@ import platform
 import resource
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,6 +46,82 @@ def now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
+CALL_FILE = "call.json"  # the record of the call in progress (removed when the call writes results.json)
+
+
+class CallRecord:
+    """The record of one ``darnn-bench run`` call while it runs, rewritten atomically (every ``every`` seconds
+    from a daemon thread, and at each finished cell) as ``out/call.json``: revision, command, start, the
+    seconds so far and each finished cell's. ``interrupted(out)`` reads a call that ended without writing
+    results.json (killed, out of memory, a session that ended) so that the next call adds it to the run's
+    provenance. ``close()`` stops the thread and removes the file."""
+
+    def __init__(self, out: Path, revision: str | None, started: str, every: float = 30.0):
+        self.path, self.t0 = Path(out) / CALL_FILE, time.perf_counter()
+        self.record = {"revision": revision, "command": " ".join(["darnn-bench", *sys.argv[1:]]), "started": started,
+                       "seconds": 0.0, "cell_seconds": {}, "peak_rss_bytes": 0}
+        self._lock, self._stop = threading.Lock(), threading.Event()
+        self.write()
+        self._thread = threading.Thread(target=self._beat, args=(every,), daemon=True)
+        self._thread.start()
+
+    def _beat(self, every: float) -> None:
+        while not self._stop.wait(every):
+            self.write()
+
+    def write(self) -> None:
+        from scenegen import format as fmt
+
+        with self._lock:
+            self.record.update(seconds=time.perf_counter() - self.t0, last=now(), peak_rss_bytes=peak_rss_bytes())
+            fmt.write_json_atomic(self.path, self.record)
+
+    def cell(self, name: str, seconds: float) -> None:
+        with self._lock:
+            self.record["cell_seconds"][name] = self.record["cell_seconds"].get(name, 0.0) + seconds
+        self.write()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.path.unlink(missing_ok=True)
+
+    @staticmethod
+    def interrupted(out: Path) -> dict | None:
+        """The record of an earlier call into ``out`` that did not finish, or None."""
+        from scenegen import format as fmt
+
+        path = Path(out) / CALL_FILE
+        try:
+            return fmt.read_json(path) if path.is_file() else None
+        except ValueError:  # written atomically, so only a hand-made file is unreadable
+            return None
+
+
+def with_interrupted(previous: dict | None, call: dict | None) -> dict | None:
+    """``previous`` (results.json's provenance, None before any call finished) with an interrupted call's
+    record added: its start (when it was the first), its command, seconds (up to its last record, at most
+    ``CallRecord``'s interval short), finished cells' seconds and peak memory; counted in ``calls`` and
+    ``interrupted_calls``."""
+    if not call:
+        return previous
+    prev = dict(previous or {})
+    cells = dict(prev.get("cell_seconds", {}))
+    for name, s in call.get("cell_seconds", {}).items():
+        cells[name] = cells.get(name, 0.0) + s
+    prev.update(started=prev.get("started", call["started"]), commands=prev.get("commands", []) + [call["command"]],
+                seconds=prev.get("seconds", 0.0) + call.get("seconds", 0.0), cell_seconds=cells,
+                calls=prev.get("calls", 0) + 1, interrupted_calls=prev.get("interrupted_calls", 0) + 1,
+                peak_rss_bytes=max(prev.get("peak_rss_bytes", 0), call.get("peak_rss_bytes", 0)))
+    return prev
+
+
+def peak_rss_bytes() -> int:
+    """The peak resident memory of this process or of its largest finished child (bytes)."""
+    return max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+               resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024)
+
+
 def provenance(previous: dict | None, revision: str | None, started: str, seconds: float,
                cell_seconds: dict[str, float]) -> dict:
     """This call's record merged with ``previous`` (the results.json's, when resumed). ``revision`` is
@@ -60,9 +140,8 @@ def provenance(previous: dict | None, revision: str | None, started: str, second
         "command": command, "commands": prev.get("commands", []) + [command],
         "started": prev.get("started", started), "finished": now(),
         "seconds": prev.get("seconds", 0.0) + seconds, "cell_seconds": cells, "calls": prev.get("calls", 0) + 1,
+        "interrupted_calls": prev.get("interrupted_calls", 0),
         "cpu": cpu_model(), "cores": os.cpu_count(), "torch": torch.__version__,
         "python": platform.python_version(),
-        "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
-                              resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024,
-                              prev.get("peak_rss_bytes", 0)),
+        "peak_rss_bytes": max(peak_rss_bytes(), prev.get("peak_rss_bytes", 0)),
     }

@@ -713,7 +713,9 @@ def provenance_text(results: dict) -> str:
         return "(this run recorded no provenance)\n"
     hours = pv["seconds"] / 3600
     dirty = " (with uncommitted changes)" if pv.get("dirty") else ""
-    calls = f" in {pv['calls']} calls" if pv.get("calls", 1) > 1 else ""
+    killed = pv.get("interrupted_calls", 0)
+    calls = (f" in {pv['calls']} calls" + (f" ({killed} interrupted, counted to its last record)" if killed else "")
+             if pv.get("calls", 1) > 1 else "")
     return (f"`{pv['command']}` at {str(pv.get('revision'))[:7]}{dirty}, {pv['started']} to {pv['finished']}: "
             f"{hours:.2f} h{calls} on {pv['cores']} cores of {pv['cpu']}, peak memory "
             f"{pv['peak_rss_bytes'] / 2**30:.1f} GiB; torch {pv['torch']}, Python {pv['python']}.\n")

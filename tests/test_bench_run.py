@@ -36,13 +36,58 @@ def test_the_run_records_what_ran_where_and_how_long(smoke):
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     assert prov["revision"] == head and isinstance(prov["dirty"], bool)
     assert prov["command"].startswith("darnn-bench run --input depth --preset smoke --seeds 2")
-    assert prov["calls"] == 1 and prov["commands"] == [prov["command"]]
+    assert prov["calls"] == 1 and prov["commands"] == [prov["command"]] and prov["interrupted_calls"] == 0
+    assert not (out / "call.json").exists()  # the call's own record goes once results.json holds it
     started, finished = dt.datetime.fromisoformat(prov["started"]), dt.datetime.fromisoformat(prov["finished"])
     assert 0 < (finished - started).total_seconds() + 1 and prov["seconds"] <= (finished - started).total_seconds() + 1
     assert set(prov["cell_seconds"]) == {"fcn-depth", "darnn-depth"} and all(v > 0 for v in prov["cell_seconds"].values())
     assert sum(prov["cell_seconds"].values()) < prov["seconds"]
     assert prov["cores"] == os.cpu_count() and prov["torch"] == torch.__version__
     assert prov["python"] == platform.python_version() and prov["cpu"] and prov["peak_rss_bytes"] > 50 * 2**20
+
+
+def test_a_killed_call_still_counts_when_the_run_is_resumed(smoke, tmp_path):
+    """A call killed before it writes results.json (a session that ends, out of memory) left its record in
+    call.json; the resumed call adds its start, command, seconds and finished cells to the provenance."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from benchmark.tables import sections
+    from conftest import ROOT
+
+    data, _ = smoke
+    out = tmp_path / "results"
+    args = ["run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen([sys.executable, "-c", "from benchmark.cli import main; main()", *args], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    record, deadline = None, time.monotonic() + 600
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                record = json.loads((out / "call.json").read_text())
+            except (OSError, ValueError):
+                record = None
+            if record and "fcn-depth" in record["cell_seconds"]:
+                break
+            time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert record and "fcn-depth" in record["cell_seconds"], "the first call finished or never recorded its cell"
+    assert not (out / "results.json").exists()
+    first = json.loads((out / "call.json").read_text())
+    resumed = bench(*args)
+    assert resumed.returncode == 0, resumed.stderr
+    results = json.loads((out / "results.json").read_text())
+    prov = results["provenance"]
+    assert prov["calls"] == 2 and prov["interrupted_calls"] == 1 and prov["started"] == first["started"]
+    assert prov["commands"] == [first["command"], prov["command"]]
+    assert prov["seconds"] == pytest.approx(first["seconds"] + results["seconds_this_call"], abs=0.5)
+    assert prov["cell_seconds"]["fcn-depth"] >= first["cell_seconds"]["fcn-depth"]  # plus the resumed call's reuse
+    assert set(prov["cell_seconds"]) == {"fcn-depth", "darnn-depth"} and not (out / "call.json").exists()
+    assert "in 2 calls (1 interrupted" in sections(results)["provenance"]
 
 
 def test_smoke_run_writes_every_output(smoke):
