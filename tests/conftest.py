@@ -80,10 +80,12 @@ def run_cli(*args: str, timeout: float = 600, **kw) -> subprocess.CompletedProce
                           capture_output=True, text=True, timeout=timeout, cwd=kw.pop("cwd", ROOT), **kw)
 
 
+BENCH = [sys.executable, "-c", "from benchmark.cli import main; main()"]  # ``darnn-bench`` of this checkout
+
+
 def run_bench(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
     """Run ``darnn-bench`` in a subprocess, as a user would."""
-    return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
-                          capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+    return subprocess.run([*BENCH, *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout)
 
 
 def tree_digest(root: Path) -> dict[str, str]:

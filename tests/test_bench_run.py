@@ -51,17 +51,15 @@ def test_a_killed_call_still_counts_when_the_run_is_resumed(smoke, tmp_path):
     call.json; the resumed call adds its start, command, seconds and finished cells to the provenance."""
     import signal
     import subprocess
-    import sys
     import time
 
     from benchmark.tables import sections
-    from conftest import ROOT
+    from conftest import BENCH, ROOT
 
     data, _ = smoke
     out = tmp_path / "results"
     args = ["run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress"]
-    proc = subprocess.Popen([sys.executable, "-c", "from benchmark.cli import main; main()", *args], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([*BENCH, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     record, deadline = None, time.monotonic() + 600
     try:
         while time.monotonic() < deadline and proc.poll() is None:
