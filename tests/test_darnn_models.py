@@ -51,6 +51,24 @@ def test_fixed_bilinear_upsampling_keeps_ramps_and_is_not_trained():
     assert torch.allclose(inner[:, 0], inner[:1, 0].expand(inner.shape[0]))
 
 
+def test_fixed_upsampling_runs_in_float32_under_autocast():
+    """The fixed kernel leaves autocast (oneDNN's bf16 grouped deconvolution was ~10x slower): a bf16 input is
+    interpolated in float32, exactly the float32 op on its values; a float32 input gets the op as before."""
+    import torch.nn.functional as F
+
+    up = BilinearUp(4, 8)
+    x = torch.randn(1, 4, 5, 6).contiguous(memory_format=torch.channels_last)
+    ref = F.conv_transpose2d(x, up.weight, stride=8, padding=4, groups=4)
+    assert torch.equal(up(x), ref)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = up(x.bfloat16())
+    assert out.dtype == torch.float32 and out.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(out, F.conv_transpose2d(x.bfloat16().float(), up.weight, stride=8, padding=4, groups=4))
+    learned = BilinearUp(4, 2, learned=True)  # FCN-8s's learned deconvolution stays in autocast's precision
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert learned(x).dtype == torch.bfloat16
+
+
 def test_daru_zero_gate_is_running_mean_of_inputs():
     cell = DARU(4)
     xs = torch.rand(6, 1, 4, 3, 3)

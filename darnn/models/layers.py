@@ -16,6 +16,9 @@ def bilinear_kernel(factor: int) -> torch.Tensor:
     return (k1[:, None] * k1[None, :]).float()
 
 
+LOW_PRECISION = (torch.bfloat16, torch.float16)
+
+
 class BilinearUp(nn.Module):
     """Per-channel transposed convolution with a bilinear kernel: (B, C, H, W) -> (B, C, fH, fW).
 
@@ -35,8 +38,14 @@ class BilinearUp(nn.Module):
             self.register_buffer("weight", kernel.expand(channels, 1, -1, -1).clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        groups = 1 if self.learned else self.channels
-        return F.conv_transpose2d(x, self.weight, stride=self.factor, padding=self.factor // 2, groups=groups)
+        if self.learned:
+            return F.conv_transpose2d(x, self.weight, stride=self.factor, padding=self.factor // 2)
+        # The fixed kernel always in float32, outside autocast: oneDNN's bf16 grouped strided deconvolution
+        # was about 10x slower than its float32 one on the CPU (a tenth of a bf16 DA-RNN training step), and
+        # float32 keeps the interpolation exact to float32 rounding. A float32 input takes the same op as before.
+        with torch.autocast(x.device.type, enabled=False):
+            return F.conv_transpose2d(x.float() if x.dtype in LOW_PRECISION else x, self.weight,
+                                      stride=self.factor, padding=self.factor // 2, groups=self.channels)
 
 
 def pad_to_multiple(x: torch.Tensor, multiple: int) -> tuple[torch.Tensor, tuple[int, int]]:
