@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import os
-import resource
 import time
 from pathlib import Path
 
@@ -40,7 +39,7 @@ from darnn.train import TrainConfig, config_as_today, train
 
 from .points import parse_source
 from .presets import Preset
-from .provenance import CallRecord, git_revision, now, provenance, with_interrupted
+from .provenance import CallRecord, git_revision, now, peak_rss_bytes, provenance, with_interrupted
 from .render import render
 
 EXPERIMENTS = ("inputs", "architectures", "mapping", "all", "noise")
@@ -559,7 +558,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
         "mapping": mapping, "fold2_cells": fold2, "mapping_folds": mapping_folds(cfg, ds), "noise": noise,
         "points_method": points_config(cfg, ds).method,
         "kinfu_ate_rmse": icp["ate_rmse"] if icp else results.get("kinfu_ate_rmse", {}),
-        "peak_rss_bytes": max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, results.get("peak_rss_bytes", 0)),
+        "peak_rss_bytes": max(peak_rss_bytes(), results.get("peak_rss_bytes", 0)),  # as provenance's: self or a child
         "seconds_this_call": time.perf_counter() - t0,
         "provenance": provenance(with_interrupted(results.get("provenance"), interrupted), revision, started,
                                  time.perf_counter() - t0, cell_seconds),

@@ -256,6 +256,32 @@ def test_a_publish_that_fails_mid_copy_leaves_the_folder_as_it_was(smoke, tmp_pa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["published"]  # no half-copied folder beside it
 
 
+def test_publish_refuses_a_run_with_a_call_in_flight_or_killed(smoke, tmp_path):
+    import shutil
+
+    from benchmark import published
+    from benchmark.provenance import CALL_FILE
+    from scenegen import format as fmt
+    from scenegen.errors import UserError
+
+    _, out = smoke
+    run = tmp_path / "run"
+    shutil.copytree(out, run, ignore=shutil.ignore_patterns("*.pt", "predictions"))
+    fmt.write_json_atomic(run / CALL_FILE, {"revision": "abc", "command": "darnn-bench run", "seconds": 5.0,
+                                            "started": "2026-12-24T15:29:24+00:00", "last": "2026-12-24T18:22:53+00:00",
+                                            "cell_seconds": {}, "peak_rss_bytes": 0})
+    dest = tmp_path / "published"
+    with pytest.raises(UserError, match=r"call\.json: a darnn-bench run call \(started 2026-12-24T15:29:24.*last "
+                                        r"record 2026-12-24T18:22:53.*\) is in flight or was killed"):
+        published.publish(run, dest)
+    assert not dest.exists()
+    (run / CALL_FILE).write_text("{not json")  # a hand-made file is refused too, without its times
+    with pytest.raises(UserError, match="is in flight or was killed"):
+        published.publish(run, dest)
+    (run / CALL_FILE).unlink()
+    assert (published.publish(run, dest)[0]).is_file()
+
+
 def test_a_cell_made_with_other_settings_is_not_reused(smoke, tmp_path):
     from benchmark.experiments import RunConfig, run_seed
     from benchmark.presets import PRESETS
