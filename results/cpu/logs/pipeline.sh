@@ -1,0 +1,7 @@
+#!/bin/bash
+# issue 29: the run of record, `darnn-bench run --input all --experiment all --seeds depth=3`, cpu preset, into empty folders
+cd /work/run28 && git checkout -q --detach 7ba7dab
+export PYTHONPATH=/work/run28
+echo "start $(date -Is) rev $(git rev-parse HEAD)" > /work/rec/time.txt
+/usr/bin/time -v /work/main/.venv/bin/darnn-bench run --input all --experiment all --seeds depth=3 --data /work/rec/data --out /work/rec/results --no-progress
+echo "rc $? end $(date -Is)" >> /work/rec/time.txt
