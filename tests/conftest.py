@@ -74,9 +74,12 @@ def make_renderer(gl_platform):
     return FrameRenderer
 
 
+SCENEGEN = [sys.executable, "-c", "from scenegen.cli import main; main()"]  # ``scenegen`` of this checkout
+
+
 def run_cli(*args: str, timeout: float = 600, **kw) -> subprocess.CompletedProcess:
     """Run ``scenegen`` in a subprocess, as a user would."""
-    return subprocess.run([sys.executable, "-c", "from scenegen.cli import main; main()", *args],
+    return subprocess.run([*SCENEGEN, *args],
                           capture_output=True, text=True, timeout=timeout, cwd=kw.pop("cwd", ROOT), **kw)
 
 

@@ -2,15 +2,14 @@
 the ratios' arithmetic is tested on known cases in tests/test_timing.py)."""
 import json
 import subprocess
-import sys
 
 import pytest
 
-from conftest import ROOT
+from conftest import BENCH, ROOT
 
 
 def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-speed",
+    proc = subprocess.run([*BENCH, "bench", "scenegen-speed",
                            "--scenes", "2", "--frames", "3", "--width", "64", "--height", "48", "--no-progress",
                            "--noise-rounds", "1", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
                           timeout=600)
@@ -39,14 +38,14 @@ def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
 
 
 def test_scenegen_speed_rejects_bad_sizes(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-speed",
+    proc = subprocess.run([*BENCH, "bench", "scenegen-speed",
                            "--frames", "0", "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip() == "darnn-bench: error: --frames must be a positive integer, got 0"
     assert not (tmp_path / "x").exists()
 
 
 def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "scenegen-memory",
+    proc = subprocess.run([*BENCH, "bench", "scenegen-memory",
                            "--frames", "20", "--scenes", "3", "--frames-per-scene", "2", "--width", "64", "--height",
                            "48", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -57,32 +56,32 @@ def test_scenegen_memory_benchmark_samples_both_runs(tmp_path):
 
 
 def test_darnn_speed_benchmark_reports_both_models(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "darnn-speed",
+    proc = subprocess.run([*BENCH, "bench", "darnn-speed",
                            "--sizes", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     row = json.loads((tmp_path / "darnn_speed.json").read_text())["rows"][0]
     assert row["size"] == "64x48" and row["fcn_train_step_s"] > 0 and row["darnn_eval_fps"] > 0
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "darnn-speed", "--sizes",
+    bad = subprocess.run([*BENCH, "bench", "darnn-speed", "--sizes",
                           "160by128"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--sizes" in bad.stderr
 
 
 def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "fcn8s-speed",
+    proc = subprocess.run([*BENCH, "bench", "fcn8s-speed",
                            "--size", "64x48", "--width", "0.125", "--steps", "2", "--device", "cpu",
                            "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     r = json.loads((tmp_path / "fcn8s_speed.json").read_text())
     assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
     assert r["now_step_s"] > 0 and r["before_step_s"] > 0
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "fcn8s-speed", "--size",
+    bad = subprocess.run([*BENCH, "bench", "fcn8s-speed", "--size",
                           "64"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--size" in bad.stderr
 
 
 def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path, tiny_data):
-    bench = [sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "precision", "--data", str(tiny_data),
+    bench = [*BENCH, "bench", "precision", "--data", str(tiny_data),
              "--steps", "2", "--device", "cpu", "--no-progress"]
     proc = subprocess.run(bench + ["--width", "0.125", "--iterations", "3", "--backbone-weights", "none",
                                    "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -106,7 +105,7 @@ def test_precision_benchmark_trains_both_precisions_on_one_schedule(tmp_path, ti
 
 
 def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "gpu-check",
+    proc = subprocess.run([*BENCH, "bench", "gpu-check",
                            "--size", "64x48", "--frames", "3", "--volumes", "32,48", "--steps", "1", "--width", "0.125",
                            "--precisions", "fp32", "--device", "cpu", "--out", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
@@ -120,7 +119,7 @@ def test_gpu_check_runs_on_the_cpu_at_a_tiny_size(tmp_path):
     assert r["system"]["fps"] > 0 and r["system"]["volume"] == 32
     assert r["targets"]["judged"] is False and "system_fps_met" not in r["targets"]
     assert "targets not judged" in proc.stdout
-    bad = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "bench", "gpu-check",
+    bad = subprocess.run([*BENCH, "bench", "gpu-check",
                           "--precisions", "fp16"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--precisions" in bad.stderr
 
@@ -163,7 +162,7 @@ def test_benchmark_render_helper_is_sized_seeded_and_resumable(tmp_path):
 
 def test_help_lists_the_users_commands_first_and_the_benchmarks_in_their_group():
     def bench_cli(*args):
-        return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args], cwd=ROOT,
+        return subprocess.run([*BENCH, *args], cwd=ROOT,
                               capture_output=True, text=True, timeout=120, env={**__import__("os").environ,
                                                                                  "COLUMNS": "200"})
 

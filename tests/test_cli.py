@@ -3,13 +3,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_cli, tree_digest
+from conftest import ROOT, SCENEGEN, run_cli, tree_digest
 from scenegen import format as fmt
 from scenegen.dataset import validate
 from scenegen.layouts import open_dataset
@@ -71,7 +70,7 @@ def test_killed_run_resumes_to_identical_bytes(tmp_path):
             "--workers", "1"]
     ref, out = tmp_path / "ref", tmp_path / "out"
     assert run_cli(*args, "--out", str(ref)).returncode == 0
-    proc = subprocess.Popen([sys.executable, "-c", "from scenegen.cli import main; main()", *args, "--out", str(out)],
+    proc = subprocess.Popen([*SCENEGEN, *args, "--out", str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     partial = out / "scenes" / ".scene_0001.partial" / "color"
     deadline = time.time() + 120

@@ -1,19 +1,12 @@
 """A truncated PNG in a dataset: `scenegen validate` lists it, train / evaluate / fuse stop with one line."""
 import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_cli
+from conftest import run_bench as bench, run_cli
 from scenegen import format as fmt
 from scenegen.layouts import open_dataset
-
-
-def bench(*args):
-    return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import time
 import pytest
 import torch
 
-from conftest import ROOT
+from conftest import BENCH, ROOT
 from darnn.distributed import World, world_from_env
 from darnn.train import TrainConfig, train
 from scenegen.errors import UserError
@@ -103,7 +103,7 @@ def test_darnn_bench_run_under_torchrun_trains_on_both_ranks_and_writes_once(tmp
         digests = json.loads((out / "train" / f"{cell['model']}-depth" / "seed0" / "losses.json").read_text())
         assert all(d["digests"][0] == d["digests"][1] for d in digests["rank_weight_digests"])
     # a single process may not reuse the 2-rank cells: they were made with another world size
-    single = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "run", "--input", "depth",
+    single = subprocess.run([*BENCH, "run", "--input", "depth",
                              "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress"],
                             cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert single.returncode == 2 and "made with other settings" in single.stderr

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, run_bench, run_cli
+from conftest import run_bench, run_cli
 from darnn.kinfu import KinectFusion, KinFuConfig, TSDFVolume, VolumeConfig, raycast, track
 from darnn.kinfu.preprocess import bilateral_filter, normal_map, pyramid, vertex_map
 from darnn.system import fuse_scene
@@ -247,13 +247,7 @@ def test_ate_is_horn_aligned_and_rpe_measures_steps(tmp_path):
 
 
 def test_fuse_cli_writes_its_files_and_rejects_bad_input(tmp_path, video):
-    import subprocess
-    import sys
-
-    def bench(*args):
-        return subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", *args],
-                              capture_output=True, text=True, cwd=ROOT, timeout=600)
-
+    bench = run_bench
     out = tmp_path / "fuse"
     proc = bench("fuse", "--data", str(video), "--scene", "scene_0001", "--poses", "icp", "--labels", "gt",
                  "--out", str(out), "--no-progress")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT
+from conftest import BENCH, ROOT
 from darnn.evaluate import evaluate, iou_from_predictions
 from darnn.train import TrainConfig, sgd, train
 from scenegen.errors import UserError
@@ -97,11 +97,11 @@ def test_bad_settings_are_user_errors(tmp_path, tiny_data):
         train(tiny("gru", gru_start="zeros"), tiny_data, tmp_path / "x", progress=False)
     with pytest.raises(UserError, match="gru_scale must be positive"):
         train(tiny("gru", gru_scale=-1.0), tiny_data, tmp_path / "x", progress=False)
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
+    proc = subprocess.run([*BENCH, "train", "--data",
                            str(tmp_path / "none"), "--out", str(tmp_path / "o"), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and "none does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    proc = subprocess.run([sys.executable, "-c", "from benchmark.cli import main; main()", "train", "--data",
+    proc = subprocess.run([*BENCH, "train", "--data",
                            str(tiny_data), "--out", str(tmp_path / "o"), "--clip-length", "0", "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stderr.strip().endswith("clip_length must be positive, got 0")
