@@ -18,8 +18,8 @@ from pathlib import Path
 from scenegen import format as fmt
 from scenegen.errors import UserError
 
-from .tables import sections
 from .provenance import CALL_FILE, CallRecord
+from .tables import sections
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTION = re.compile(r"(<!-- results: (?P<folder>\S+) (?P<name>\S+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.S)
@@ -115,8 +115,8 @@ def publish(run: Path, dest: Path) -> list[Path]:
         raise UserError(f"{run} has no results.json: not a results folder of darnn-bench run")
     if dest.resolve() == run.resolve():
         raise UserError(f"--publish {dest} is the run's own folder")
-    call = CallRecord.interrupted(run)
-    if call is not None or (run / CALL_FILE).exists():
+    if (run / CALL_FILE).exists():
+        call = CallRecord.interrupted(run)  # None when the file is unreadable (hand-made)
         when = f" (started {call.get('started')}, last record {call.get('last')})" if call else ""
         raise UserError(f"{run / CALL_FILE}: a darnn-bench run call{when} is in flight or was killed, and "
                         f"results.json does not count it; resume it (the same command) before publishing")

@@ -1,12 +1,15 @@
 """A truncated PNG in a dataset: `scenegen validate` lists it, train / evaluate / fuse stop with one line."""
+import functools
 import shutil
 
 import numpy as np
 import pytest
 
-from conftest import run_bench as bench, run_cli
+from conftest import run_bench, run_cli
 from scenegen import format as fmt
 from scenegen.layouts import open_dataset
+
+bench = functools.partial(run_bench, timeout=600)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
 """KinectFusion and label fusion on analytic shapes and real (small) scenegen renders."""
+import functools
 import json
 
 import numpy as np
@@ -247,7 +248,7 @@ def test_ate_is_horn_aligned_and_rpe_measures_steps(tmp_path):
 
 
 def test_fuse_cli_writes_its_files_and_rejects_bad_input(tmp_path, video):
-    bench = run_bench
+    bench = functools.partial(run_bench, timeout=600)  # the test's own bound, as before
     out = tmp_path / "fuse"
     proc = bench("fuse", "--data", str(video), "--scene", "scene_0001", "--poses", "icp", "--labels", "gt",
                  "--out", str(out), "--no-progress")
