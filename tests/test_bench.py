@@ -4,6 +4,7 @@ import json
 import subprocess
 
 import pytest
+import torch
 
 from conftest import BENCH, ROOT
 
@@ -75,6 +76,11 @@ def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
     r = json.loads((tmp_path / "fcn8s_speed.json").read_text())
     assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
     assert r["now_step_s"] > 0 and r["before_step_s"] > 0
+    # the bf16 pair (fc layers in float32 against under autocast) where train would pick bf16
+    from darnn.device import pick_precision
+    assert ("bf16" in r) == (pick_precision("auto", torch.device("cpu")) == "bf16")
+    if "bf16" in r:
+        assert r["bf16"]["fc_float32_step_s"] > 0 and r["bf16"]["fc_bf16_step_s"] > 0 and "bf16 step" in proc.stdout
     bad = subprocess.run([*BENCH, "bench", "fcn8s-speed", "--size",
                           "64"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "--size" in bad.stderr

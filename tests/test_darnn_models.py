@@ -69,6 +69,25 @@ def test_fixed_upsampling_runs_in_float32_under_autocast():
         assert learned(x).dtype == torch.bfloat16
 
 
+def test_fcn8s_fc_layers_run_float32_under_cpu_autocast():
+    """Under the CPU's bf16 autocast the VGG16 part runs bf16 and fc6, fc7, score_fr float32 (their weights are
+    not cast), with float32 gradients; the logits stay within bf16 rounding of the float32 network's."""
+    torch.manual_seed(0)
+    m = FCN8s(4, width=0.125, fc_width=64).eval()  # no dropout: the two passes comparable
+    seen = {}
+    for name, mod in (("conv", m.features), ("fc6", m.fc[0]), ("fc7", m.fc[3]), ("score", m.score_fr)):
+        mod.register_forward_hook(lambda _m, _i, out, name=name: seen.__setitem__(
+            name, (out["pool5"] if isinstance(out, dict) else out).dtype))
+    x = torch.rand(2, 3, 48, 64)
+    ref = m(x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = m(x)
+    assert seen == {"conv": torch.bfloat16, "fc6": torch.float32, "fc7": torch.float32, "score": torch.float32}
+    assert (out.float() - ref).abs().max() <= 0.05 * ref.abs().max()
+    out.float().square().mean().backward()
+    assert m.fc[0].weight.grad.dtype == torch.float32 and m.fc[0].weight.grad.abs().sum() > 0
+
+
 def test_daru_zero_gate_is_running_mean_of_inputs():
     cell = DARU(4)
     xs = torch.rand(6, 1, 4, 3, 3)

@@ -1,8 +1,10 @@
-"""FCN-8s's training step as the code runs it against the step before its two speed changes, in one run.
+"""FCN-8s's training step as the code runs it against the step before its speed changes, in one run.
 
-Before: fc6 (7x7, 512 -> 4096 channels over pool5's few positions) as ``nn.Conv2d`` and torch's default
-(foreach) SGD. Now: fc6 as ``darnn.models.layers.MatmulConv2d`` and ``darnn.train.sgd`` (fused). Both
-models hold the same weights; their steps alternate and the ratio is the median of the rounds' ratios.
+In float32: before, fc6 (7x7, 512 -> 4096 channels over pool5's few positions) as ``nn.Conv2d`` and torch's
+default (foreach) SGD; now, fc6 as ``darnn.models.layers.MatmulConv2d`` and ``darnn.train.sgd`` (fused).
+Where the CPU computes bf16 natively (the precision ``train`` then picks), also the bf16 step with the fc
+layers in float32 (``FCN8s.fc_float32``, now) against the same step with them under autocast. All models
+hold the same weights; their steps alternate and each ratio is the median of the rounds' ratios.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import torch
 
 from scenegen.allocator import retain_freed_memory
 from darnn.data import TrainSampler
-from darnn.device import pick_device
+from darnn.device import pick_device, pick_precision
 from darnn.train import TrainConfig, build_model, sgd
 
 from .darnn_speed import _train_step
@@ -65,12 +67,24 @@ def run(cfg: Fcn8sSpeedConfig, out: Path | None = None) -> dict:
     steps = {"now": _train_step(now, sgd(now.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False),
              "before": _train_step(before, torch.optim.SGD(before.parameters(), lr=1e-4, momentum=0.9,
                                                            weight_decay=5e-4), frame, K, device, False)}
+    bf16 = device.type == "cpu" and pick_precision("auto", device) == "bf16"
+    if bf16:
+        fc_bf16 = copy.deepcopy(now)
+        fc_bf16.fc_float32 = False
+        steps["now_bf16"] = _train_step(now, sgd(now.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False, "bf16")
+        steps["fc_bf16"] = _train_step(fc_bf16, sgd(fc_bf16.parameters(), 1e-4, 0.9, 5e-4), frame, K, device,
+                                       False, "bf16")
     times = interleaved(steps, cfg.steps)
     ratio = round_ratios(times["before"], times["now"])
     result = {"config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(),
               "now_step_s": statistics.median(times["now"]), "before_step_s": statistics.median(times["before"]),
               "speedup": ratio["median"], "speedup_range": ratio["range"],
               "logits_max_abs_diff": logits_diff}
+    if bf16:
+        r = round_ratios(times["fc_bf16"], times["now_bf16"])
+        result["bf16"] = {"fc_float32_step_s": statistics.median(times["now_bf16"]),
+                          "fc_bf16_step_s": statistics.median(times["fc_bf16"]),
+                          "speedup": r["median"], "speedup_range": r["range"]}
     if out is not None:
         (out / "fcn8s_speed.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
@@ -82,4 +96,12 @@ def report(result: dict) -> str:
             f"({result['torch_threads']} threads): fc6 as a matrix product + fused SGD {result['now_step_s']:.3f} s, "
             f"nn.Conv2d + foreach SGD {result['before_step_s']:.3f} s: {result['speedup']:.1f}x faster (rounds "
             f"{result['speedup_range'][0]:.1f}-{result['speedup_range'][1]:.1f}x); logits differ by at most "
-            f"{result['logits_max_abs_diff']:.1e}")
+            f"{result['logits_max_abs_diff']:.1e}" + _report_bf16(result.get("bf16")))
+
+
+def _report_bf16(r: dict | None) -> str:
+    if r is None:
+        return ""
+    return (f"\nbf16 step: fc layers in float32 {r['fc_float32_step_s']:.3f} s, under autocast "
+            f"{r['fc_bf16_step_s']:.3f} s: {r['speedup']:.2f}x faster (rounds {r['speedup_range'][0]:.2f}-"
+            f"{r['speedup_range'][1]:.2f}x)")

@@ -73,6 +73,7 @@ class FCN8s(nn.Module):
     """
 
     stride = 32
+    fc_float32 = True  # fc6, fc7, score_fr outside the CPU's autocast (forward); False: as the rest
 
     def __init__(self, num_classes: int, width: float = 1.0, fc_width: int = 4096, dropout: float = 0.5):
         super().__init__()
@@ -91,6 +92,14 @@ class FCN8s(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x, (h, w) = pad_to_multiple(x, self.stride)
         f = self.features(x)
-        s = self.up2a(self.score_fr(self.fc(f["pool5"]))) + self.score_pool4(f["pool4"])
+        # fc6, fc7 and score_fr hold 119M of the 134M weights and see pool5's few positions: under the CPU's
+        # bf16 autocast, casting them to bf16 every step and their gradients back cost more than their bf16
+        # products save, so they run in float32 there (CUDA's autocast, where the casts are cheap, is kept).
+        if self.fc_float32:
+            with torch.autocast("cpu", enabled=False):
+                fc = self.score_fr(self.fc(f["pool5"].float()))
+        else:
+            fc = self.score_fr(self.fc(f["pool5"]))
+        s = self.up2a(fc) + self.score_pool4(f["pool4"])
         s = self.up2b(s) + self.score_pool3(f["pool3"])
         return self.up8(s)[..., :h, :w]
