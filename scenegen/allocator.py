@@ -8,7 +8,9 @@ steps and every step paid for its activations that way (at 320x240: ~93,000 page
 system time per step, where the FCN's one-frame steps reuse their memory and paid none); a render worker's
 depth noise, a hundred 640x480 numpy temporaries a frame, ran 1.5x slower for the same reason. Keeping freed
 memory mapped, as PyTorch's CUDA caching allocator, jemalloc and tcmalloc do, removes that cost; the
-price is that the process keeps its peak resident size.
+price is that the process keeps its peak resident size. Blocks over 32 MiB, which glibc would map on their
+own whatever the threshold, come from the heap as well (no mmap at all): FCN-8s's fc6 gradient (411 MB)
+was mapped and page-faulted anew every step, a third of its bf16 training step at 160x120.
 """
 from __future__ import annotations
 
@@ -18,14 +20,15 @@ import functools
 
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
+_M_MMAP_MAX = -4
 _MMAP_MAX_THRESHOLD = 32 << 20  # glibc's upper limit for M_MMAP_THRESHOLD on 64-bit systems
 _TRIM_NEVER = 2**31 - 1  # the largest value mallopt takes: keep up to 2 GiB free at the top of the heap
 
 
 @functools.cache
 def retain_freed_memory() -> bool:
-    """Ask glibc's malloc to keep freed memory for reuse (blocks up to 32 MiB from the heap, no
-    trimming below 2 GiB free). Returns whether it took effect; idempotent."""
+    """Ask glibc's malloc to keep freed memory for reuse (every block from the heap, none mapped on its
+    own; no trimming below 2 GiB free). Returns whether it took effect; idempotent."""
     name = ctypes.util.find_library("c")
     if name is None:
         return False
@@ -35,4 +38,6 @@ def retain_freed_memory() -> bool:
     except (OSError, AttributeError):  # not glibc (musl, macOS)
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_MAX_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER))
+    # (where the heap cannot grow, glibc still falls back to a mapping: no allocation fails for this)
+    return (bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_MAX_THRESHOLD)) and bool(mallopt(_M_MMAP_MAX, 0))
+            and bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_NEVER)))
