@@ -14,7 +14,7 @@ def mats(path):
 
 pairs = [("fcn-rgb-cwp1.0", "run-fcn-rgb"), ("fcn-normal-cwp1.0", "run-fcn-normal"),
          ("fcn-rgbd-cwp0.5", "run-fcn-rgbd"), ("darnn-rgbd-cwp0.5", "run-darnn-rgbd"),
-         ("fcn8s-rgb-lr1e-3", "run-fcn8s-rgb"), ("gru-rgb-b3", "run-gru-rgb")]
+         ("gru-rgb-b3", "run-gru-rgb")]  # FCN-8s at 1e-3 was stopped at 500 iterations: compared by its curve
 out = {}
 for a, b in pairs:
     try:
