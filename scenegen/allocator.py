@@ -10,7 +10,8 @@ depth noise, a hundred 640x480 numpy temporaries a frame, ran 1.5x slower for th
 memory mapped, as PyTorch's CUDA caching allocator, jemalloc and tcmalloc do, removes that cost; the
 price is that the process keeps its peak resident size. Blocks over 32 MiB, which glibc would map on their
 own whatever the threshold, come from the heap as well (no mmap at all): FCN-8s's fc6 gradient (411 MB)
-was mapped and page-faulted anew every step, a third of its bf16 training step at 160x120.
+was mapped and page-faulted anew every step, 36-46% of its bf16 training step at 160x120. The heap then also
+keeps a few freed large blocks that fit no later request exactly (FCN-8s's peak 2.0 -> 2.4 GB).
 """
 from __future__ import annotations
 
