@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from conftest import BENCH, ROOT
+from darnn.device import pick_precision
 
 
 def test_scenegen_speed_benchmark_writes_its_report(tmp_path):
@@ -77,7 +78,6 @@ def test_fcn8s_speed_benchmark_times_two_equal_networks(tmp_path):
     assert r["logits_max_abs_diff"] < 1e-4  # fc6 as a matrix product is the same network
     assert r["now_step_s"] > 0 and r["before_step_s"] > 0
     # the bf16 pair (fc layers in float32 against under autocast) where train would pick bf16
-    from darnn.device import pick_precision
     assert ("bf16" in r) == (pick_precision("auto", torch.device("cpu")) == "bf16")
     if "bf16" in r:
         assert r["bf16"]["fc_float32_step_s"] > 0 and r["bf16"]["fc_bf16_step_s"] > 0 and "bf16 step" in proc.stdout

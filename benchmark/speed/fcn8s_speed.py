@@ -64,16 +64,18 @@ def run(cfg: Fcn8sSpeedConfig, out: Path | None = None) -> dict:
         x = frame[0].x[None].to(device)
         logits_diff = (now(x) - before(x)).abs().max().item()
     now.train(), before.train()
-    steps = {"now": _train_step(now, sgd(now.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False),
+    def fused_step(model, precision="fp32"):  # as darnn.train steps: its fused SGD
+        return _train_step(model, sgd(model.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False, precision)
+
+    steps = {"now": fused_step(now),
              "before": _train_step(before, torch.optim.SGD(before.parameters(), lr=1e-4, momentum=0.9,
                                                            weight_decay=5e-4), frame, K, device, False)}
+    # fc_float32 only leaves the CPU's autocast, so the bf16 pair is timed on a CPU with native bf16 only
     bf16 = device.type == "cpu" and pick_precision("auto", device) == "bf16"
     if bf16:
         fc_bf16 = copy.deepcopy(now)
         fc_bf16.fc_float32 = False
-        steps["now_bf16"] = _train_step(now, sgd(now.parameters(), 1e-4, 0.9, 5e-4), frame, K, device, False, "bf16")
-        steps["fc_bf16"] = _train_step(fc_bf16, sgd(fc_bf16.parameters(), 1e-4, 0.9, 5e-4), frame, K, device,
-                                       False, "bf16")
+        steps["now_bf16"], steps["fc_bf16"] = fused_step(now, "bf16"), fused_step(fc_bf16, "bf16")
     times = interleaved(steps, cfg.steps)
     ratio = round_ratios(times["before"], times["now"])
     result = {"config": asdict(cfg), "device": str(device), "torch_threads": torch.get_num_threads(),
