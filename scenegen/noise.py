@@ -108,12 +108,12 @@ def kinect_v1(depth: np.ndarray, K: np.ndarray, rng: np.random.Generator, c: dic
     lo, hi = c["range_m"]
     z = np.ascontiguousarray(depth, np.float32)
     near, far = _span(z, max(1, int(round(c["edge_window_px_at_640"] * scale))))
-    lost = (far - near) > np.float32(c["edge_step"]) * near  # the dot pattern's window straddles a step
-    lost |= projector_shadow(z, K, c["baseline_m"], c["ir_focal_px_at_640"] * scale)
     f = np.float32
-    return noise_kernels.kinect(z, incidence(z, K), lost, uniform16(rng, (3, h, w)), _normal_table(),
-                                (f(a0), f(a1), f(scale)), tuple(f(x) for x in c["axial_m"]), f(bf_step),
-                                (f(bf_step / hi), f(bf_step / lo)), f(math.radians(c["max_angle_deg"])))
+    return noise_kernels.kinect(z, incidence(z, K), near, far,
+                                projector_shadow(z, K, c["baseline_m"], c["ir_focal_px_at_640"] * scale),
+                                uniform16(rng, (3, h, w)), _normal_table(), (f(a0), f(a1), f(scale)),
+                                tuple(f(x) for x in c["axial_m"]), f(bf_step), (f(bf_step / hi), f(bf_step / lo)),
+                                f(math.radians(c["max_angle_deg"])), f(c["edge_step"]))
 
 
 def azure(depth: np.ndarray, color: np.ndarray, K: np.ndarray, rng: np.random.Generator,
@@ -122,16 +122,13 @@ def azure(depth: np.ndarray, color: np.ndarray, K: np.ndarray, rng: np.random.Ge
     from . import noise_kernels
 
     h, w = depth.shape
-    # grey level 0.299 R + 0.587 G + 0.114 B in integers: exact, and no BLAS call (a matrix product here
-    # woke OpenBLAS's threads, whose spinning took the other render worker's core)
-    rgb = color.astype(np.int32)
-    bright = rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114 >= 1000 * c["dark_grey"]
     z = np.ascontiguousarray(depth, np.float32)
     near, far = _span(z, 1)
     f = np.float32
-    return noise_kernels.azure(z, near, far, bright, uniform16(rng, (4, h, w)), _normal_table(),
-                               f(c["lateral_px"] * w / 640.0), tuple(f(x) for x in c["axial_m"]), f(c["flying_span"]),
-                               f(c["hole_span_m"]))
+    # grey level 0.299 R + 0.587 G + 0.114 B, in thousandths, integers (in the kernel)
+    return noise_kernels.azure(z, near, far, np.ascontiguousarray(color, np.uint8), 1000 * c["dark_grey"],
+                               uniform16(rng, (4, h, w)), _normal_table(), f(c["lateral_px"] * w / 640.0),
+                               tuple(f(x) for x in c["axial_m"]), f(c["flying_span"]), f(c["hole_span_m"]))
 
 
 def apply(model: str, depth: np.ndarray, color: np.ndarray, K: np.ndarray, rng: np.random.Generator) -> np.ndarray:

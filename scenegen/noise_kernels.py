@@ -1,6 +1,6 @@
 """The depth noise models' per-pixel kernels (``scenegen.noise`` holds the models, their constants and the
 calls), compiled by numba and cached on disk (beside this module, or in numba's user cache; about 3 s the
-first time, 0.4 s to load): one pass over the frame instead of some forty numpy planes, which had cost
+first time, 0.4 s to load): a few loops a row instead of some forty numpy planes, which had cost
 about 20 ms a 640x480 frame under two render workers, more than the 10% of a frame's time the noise may add.
 Imported only where noise is on, so a clean render worker does not load numba.
 """
@@ -57,67 +57,104 @@ def incidence(z, a, b, fx, fy):
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
 def shadow(z, fb):
-    """(H, W) bool: the projector, f b pixel-metres to the camera's right, does not light the pixel (below)."""
+    """(H, W) bool: the projector, f b pixel-metres to the camera's right, does not light the pixel (below).
+    Each row's projector columns first (a loop that vectorises), then the scan from the right."""
     h, w = z.shape
     out = np.zeros((h, w), np.bool_)
+    col = np.empty(w, np.float32)
     for v in range(h):
+        zr = z[v]
+        for u in range(w):
+            col[u] = F(u) - fb / zr[u] if zr[u] > 0 else np.inf  # no depth: covers nothing, never shadowed
         right_min = np.inf  # the least projector column of the pixels right of u
         for u in range(w - 1, -1, -1):
-            if z[v, u] > 0:
-                col = u - fb / z[v, u]
-                out[v, u] = right_min < col - 0.5
-                right_min = min(right_min, col)
+            out[v, u] = (zr[u] > 0) & (right_min < col[u] - F(0.5))
+            right_min = min(right_min, col[u])
     return out
 
+
+# The two models' kernels below work a row at a time in two or three loops: the gathers (the normal table
+# at each 16-bit uniform, the laterally shifted depth) in one, the arithmetic in loops free of them, which
+# LLVM vectorises (one loop with both stayed scalar: the whole Kinect v1 model, noise.apply, took 5.4-6.2 ms a
+# 640x480 frame that way and takes 3.0-3.3 ms so, measured side by side in one process on a 2-core Zen 5).
+# The shifted pixel is rounded as floor(x + 1/2) after clamping to the image (ties go up, not to even),
+# and indexed unsigned, so no negative-index test is left in the loop.
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST, inline="always")
-def shifted(z, v, u, n_u, n_v, sigma):
-    """The depth at pixel (v, u) of z (H, W) moved by (n_u, n_v) sigma pixels, nearest, clamped to the image:
-    the lateral noise both models share (n_u, n_v the N(0, 1) draws)."""
+def _shifted_row(z, v, uni_u, uni_v, table, sigma, out):
+    """Row v of z (H, W) laterally shifted by (n_u, n_v) sigma[u] pixels into out (W,), nearest pixel,
+    clamped to the image; n_u, n_v the table's normals at the row's uniforms uni_u, uni_v (W,) uint16:
+    the lateral noise both models share."""
     h, w = z.shape
-    uu = min(max(int(np.rint(F(u) + n_u * sigma)), 0), w - 1)
-    vv = min(max(int(np.rint(F(v) + n_v * sigma)), 0), h - 1)
-    return z[vv, uu]
+    half, zero, wm, hm, fv = F(0.5), F(0), F(w - 1), F(h - 1), F(v)
+    for u in range(w):
+        x = min(max(F(u) + table[uni_u[u]] * sigma[u], zero), wm)
+        y = min(max(fv + table[uni_v[u]] * sigma[u], zero), hm)
+        out[u] = z[np.uintp(y + half), np.uintp(x + half)]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
-def kinect(z, theta, lost, uni, table, lateral, axial, bf_step, k_range, max_angle):
-    """The Kinect v1 model's per-pixel part: z (H, W) clean depth, theta its incidence, lost (H, W) where
-    the projector's shadow or a step takes the depth, uni (3, H, W) uint16 uniforms; float32 constants."""
+def kinect(z, theta, near, far, shadowed, uni, table, lateral, axial, bf_step, k_range, max_angle, edge_step):
+    """The Kinect v1 model's per-pixel part: z (H, W) clean depth, theta its incidence, near and far its
+    windows' depth range (a step of over edge_step near within the window loses the depth: the dot pattern
+    straddles two surfaces), shadowed (H, W) where the projector does not light it, uni (3, H, W) uint16
+    uniforms; float32 constants."""
     h, w = z.shape
     out = np.empty((h, w), np.float32)
-    zero = F(0)
+    zero, half, tiny = F(0), F(0.5), F(1e-6)
     a0, a1, scale = lateral
     s0, s1, z0, s2 = axial
+    lat, r2, d, na = np.empty(w, F), np.empty(w, F), np.empty(w, F), np.empty(w, F)  # one row's planes
     for v in range(h):
+        th = theta[v]
         for u in range(w):
-            t = min(theta[v, u], MAX_T)
+            t = min(th[u], MAX_T)
             ratio = t / (HALF_PI - t)
-            d = shifted(z, v, u, table[uni[0, v, u]], table[uni[1, v, u]], (a0 + a1 * ratio) * scale)
-            sigma = s0 + s1 * (d - z0) * (d - z0) + s2 / np.sqrt(max(d, F(1e-6))) * ratio * ratio
-            d += table[uni[2, v, u]] * sigma
-            k = np.rint(bf_step / max(d, F(1e-6)))  # disparity bf / z in steps
-            keep = (z[v, u] > zero) & (not lost[v, u]) & (theta[v, u] <= max_angle) & (d > zero)
-            out[v, u] = bf_step / k if keep & (k >= k_range[0]) & (k <= k_range[1]) else zero
+            lat[u] = (a0 + a1 * ratio) * scale
+            r2[u] = ratio * ratio
+        _shifted_row(z, v, uni[0, v], uni[1, v], table, lat, d)
+        u2 = uni[2, v]
+        for u in range(w):
+            na[u] = table[u2[u]]
+        zr, nr, fr, sr, o = z[v], near[v], far[v], shadowed[v], out[v]
+        for u in range(w):
+            dd = d[u]
+            sigma = s0 + s1 * (dd - z0) * (dd - z0) + s2 / np.sqrt(max(dd, tiny)) * r2[u]
+            dd += na[u] * sigma
+            k = np.floor(bf_step / max(dd, tiny) + half)  # disparity bf / z in steps, rounded
+            lost = sr[u] | (fr[u] - nr[u] > edge_step * nr[u])
+            keep = (zr[u] > zero) & (not lost) & (th[u] <= max_angle) & (dd > zero)
+            o[u] = bf_step / k if keep & (k >= k_range[0]) & (k <= k_range[1]) else zero
     return out
 
 
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FAST)
-def azure(z, near, far, keep, uni, table, sigma_l, axial, flying_span, hole_span):
+def azure(z, near, far, color, dark, uni, table, sigma_l, axial, flying_span, hole_span):
     """The Azure model's per-pixel part: z (H, W) clean depth, near and far its 3x3 windows' depth range,
-    keep (H, W) where a surface is bright enough, uni (4, H, W) uint16 uniforms; float32 constants."""
+    color (H, W, 3) uint8, too dark to measure where 299 R + 587 G + 114 B < dark (integers: exact, and no
+    matrix product, whose BLAS threads spun on the other render worker's core), uni (4, H, W) uint16
+    uniforms; float32 constants."""
     h, w = z.shape
     out = np.empty((h, w), np.float32)
     zero, half, s0, s1, z0 = F(0), F(0.5), axial[0], axial[1], axial[2]
+    lat = np.full(w, sigma_l)
+    d, na = np.empty(w, np.float32), np.empty(w, np.float32)
+    bright = np.empty(w, np.bool_)
     for v in range(h):
+        _shifted_row(z, v, uni[0, v], uni[1, v], table, lat, d)
+        u2, cr = uni[2, v], color[v]
         for u in range(w):
-            d = shifted(z, v, u, table[uni[0, v, u]], table[uni[1, v, u]], sigma_l)
-            lit = d > zero  # a pixel that takes a missing neighbour's depth stays missing
-            d += table[uni[2, v, u]] * (s0 + s1 * max(d - z0, zero))
-            span = far[v, u] - near[v, u]  # the window holds the pixel's own depth where it counts
+            na[u] = table[u2[u]]
+            bright[u] = np.int32(cr[u, 0]) * 299 + np.int32(cr[u, 1]) * 587 + np.int32(cr[u, 2]) * 114 >= dark
+        u3, zr, nr, fr, o = uni[3, v], z[v], near[v], far[v], out[v]
+        for u in range(w):
+            dd = d[u]
+            lit = dd > zero  # a pixel that takes a missing neighbour's depth stays missing
+            dd += na[u] * (s0 + s1 * max(dd - z0, zero))
+            span = fr[u] - nr[u]  # the window holds the pixel's own depth where it counts
             # a flying pixel: somewhere between the window's surfaces
-            fly = near[v, u] + (F(uni[3, v, u]) + half) * F(1 / 65536) * span
-            d = fly if span > flying_span * near[v, u] else d
-            ok = (z[v, u] > zero) & keep[v, u] & lit & (span <= hole_span) & (d > zero)
-            out[v, u] = d if ok else zero
+            fly = nr[u] + (F(u3[u]) + half) * F(1 / 65536) * span
+            dd = fly if span > flying_span * nr[u] else dd
+            ok = (zr[u] > zero) & bright[u] & lit & (span <= hole_span) & (dd > zero)
+            o[u] = dd if ok else zero
     return out

@@ -105,6 +105,89 @@ def test_table_normals_have_the_standard_normals_moments():
     assert np.array_equal(g, noise.normals(np.random.default_rng(5), (400_000,)))
 
 
+def _scene() -> np.ndarray:
+    """A slanted floor, a box, a far wall strip and a hole: every branch of both models (160x120)."""
+    h, w = 120, 160
+    v, u = np.mgrid[0:h, 0:w]
+    z = (1.2 + 0.01 * v).astype(np.float32)
+    z[30:70, 40:90] = 0.9
+    z[:, 130:] = 3.4
+    z[:6] = 0
+    z[40:80, 135:150] = 3.4 / 1.105  # on the wall, a step between 10% of its near and of its far side
+    return z
+
+
+def _windows(z: np.ndarray, r: int) -> tuple:
+    """Nearest and farthest measured depth in each (2r + 1)^2 window, written out with numpy."""
+    big = np.finfo(np.float32).max
+    pad_n = np.pad(np.where(z > 0, z, big), r, constant_values=big)
+    pad_f = np.pad(np.maximum(z, 0), r, constant_values=0)
+    win = (2 * r + 1, 2 * r + 1)
+    view = np.lib.stride_tricks.sliding_window_view
+    return view(pad_n, win).min((2, 3)), view(pad_f, win).max((2, 3))
+
+
+def _lateral(z: np.ndarray, n_u: np.ndarray, n_v: np.ndarray, sigma) -> np.ndarray:
+    """z read at each pixel moved by (n_u, n_v) sigma pixels, nearest (ties up), clamped to the image."""
+    h, w = z.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    x = np.clip(u + n_u * sigma, 0, w - 1)
+    y = np.clip(v + n_v * sigma, 0, h - 1)
+    return z[np.floor(y + 0.5).astype(int), np.floor(x + 0.5).astype(int)]
+
+
+def test_the_kernels_equal_the_models_written_out_in_numpy():
+    """The numba kernels (row loops split for vectorising) against the models' formulas in plain numpy,
+    the same 16-bit uniforms: the same missing pixels and the same values but for float rounding. At 160x120
+    the lateral shifts are a fraction of a pixel and the Kinect's disparity steps hide its axial noise, so
+    the constants here make them show: 4x the lateral sigma (16x the Azure's), 1/512 disparity pixel, and
+    a 5x5 edge window (a 3x3 one loses no more than the incidence angle does)."""
+    z = _scene()
+    h, w = z.shape
+    Ks = intrinsics_matrix(175.0, 175.0, 79.5, 59.5)
+    table = noise._normal_table()
+    c, scale = dict(noise.KINECT_V1, lateral_px=(3.2, 0.14), disparity_step_px=1 / 512,
+             edge_window_px_at_640=8), w / 640
+    n = table[noise.uniform16(np.random.default_rng(4), (3, h, w)).astype(np.intp)]
+    t = np.minimum(noise.incidence(z, Ks), np.radians(89.0))
+    ratio = t / (np.pi / 2 - t)
+    d = _lateral(z, n[0], n[1], (c["lateral_px"][0] + c["lateral_px"][1] * ratio) * scale)
+    s0, s1, z0, s2 = c["axial_m"]
+    d = d + n[2] * (s0 + s1 * (d - z0) ** 2 + s2 / np.sqrt(np.maximum(d, 1e-6)) * ratio ** 2)
+    fb = c["baseline_m"] * c["ir_focal_px_at_640"] * scale
+    k = np.floor(fb / c["disparity_step_px"] / np.maximum(d, 1e-6) + 0.5)
+    col = np.where(z > 0, np.arange(w) - fb / np.where(z > 0, z, 1), np.inf)
+    right_min = np.minimum.accumulate(col[:, ::-1], axis=1)[:, ::-1]  # least column at or right of u
+    shadowed = (z > 0) & (np.pad(right_min[:, 1:], ((0, 0), (0, 1)), constant_values=np.inf) < col - 0.5)
+    near, far = _windows(z, max(1, round(c["edge_window_px_at_640"] * scale)))
+    lo, hi = (fb / c["disparity_step_px"] / r for r in c["range_m"][::-1])
+    keep = ((z > 0) & ~shadowed & (far - near <= c["edge_step"] * near) & (d > 0) & (k >= lo) & (k <= hi)
+            & (noise.incidence(z, Ks) <= np.radians(c["max_angle_deg"])))
+    want = np.where(keep, fb / c["disparity_step_px"] / np.where(keep, k, 1), 0)
+    got = noise.kinect_v1(z, Ks, np.random.default_rng(4), c)
+    assert np.array_equal(noise.projector_shadow(z, Ks, c["baseline_m"], c["ir_focal_px_at_640"] * scale), shadowed)
+    assert shadowed.sum() > 50 and (~keep & (z > 0)).sum() > 300 and keep.sum() > 0.7 * z.size  # all branches
+    assert ((got > 0) != keep).mean() < 1e-3  # a disparity rounding tie at most
+    both = (got > 0) & keep
+    assert np.mean(np.isclose(got[both], want[both], rtol=1e-5)) > 0.999
+
+    a, colour = dict(noise.AZURE, lateral_px=4.0), np.full((h, w, 3), 128, np.uint8)
+    colour[:, 100:110] = 10  # a dark strip
+    n = noise.uniform16(np.random.default_rng(6), (4, h, w))
+    d = _lateral(z, table[n[0]], table[n[1]], a["lateral_px"] * scale)
+    lit = d > 0
+    s0, s1, z0 = a["axial_m"]
+    d = d + table[n[2]] * (s0 + s1 * np.maximum(d - z0, 0))
+    near, far = _windows(z, 1)
+    span = far - near
+    d = np.where(span > a["flying_span"] * near, near + (n[3] + 0.5) / 65536 * span, d)
+    grey = colour.astype(int) @ np.array([299, 587, 114])
+    keep = (z > 0) & lit & (span <= a["hole_span_m"]) & (grey >= 1000 * a["dark_grey"]) & (d > 0)
+    got = noise.azure(z, colour, Ks, np.random.default_rng(6), a)
+    assert np.array_equal(got > 0, keep) and keep.sum() > 0.7 * z.size and (~keep & (z > 0)).sum() > 300
+    assert np.allclose(got[keep], d[keep], rtol=1e-5, atol=1e-6)
+
+
 def test_noise_is_deterministic_per_stream():
     d = _step()
     a = noise.kinect_v1(d, K, noise.frame_rng(0, 3, 7))
