@@ -13,6 +13,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 
@@ -80,15 +81,34 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     u0.clamp_(-r, w + r - 1)
     v0.clamp_(-r, h + r - 1)
     offsets = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
-    hp, wp, side = h + 4 * r, w + 4 * r, 2 * r + 1
+    wp, side = w + 4 * r, 2 * r + 1
     padded = torch.nn.functional.pad(depth_prev, (2 * r, 2 * r, 2 * r, 2 * r)).reshape(b, -1)
+    top_left = (v0 + r) * wp + u0 + r  # (B, N)
+    on_cpu = dev.type == "cpu" and dt == depth_prev.dtype == torch.float32
+    window = _window_test_kernel if on_cpu else _window_test
+    valid = window(padded, top_left, zm, ok, wp, side, max_depth_diff)
+    return Association(u0, v0, valid, offsets, h, w)
+
+
+def _window_test(padded, top_left, zm, ok, wp: int, side: int, max_diff: float) -> torch.Tensor:
+    """(B, N, side^2) bool: the window test on any device. padded (B, P) depth, flat rows of wp;
+    top_left (B, N) each window's top-left flat index; zm (B, N) the moved points' depth; ok (B, N)."""
+    b, total = padded.shape
     # Every window as an overlapping (side, side) view at its top-left flat index, picked with one
     # index per pixel (not one per window entry): half the cost of a gather.
-    windows = padded.as_strided((b, hp * wp - (side - 1) * (wp + 1), side, side), (hp * wp, 1, wp, 1))
-    top_left = (v0 + r) * wp + u0 + r  # (B, N)
-    d = windows[torch.arange(b, device=dev)[:, None], top_left].view(b, -1, side * side)  # (B, N, K)
-    valid = ((d - zm[..., None]).abs_() < max_depth_diff) & ok[..., None]
-    return Association(u0, v0, valid, offsets, h, w)
+    windows = padded.as_strided((b, total - (side - 1) * (wp + 1), side, side), (total, 1, wp, 1))
+    d = windows[torch.arange(b, device=padded.device)[:, None], top_left].view(b, -1, side * side)
+    return ((d - zm[..., None]).abs_() < max_diff) & ok[..., None]
+
+
+def _window_test_kernel(padded, top_left, zm, ok, wp: int, side: int, max_diff: float) -> torch.Tensor:
+    """``_window_test`` on the CPU in float32 by ``association_kernels.window_test``: the same booleans,
+    without the (B, N, side^2) float windows."""
+    from .association_kernels import window_test
+
+    return torch.stack([torch.from_numpy(window_test(padded[i].numpy(), top_left[i].numpy(), zm[i].contiguous().numpy(),
+                                                     ok[i].numpy(), wp, side, np.float32(max_diff)))
+                        for i in range(padded.shape[0])])
 
 
 def _csr(crow: torch.Tensor, col: torch.Tensor, val: torch.Tensor, n: int) -> torch.Tensor:
@@ -166,8 +186,18 @@ def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: floa
 
     One sparse (CSR) matrix product per state and batch item on pixel-major (N, C) views, at most 49
     entries a row: several times faster than 49 gathers on the CPU, forward and backward. The views
-    are free for channels-last states, and the results are channels-last.
+    are free for channels-last states, and the results are channels-last. Without autograd on the CPU
+    (evaluation, ``fuse``) a kernel walks each pixel's accepted neighbours instead, building no matrix:
+    the same numbers, about half the time (``association_kernels``).
     """
+    if h.device.type == "cpu" and h.dtype == w.dtype == torch.float32 and not (
+            torch.is_grad_enabled() and (h.requires_grad or w.requires_grad)):
+        return _carry_kernel(assoc, h, w, max_weight)
+    return _carry_products(assoc, h, w, max_weight)
+
+
+def _carry_products(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float):
+    """``carry`` by CSR products, differentiable, on any device."""
     b, c, height, width = h.shape
     ops = averaging_matrices(assoc, h.dtype)
 
@@ -176,6 +206,27 @@ def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: floa
         return _Carry.apply(flat, ops).view(b, height, width, c).permute(0, 3, 1, 2)
 
     return move(h), move(w.clamp(max=max_weight))
+
+
+def _carry_kernel(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: float):
+    """``carry`` without autograd on the CPU: one pass over each pixel's accepted neighbours for both
+    states (``association_kernels.carry_mean_parallel``, on torch's number of threads; no matrices), the
+    same numbers as the CSR products."""
+    import numba
+
+    from .association_kernels import carry_mean_parallel
+
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    b, c, height, width = h.shape
+    pixel_major = lambda s: s.permute(0, 2, 3, 1).reshape(b, height * width, c).contiguous()  # noqa: E731
+    sh, sw = pixel_major(h), pixel_major(w)
+    oh, ow = torch.empty_like(sh), torch.empty_like(sw)
+    dy, dx = (t.numpy() for t in _offset_tensors(assoc.offsets, "cpu"))
+    for i in range(b):
+        carry_mean_parallel(assoc.valid[i].numpy(), assoc.u0[i].numpy(), assoc.v0[i].numpy(), width, dy, dx,
+                            sh[i].numpy(), sw[i].numpy(), np.float32(max_weight), oh[i].numpy(), ow[i].numpy())
+    back = lambda s: s.view(b, height, width, c).permute(0, 3, 1, 2)  # noqa: E731  channels-last, as the products'
+    return back(oh), back(ow)
 
 
 def association_quality(assoc: Association, depth_cur: torch.Tensor, inst_cur: torch.Tensor,

@@ -171,3 +171,53 @@ def test_the_depth_difference_guard_accepts_below_and_rejects_above():
     assert (associate(cur, cur + 0.019, K, eye).count[0].reshape(H, W)[inner] == 49).all()
     assert (associate(cur, cur + 0.021, K, eye).count[0] == 0).all()
     assert (associate(cur, cur + 0.021, K, eye, max_depth_diff=0.05).count[0].reshape(H, W)[inner] == 49).all()
+
+
+def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
+    # float32 on the CPU runs association_kernels (the window test; carry without autograd); the device-
+    # neutral torch path (window views, CSR products) is what CUDA runs and what training differentiates.
+    import darnn.association as da
+
+    R = rot_y(2.5)
+    step = plane_depth(torch.eye(3, dtype=torch.float64)).float()
+    step[10:25, 15:30] = 1.2  # a box in front of the plane: an occluding step edge
+    step[30:, :8] = 0  # and a hole
+    prev = plane_depth(R).float()
+    T = relative_pose(pose(R), pose(torch.eye(3, dtype=torch.float64))).float()
+    cur, prv = torch.stack([step, prev]), torch.stack([prev, prev])
+    Ts = torch.stack([T, torch.eye(4)])
+    a = associate(cur, prv, K.float(), Ts)
+    kernel = da._window_test_kernel
+    try:
+        da._window_test_kernel = da._window_test
+        ref = associate(cur, prv, K.float(), Ts)
+    finally:
+        da._window_test_kernel = kernel
+    assert torch.equal(a.valid, ref.valid) and torch.equal(a.u0, ref.u0)
+    assert 0 < a.valid.float().mean() < 1 and (a.count[0] == 0).any() and (a.count[1] == 49).any()
+    g = torch.Generator().manual_seed(2)
+    h = torch.randn(2, 16, H, W, generator=g).contiguous(memory_format=torch.channels_last)
+    w = (60 * torch.rand(2, 16, H, W, generator=g)).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        hk, wk = carry(a, h, w)
+        hp, wp = da._carry_products(a, h, w, 50.0)
+    assert torch.equal(hk, hp) and torch.equal(wk, wp) and hk.stride() == hp.stride()
+    assert float(wk.max()) <= 50 and torch.equal(hk[0][:, a.count[0].view(H, W) == 0], torch.zeros(16, int((a.count[0] == 0).sum())))
+    # with a state that needs gradients, carry keeps the differentiable products
+    hg = h.clone().requires_grad_()
+    hc, _ = carry(a, hg, w)
+    assert hc.requires_grad and torch.equal(hc.detach(), hk)
+    # the depth test is strict: a neighbour exactly max_depth_diff away (0.05 m + 0.02 m is exact in
+    # float32) is rejected by both paths, one a float32 step nearer is accepted
+    near = torch.full((1, H, W), 0.05)
+    at = near + torch.tensor(0.02)
+    assert torch.equal(at - near, torch.full_like(near, 0.02))
+    inside = torch.nextafter(at, near)
+    for d_prev, expected in ((at, 0), (inside, 49)):
+        got = associate(near, d_prev, K.float(), torch.eye(4))
+        try:
+            da._window_test_kernel = da._window_test
+            ref = associate(near, d_prev, K.float(), torch.eye(4))
+        finally:
+            da._window_test_kernel = kernel
+        assert torch.equal(got.valid, ref.valid) and int(got.count[0, (H // 2) * W + W // 2]) == expected
