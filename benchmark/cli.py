@@ -250,12 +250,12 @@ def train_cmd(
     class_weight_power: float = typer.Option(
         0.0, help="Class-balanced loss: weights (median frequency / class frequency) ** this over the train "
                   "split (0: plain cross-entropy, the paper's; 1: median-frequency balancing)."),
-    resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt."),
+    resume: bool = typer.Option(False, help="Continue from --out/checkpoint.pt (without it, a folder holding one is refused)."),
     progress: bool = typer.Option(True),
 ) -> None:
     """Train one network on the train split (SGD, momentum 0.9, step schedule); data-parallel under torchrun."""
     from darnn import distributed
-    from darnn.train import TrainConfig, train
+    from darnn.train import CHECKPOINT, TrainConfig, train
 
     cfg = TrainConfig(model=model, input=input_, width=width, iterations=iterations, lr=lr,
                       lr_step=lr_step or max(1, iterations * 3 // 4), checkpoint_every=checkpoint_every, seed=seed,
@@ -265,6 +265,8 @@ def train_cmd(
                       class_weight_power=class_weight_power)
     if val_from_train < 0:
         fail(PROG, f"--val-from-train must be >= 0, got {val_from_train}")
+    if not resume and (out / CHECKPOINT).exists():  # starting afresh would overwrite it
+        fail(PROG, f"{out / CHECKPOINT} exists: --resume continues that training, another --out starts a new one")
     spec = dataclasses.replace(_spec(data, format_, intrinsics, depth_scale), val_from_train=val_from_train)
     result = train(cfg, spec, out, resume=resume, progress=progress)
     losses = result["losses"]

@@ -69,3 +69,8 @@ def test_a_truncated_png_is_a_listed_problem_or_a_one_line_error(datasets, tmp_p
         assert proc.returncode == 2 and len(lines) == 1, (cmd[0], proc.stderr[-2000:])
         assert lines[0].startswith("darnn-bench: error: ") and "not a readable PNG" in lines[0] and ".png" in lines[0]
     assert (run / "checkpoint.pt").read_bytes() == before
+    # the same training without --resume would start afresh over it: refused, the checkpoint kept
+    proc = bench(*args, "--data", str(good))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "--resume" in lines[0] and "checkpoint.pt exists" in lines[0]
+    assert (run / "checkpoint.pt").read_bytes() == before
