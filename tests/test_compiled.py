@@ -356,3 +356,28 @@ def test_the_vector_isa_probe_is_recorded_once_and_then_skipped_while_loading(tm
         with compiled._isa_probe_skipped():
             assert inductor_config.cpp.vec_isa_ok is None
     compiled._isas_known_good.cache_clear()
+
+
+def test_the_sparse_cpu_kernel_fuses_the_compiled_paths_map_bit_for_bit(monkeypatch):
+    """sparse_kernels.integrate_blocks against the compiled torch path (what runs on CUDA and with the
+    Bayesian rule): the same TSDF, weights, probabilities and label weights, bit for bit, from probabilities
+    and from class ids, bilinear depth and nearest."""
+    import numpy as np
+    from test_sparse import CENTRE, RADIUS, VS, _fuse_both_ways, _views
+    from test_kinfu import H, W, sphere_depth
+
+    rng = torch.Generator().manual_seed(6)
+    frames = []
+    for pose in _views(3):
+        depth = torch.from_numpy(sphere_depth(pose, CENTRE, RADIUS)).float()
+        depth += 0.002 * torch.rand(H, W, generator=rng) * (depth > 0)  # uneven: bilinear and nearest both occur
+        probs = torch.softmax(2 * torch.randn(2, H, W, generator=rng), 0)
+        frames.append((depth, torch.tensor(pose), probs))
+    ids = [(d, p, torch.where(pr[0] > 0.7, 255, pr.argmax(0))) for d, p, pr in frames]
+    for cfg, given in ((VolumeConfig(voxel_size=VS, kind="sparse"), frames),
+                       (VolumeConfig(voxel_size=VS, kind="sparse", bilinear_depth=False, label_band=0.02), ids)):
+        (a, na), (b, nb) = _fuse_both_ways(monkeypatch, cfg, given, 2)
+        assert na == nb and a.label_weight.sum() > 1000
+        for x, y in ((a.tsdf, b.tsdf), (a.weight, b.weight), (a.probs, b.probs), (a.label_weight, b.label_weight)):
+            assert torch.equal(x, y)
+    assert np.isfinite(a.tsdf.numpy()).all()

@@ -319,3 +319,40 @@ def test_the_room_video_lands_on_its_walls_and_furniture(tmp_path):
             out = np.maximum(blo - p, p - bhi).max(1)  # 0 on the surface, < 0 inside
             assert len(p) == 0 or np.abs(out).max() < 1e-3
     assert {c for c, _, _ in BOXES} <= set(np.unique(np.concatenate([scene.label(i).ravel() for i in range(4)])))
+
+
+def _fuse_both_ways(monkeypatch, cfg, frames, classes):
+    """The same frames into two volumes, by the CPU kernel (sparse_kernels) and by the torch path."""
+    import darnn.kinfu.sparse as sp
+
+    vols = []
+    for kernel in (True, False):
+        monkeypatch.setattr(sp, "CPU_KERNEL", kernel)
+        vol = SparseTSDFVolume(cfg, num_classes=classes)
+        counts = [vol.integrate(depth, torch.tensor(K), pose, labels) for depth, pose, labels in frames]
+        vols.append((vol, counts))
+    return vols
+
+
+@pytest.mark.parametrize("given", ["probabilities", "class ids", "none"])
+def test_the_cpu_kernel_fuses_the_torch_paths_map(monkeypatch, given):
+    # Against the eager ops (the suite's): the same voxels, weights and labels, the TSDF to float rounding
+    # (eager divides by a Python float as a product with its reciprocal); tests/test_compiled.py checks the
+    # compiled path, which the kernel matches bit for bit.
+    rng = torch.Generator().manual_seed(5)
+    frames = []
+    for i, pose in enumerate(_views(4)):
+        depth = torch.from_numpy(sphere_depth(pose, CENTRE, RADIUS)).float()
+        depth[: H // 4, : W // 3] = 0  # a hole
+        probs = torch.softmax(torch.randn(3, H, W, generator=rng), 0)
+        labels = {"probabilities": probs, "class ids": torch.where(probs[0] > 0.5, 255, probs.argmax(0)),
+                  "none": None}[given]
+        frames.append((depth, torch.tensor(pose), labels))
+    for cfg in (VolumeConfig(voxel_size=VS, kind="sparse"),
+                VolumeConfig(voxel_size=0.007, kind="sparse", bilinear_depth=False, label_band=0.01)):
+        (a, na), (b, nb) = _fuse_both_ways(monkeypatch, cfg, frames, 0 if given == "none" else 3)
+        assert na == nb and min(na) > 1000 and torch.equal(a.index.keys, b.index.keys)
+        assert torch.equal(a.weight, b.weight) and (a.tsdf - b.tsdf).abs().max() < 1e-5
+        if given != "none":
+            assert torch.equal(a.label_weight, b.label_weight) and torch.equal(a.probs, b.probs)
+            assert a.label_weight.sum() > 1000

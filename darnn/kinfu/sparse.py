@@ -18,6 +18,7 @@ class probabilities (C, slots x 512). Unallocated voxels read as unobserved: TSD
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from scenegen.errors import UserError
@@ -30,6 +31,7 @@ from .volume import (BLOCK, VolumeConfig, _project_voxels, fuse_labels, observat
 BITS = 21
 OFFSET = 1 << (BITS - 1)
 VOXELS = BLOCK ** 3
+CPU_KERNEL = True  # integrate on the CPU by sparse_kernels (False: the torch path everywhere, as on CUDA)
 
 
 class MapFullError(UserError, RuntimeError):
@@ -424,15 +426,44 @@ class SparseTSDFVolume:
         first = BLOCK * unpack(keys)  # (M, 3) each block's first voxel
         R, t = pose[:3, :3], pose[:3, 3]
         corner = R.T @ (vs * first.float() - t).T  # (3, M) camera coordinates of the first voxels
-        sdf, pix, keep = _project_voxels(corner, vs * R.T @ self._block_xyz.T, depth, K, self.cfg.bilinear_depth, trunc)
+        offsets = vs * R.T @ self._block_xyz.T  # (3, 512) the block's voxels relative to its first
+        labels = probs is not None and self.probs is not None
+        band = trunc if self.cfg.label_band is None else self.cfg.label_band
+        if CPU_KERNEL and self.device.type == "cpu" and self.cfg.label_fusion == "average":  # one kernel, the same map
+            return self._integrate_cpu(slots, corner, offsets, depth, K, probs if labels else None, band)
+        sdf, pix, keep = _project_voxels(corner, offsets, depth, K, self.cfg.bilinear_depth, trunc)
         _block_running_average_(self.tsdf, self.weight, slots, sdf, keep, trunc, self.cfg.max_weight)
-        if probs is not None and self.probs is not None:
-            band = trunc if self.cfg.label_band is None else self.cfg.label_band
+        if labels:
             near = (keep & (sdf.abs() < band)).nonzero().squeeze(1)  # flat positions among the M blocks' voxels
             li = _voxel_slots(slots, near)
             fuse_labels(self.probs, self.label_weight, li, observation_rows(probs, self.device), self.cfg.label_fusion,
                         self.cfg.label_max_weight, pix.index_select(0, near))
         return int(keep.sum())
+
+    def _integrate_cpu(self, slots, corner, offsets, depth, K, probs, band: float) -> int:
+        """``integrate``'s update by ``sparse_kernels.integrate_blocks`` (the average label rule), on torch's
+        number of threads: the compiled torch path's map bit for bit, in one pass over the blocks' voxels."""
+        import numba
+
+        from . import sparse_kernels as sk
+
+        numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+        f = np.float32
+        obs_p, obs_i, mode = np.zeros((1, 1), f), np.zeros(1, np.int64), sk.NO_LABELS
+        if probs is not None:
+            obs = observation_rows(probs, self.device)
+            if obs.dtype.is_floating_point:
+                obs_p, mode = obs.numpy(), sk.PROBABILITIES
+            else:
+                obs_i, mode = obs.numpy(), sk.CLASS_IDS
+        labelled = mode != sk.NO_LABELS
+        cfg = self.cfg
+        return int(sk.integrate_blocks(
+            self.tsdf.numpy(), self.weight.numpy(), self.probs.numpy() if labelled else np.zeros((1, 1), f),
+            self.label_weight.numpy() if labelled else np.zeros(1, f), slots.contiguous().numpy(),
+            corner.contiguous().numpy(), offsets.contiguous().numpy(), depth.contiguous().numpy(),
+            f(K[0, 0]), f(K[1, 1]), f(K[0, 2]), f(K[1, 2]), f(cfg.truncation), f(cfg.max_weight), f(band), obs_p, obs_i,
+            f(cfg.label_max_weight), mode, cfg.bilinear_depth))
 
     def _band_keys(self, depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
         """Sorted keys (M,) of the blocks the truncation band of depth (H, W) seen from ``pose`` passes through
