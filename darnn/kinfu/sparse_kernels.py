@@ -4,9 +4,13 @@ voxels is projected, its depth read (bilinear where the 4 pixels agree, as ``vol
 TSDF, weight and class probabilities updated in place: no (V,) planes of sdf, pixels and masks, no
 ``nonzero`` over them, no gathers and scatters of the kept voxels. The arithmetic is the torch path's, op
 for op in float32 without fused multiply-adds (torch.lerp's two-sided formula included), so the map is the
-compiled kernels' bit for bit (tested; the eager ops differ from both by float rounding). Each block's
-projections are computed first in a loop without gathers, which LLVM vectorises; blocks run on numba's
-threads (the caller sets their number to torch's).
+compiled kernels' bit for bit (tested; the eager ops differ from both by float rounding). A block runs in
+four loops over its voxels: the projections (arithmetic only), the depth gathers alone, the TSDF update
+(arithmetic and selects, on views of the block's rows), then the labels of the voxels within the band.
+The first and third LLVM vectorises (AVX-512 / AVX2): the third needs the gathers out of it and the
+rows as views of their own, which tell LLVM that its stores do not alias the scratch (one loop with
+branches and gathers had compiled scalar, about 2x slower without labels). Blocks run on numba's threads
+(the caller sets their number to torch's).
 """
 from __future__ import annotations
 
@@ -16,10 +20,17 @@ from numba import njit, prange
 NO_LABELS, PROBABILITIES, CLASS_IDS = 0, 1, 2  # what ``obs`` holds
 
 
+@njit(inline="always")
+def _sel(c, a, b):
+    """a where c else b: both computed, a select instead of a branch (what lets a loop vectorise)."""
+    return a if c else b
+
+
 @njit(cache=True, nogil=True, boundscheck=False)
 def _block(b, tsdf, weight, probs, lweight, slots, corner, offsets, flat, h, w, fx, fy, cx, cy, trunc, max_w,
-           band, obs_p, obs_i, cap, mode, bilinear, seen, pixs, fus, fvs, i00s, zz):
-    """Block b's voxels; the last six (512,) arrays are its scratch. Returns the voxels updated."""
+           band, obs_p, obs_i, cap, mode, bilinear, seen, pixs, fus, fvs, i00s, zz, g, lab):
+    """Block b's voxels; seen .. zz and lab (512,) and g (5 arrays of (512,)) are its scratch. Returns the
+    voxels updated."""
     nv, c = offsets.shape[1], probs.shape[1]
     tiny, one, zero, half = np.float32(1e-6), np.float32(1), np.float32(0), np.float32(0.5)
     wm2, hm2, wf, hf = np.float32(w - 2), np.float32(h - 2), np.float32(w), np.float32(h)
@@ -40,39 +51,49 @@ def _block(b, tsdf, weight, probs, lweight, slots, corner, offsets, flat, h, w, 
         fvs[j] = min(max(vf - v0, zero), one)
         i00s[j] = np.int64(v0 * wf + u0)
         zz[j] = z
-    kept, base = 0, slots[b] * nv
-    for j in range(nv):
-        if not seen[j]:
-            continue
-        z, pix = zz[j], pixs[j]
-        d = flat[pix]
-        if bilinear:
-            fu, fv, i00 = fus[j], fvs[j], i00s[j]
-            d00, d01, d10, d11 = flat[i00], flat[i00 + 1], flat[i00 + w], flat[i00 + w + 1]
+    g0, g1, g2, g3, g4 = g
+    if bilinear:
+        for j in range(nv):  # the gathers alone
+            i00 = i00s[j]
+            g0[j], g1[j], g2[j], g3[j], g4[j] = flat[pixs[j]], flat[i00], flat[i00 + 1], flat[i00 + w], flat[i00 + w + 1]
+    else:
+        for j in range(nv):
+            g0[j] = flat[pixs[j]]
+    base = slots[b] * nv
+    rows_t, rows_w = tsdf[base:base + nv], weight[base:base + nv]
+    kept = 0
+    for j in range(nv):  # depth, sdf and the TSDF update: arithmetic and selects (vectorised)
+        d = g0[j]
+        if bilinear:  # torch.lerp: from the nearer end; used where the 4 pixels agree
+            fu, fv, d00, d01, d10, d11 = fus[j], fvs[j], g1[j], g2[j], g3[j], g4[j]
             lo = min(min(d00, d01), min(d10, d11))
             hi = max(max(d00, d01), max(d10, d11))
-            if lo > zero and hi - lo < halft:  # torch.lerp: from the nearer end
-                top = d00 + fu * (d01 - d00) if fu < half else d01 - (d01 - d00) * (one - fu)
-                bot = d10 + fu * (d11 - d10) if fu < half else d11 - (d11 - d10) * (one - fu)
-                d = top + fv * (bot - top) if fv < half else bot - (bot - top) * (one - fv)
-        sdf = d - z
-        if not ((d > zero) & (sdf >= -trunc)):
+            top = _sel(fu < half, d00 + fu * (d01 - d00), d01 - (d01 - d00) * (one - fu))
+            bot = _sel(fu < half, d10 + fu * (d11 - d10), d11 - (d11 - d10) * (one - fu))
+            mid = _sel(fv < half, top + fv * (bot - top), bot - (bot - top) * (one - fv))
+            d = _sel((lo > zero) & (hi - lo < halft), mid, d)
+        sdf = d - zz[j]
+        keep = seen[j] & (d > zero) & (sdf >= -trunc)
+        t, wt = rows_t[j], rows_w[j]
+        rows_t[j] = _sel(keep, (t * wt + min(sdf / trunc, one)) / (wt + one), t)
+        rows_w[j] = _sel(keep, min(wt + one, max_w), wt)
+        lab[j] = keep & (abs(sdf) < band)
+        kept += 1 if keep else 0
+    if mode == NO_LABELS:
+        return kept
+    for j in range(nv):  # the labels of the kept voxels within the band
+        if not lab[j]:
             continue
-        kept += 1
-        i = base + j
-        t, wt = tsdf[i], weight[i]
-        tsdf[i] = (t * wt + min(sdf / trunc, one)) / (wt + one)
-        weight[i] = min(wt + one, max_w)
-        if mode != NO_LABELS and abs(sdf) < band:
-            lw = lweight[i]
-            if mode == PROBABILITIES:
-                for q in range(c):
-                    probs[i, q] = (probs[i, q] * lw + obs_p[pix, q]) / (lw + one)
-            else:  # a class id's one-hot row (an id outside [0, C): all zeros, no label)
-                cls = obs_i[pix]
-                for q in range(c):
-                    probs[i, q] = (probs[i, q] * lw + (one if cls == q else zero)) / (lw + one)
-            lweight[i] = min(lw + one, cap)
+        i, pix = base + j, pixs[j]
+        lw = lweight[i]
+        if mode == PROBABILITIES:
+            for q in range(c):
+                probs[i, q] = (probs[i, q] * lw + obs_p[pix, q]) / (lw + one)
+        else:  # a class id's one-hot row (an id outside [0, C): all zeros, no label)
+            cls = obs_i[pix]
+            for q in range(c):
+                probs[i, q] = (probs[i, q] * lw + (one if cls == q else zero)) / (lw + one)
+        lweight[i] = min(lw + one, cap)
     return kept
 
 
@@ -91,6 +112,9 @@ def integrate_blocks(tsdf, weight, probs, lweight, slots, corner, offsets, depth
     for b in prange(m):
         seen, pixs, i00s = np.empty(nv, np.bool_), np.empty(nv, np.int64), np.empty(nv, np.int64)
         fus, fvs, zz = np.empty(nv, np.float32), np.empty(nv, np.float32), np.empty(nv, np.float32)
+        g = (np.empty(nv, np.float32), np.empty(nv, np.float32), np.empty(nv, np.float32), np.empty(nv, np.float32),
+             np.empty(nv, np.float32))  # separate arrays (one (5, 512) buffer ran slower)
+        lab = np.empty(nv, np.bool_)
         counts[b] = _block(b, tsdf, weight, probs, lweight, slots, corner, offsets, flat, h, w, fx, fy, cx, cy, trunc,
-                           max_w, band, obs_p, obs_i, cap, mode, bilinear, seen, pixs, fus, fvs, i00s, zz)
+                           max_w, band, obs_p, obs_i, cap, mode, bilinear, seen, pixs, fus, fvs, i00s, zz, g, lab)
     return counts.sum()
