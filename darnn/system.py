@@ -173,7 +173,7 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
         raise UserError(f"cannot write to {out}: {e.strerror}") from None
     dev = pick_device(device)
     if dev.type == "cpu":
-        retain_freed_memory()  # per-frame temporaries would page-fault anew (scenegen.allocator)
+        retain_freed_memory(map_large=True)  # per-frame temporaries would page-fault anew (scenegen.allocator)
     scene, full = ds.scene(scene_name), video.scene(scene_name)
     known = np.isfinite(scene.poses).all(axis=(1, 2))
     if cfg.poses == "gt" and not known.all():

@@ -111,7 +111,7 @@ def _open3d(raw_depths, colors, poses, K, cfg: KinfuBenchConfig) -> dict:
 
 
 def run(cfg: KinfuBenchConfig, data: Path | None = None, out: Path | None = None, progress: bool = True) -> dict:
-    retain_freed_memory()  # as darnn-bench fuse does; Open3D, in the same process, gets it as well
+    retain_freed_memory(map_large=True)  # as darnn-bench fuse does; Open3D, in the same process, gets it as well
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="kinfu-bench-") as tmp:
