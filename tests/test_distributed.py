@@ -31,18 +31,28 @@ def torchrun(*args, ranks=2, popen=False):
     return proc
 
 
+def _stat(pid: int) -> list[str] | None:
+    """/proc/PID/stat's fields after the command name (state first, then the parent's pid); None once gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    fields = _stat(pid)
+    return fields is not None and fields[0] != "Z"
+
+
 def _descendants(pid: int) -> list[int]:
     """Every process below ``pid`` (from /proc): torchrun starts each rank in a session of its own, so killing
     the launcher's process group leaves the ranks running."""
     children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(ppid, []).append(int(entry))
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        fields = _stat(int(entry))
+        if fields is not None:
+            children.setdefault(int(fields[1]), []).append(int(entry))
     found, todo = [], [pid]
     while todo:
         kids = children.get(todo.pop(), [])
@@ -51,8 +61,9 @@ def _descendants(pid: int) -> list[int]:
     return found
 
 
-def _kill_all(proc: subprocess.Popen) -> None:
-    """SIGKILL the launcher and every rank at once, as a lost node would be, and wait until they are gone."""
+def _kill_all(proc: subprocess.Popen) -> list[int]:
+    """SIGKILL the launcher and every rank at once, as a lost node would be, and wait until they are gone.
+    Returns the ranks' pids (and those of what they started), found before the kill."""
     ranks = _descendants(proc.pid)
     os.killpg(proc.pid, signal.SIGKILL)
     for pid in ranks:
@@ -62,16 +73,9 @@ def _kill_all(proc: subprocess.Popen) -> None:
             pass
     proc.wait()
     deadline = time.time() + 60
-    while time.time() < deadline and any(os.path.exists(f"/proc/{pid}") and not _zombie(pid) for pid in ranks):
+    while time.time() < deadline and any(map(_alive, ranks)):
         time.sleep(0.05)
-
-
-def _zombie(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except OSError:
-        return True
+    return ranks
 
 
 def weights(path):
@@ -120,10 +124,8 @@ def test_a_killed_two_rank_run_resumes_to_the_same_weights(tmp_path, tiny_data):
     deadline = time.time() + 300
     while time.time() < deadline and not (part / "checkpoint.pt").is_file() and proc.poll() is None:
         time.sleep(0.01)
-    ranks = _descendants(proc.pid)
-    assert len(ranks) >= 2  # the two ranks (and what they started)
-    _kill_all(proc)  # the ranks too: left running, they had finished the run into part/ beside the resume
-    assert not any(os.path.exists(f"/proc/{pid}") and not _zombie(pid) for pid in ranks)
+    ranks = _kill_all(proc)  # the ranks too: left running, they had finished the run into part/ beside the resume
+    assert len(ranks) >= 2 and not any(map(_alive, ranks))  # the two ranks (and what they started), gone
     done = torch.load(part / "checkpoint.pt", weights_only=False)["iteration"]
     assert 3 <= done < 12  # killed part-way
     torchrun(*args, "--out", str(part), "--resume")
