@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .device import match_numba_threads
+
 
 @dataclass
 class Association:
@@ -212,11 +214,9 @@ def _carry_kernel(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weig
     """``carry`` without autograd on the CPU: one pass over each pixel's accepted neighbours for both
     states (``association_kernels.carry_mean_parallel``, on torch's number of threads; no matrices), the
     same numbers as the CSR products."""
-    import numba
-
     from .association_kernels import carry_mean_parallel
 
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    match_numba_threads()
     b, c, height, width = h.shape
     pixel_major = lambda s: s.permute(0, 2, 3, 1).reshape(b, height * width, c).contiguous()  # noqa: E731
     sh, sw = pixel_major(h), pixel_major(w)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import importlib
 import inspect
 import json
 import logging
@@ -45,6 +46,8 @@ from pathlib import Path
 
 import torch
 
+from .device import match_numba_threads
+
 log = logging.getLogger("darnn.compiled")
 ARTIFACT_VERSION = 2  # bump when the key or the saved form changes
 MAX_ALTERNATES = 4  # artifacts one key may hold (guard regimes); calls that fit none beyond run just in time
@@ -57,6 +60,18 @@ def enabled() -> bool:
 
 def precompiled_enabled() -> bool:
     return os.environ.get("DARNN_PRECOMPILED", "1") != "0"
+
+
+def cpu_kernels_enabled() -> bool:
+    """Whether kernels with a CPU implementation of their own (``Fused(fn, cpu=...)``) run it on CPU tensors."""
+    return os.environ.get("DARNN_CPU_KERNELS", "1") != "0"
+
+
+def _on_cpu(args: tuple, kwargs: dict) -> bool:
+    """Every tensor argument on the CPU and none needing a gradient (the CPU kernels compute no backward)."""
+    tensors = [a for a in (*args, *kwargs.values()) if isinstance(a, torch.Tensor)]
+    grad = torch.is_grad_enabled()
+    return all(t.device.type == "cpu" and not (grad and t.requires_grad) for t in tensors)
 
 
 @functools.cache
@@ -256,11 +271,18 @@ def _call_guarded(compiled, args: tuple, kwargs: dict, check_first: bool):
 class Fused:
     """``Fused(fn)``, or ``Fused.dynamic("n", ...)(fn)``: int arguments of those names (a sample count, an
     image or grid size used only in arithmetic) are symbols in the precompiled artifact, so one serves
-    every value; other ints (a filter radius that unrolls a loop) are constants, one artifact per value."""
+    every value; other ints (a filter radius that unrolls a loop) are constants, one artifact per value.
 
-    def __init__(self, fn, dynamic: tuple[str, ...] = ()):
+    ``cpu="module:function"`` (``Fused.on_cpu(...)``, or ``Fused.dynamic(..., cpu=...)``): a function of the
+    same arguments and results that serves calls whose tensors are all on the CPU instead of the compiled
+    kernel (numba kernels, ``darnn.kinfu.cpu_kernels``: loading them imports no compiler), imported on the
+    first such call; ``DARNN_CPU_KERNELS=0`` leaves CPU calls to the compiled kernel."""
+
+    def __init__(self, fn, dynamic: tuple[str, ...] = (), cpu: str | None = None):
         self.fn = fn
         self.dynamic_ints = tuple(dynamic)
+        self.cpu = cpu
+        self._cpu_fn = None
         self._compiled = None
         self._failed = False
         self._precompiled: dict[str, list] = {}  # key -> its artifacts loaded or made so far
@@ -270,8 +292,12 @@ class Fused:
         functools.update_wrapper(self, fn)
 
     @classmethod
-    def dynamic(cls, *names: str):
-        return lambda fn: cls(fn, names)
+    def dynamic(cls, *names: str, cpu: str | None = None):
+        return lambda fn: cls(fn, names, cpu)
+
+    @classmethod
+    def on_cpu(cls, cpu: str):
+        return lambda fn: cls(fn, (), cpu)
 
     @property
     def available(self) -> bool:
@@ -280,6 +306,10 @@ class Fused:
 
     def __call__(self, *args, **kwargs):
         if self.available:
+            if self.cpu is not None and cpu_kernels_enabled() and _on_cpu(args, kwargs):
+                fn = self._cpu_kernel()
+                match_numba_threads()  # (thread-local in numba, and torch's may have changed since)
+                return fn(*args, **kwargs)
             if precompiled_enabled():
                 out = self._call_precompiled(args, kwargs)
                 if out is not _MISSING:
@@ -293,6 +323,12 @@ class Fused:
                 warnings.warn(f"{self.fn.__qualname__}: compiled kernel unavailable ({type(e).__name__}: "
                               f"{str(e)[:200]}); running eager torch ops", RuntimeWarning, stacklevel=2)
         return self.fn(*args, **kwargs)
+
+    def _cpu_kernel(self):
+        if self._cpu_fn is None:
+            module, name = self.cpu.split(":")
+            self._cpu_fn = getattr(importlib.import_module(module), name)
+        return self._cpu_fn
 
     def artifact_path(self, key: str, alternate: int = 0) -> Path:
         name = re.sub(r"[^A-Za-z0-9_.]", "_", f"{self.fn.__module__}.{self.fn.__qualname__}")

@@ -30,6 +30,14 @@ def pick_device(preference: str = "auto") -> torch.device:
     raise UserError(f"unknown --device {preference!r}; expected auto, cpu or cuda[:N]")
 
 
+def match_numba_threads() -> None:
+    """numba's kernels (the CPU paths of integration, association and tracking) on torch's number of
+    threads: the cores torch was given, no more (numba's own default is every core)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+
+
 PRECISIONS = ("auto", "fp32", "bf16")
 
 

@@ -27,8 +27,10 @@ def close(a, b, tol=1e-4):
 
 
 @pytest.fixture(autouse=True)
-def _compiled(compiled):
-    """These tests run the kernels as users do: compiled, precompiled on disk (the rest of the suite eagerly)."""
+def _compiled(compiled, monkeypatch):
+    """These tests run the kernels compiled, precompiled on disk (the rest of the suite eagerly), also those
+    a CPU kernel serves for users; the tests of the CPU kernels switch them back on."""
+    monkeypatch.setenv("DARNN_CPU_KERNELS", "0")
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +90,8 @@ def sphere():
     return vol, f(pose[:3, 3]), f(dirs), f(dist), torch.from_numpy(depth), torch.tensor(K).float(), f(pose)
 
 
-def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
+def _kernel_cases(volume, sphere) -> list:
+    """(kernel, arguments) for every fused kernel of the package, on inputs where each does its work."""
     torch.manual_seed(1)
     vs = volume.cfg.voxel_size
     depth = torch.where(torch.rand(30, 40) > 0.2, 0.5 + 0.1 * torch.rand(30, 40), torch.zeros(30, 40))
@@ -149,6 +152,11 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
     cases += [(daru_update.FORWARD, (a, h, w, x, 1e-6)),
               (daru_update.BACKWARD, (torch.randn_like(a), torch.randn_like(a), a, h, w, x, h_new, 1e-6))]
     assert {f for f, _ in cases} == _all_fused()  # a new kernel gets its case here
+    assert (idx >= 0).all() and (wgt > 0).any() and (sp._corner_labels.fn(vol.probs, idx, wgt) >= 0).sum() > 100
+    return cases
+
+
+def _check_against_eager(cases) -> None:
     copies = lambda args: [a.clone() if isinstance(a, torch.Tensor) else a for a in args]  # noqa: E731
     tensors = lambda args: tuple(a for a in args if isinstance(a, torch.Tensor))  # noqa: E731
     for fused, args in cases:
@@ -158,11 +166,65 @@ def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
         if out is None:  # an in-place kernel: what it wrote is its answer
             assert any(not torch.equal(a, b) for a, b in zip(compiled_args, args) if isinstance(a, torch.Tensor))
         else:
-            close(out, expected)
+            close(out, expected)  # integers and masks equal, floats to rounding
         close(tensors(compiled_args), tensors(eager_args))  # the inputs as the eager function leaves them
-        # served by a precompiled artifact (floats as 0-d tensors), not by the just-in-time fallback
+
+
+def test_every_fused_kernel_equals_its_eager_function(volume, sphere):
+    cases = _kernel_cases(volume, sphere)
+    _check_against_eager(cases)
+    for fused, _ in cases:  # served by a precompiled artifact (floats as 0-d tensors), not just in time
         assert any(fused._precompiled.values()), fused.fn.__qualname__
-    assert (idx >= 0).all() and (wgt > 0).any() and (sp._corner_labels.fn(vol.probs, idx, wgt) >= 0).sum() > 100
+
+
+def test_every_cpu_kernel_equals_its_torch_function(volume, sphere, monkeypatch):
+    """The numba kernels (darnn.kinfu.cpu_kernels) that serve CPU calls: the same answers, and no compiled
+    kernel loaded or made for them."""
+    monkeypatch.setenv("DARNN_CPU_KERNELS", "1")
+    monkeypatch.setattr(Fused, "_call_precompiled", lambda *a: pytest.fail("a precompiled kernel served a CPU call"))
+    monkeypatch.setattr(torch, "compile", lambda *a, **k: pytest.fail("compiled a kernel a CPU kernel serves"))
+    cases = [(f, args) for f, args in _kernel_cases(volume, sphere) if f.cpu is not None]
+    # tracking, the pyramid, and the sparse map's allocation, raycast (neighbour table) and labels
+    assert {f.fn.__module__.rsplit(".", 1)[1] for f, _ in cases} == {"preprocess", "icp", "raycast", "sparse"}
+    assert len(cases) == 11
+    _check_against_eager(cases)
+
+
+def test_the_normal_equations_do_not_depend_on_the_thread_count():
+    import numba
+
+    from darnn.kinfu import cpu_kernels as ck
+
+    torch.manual_seed(3)
+    K = torch.tensor([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]])
+    rows, ok = ck.frame_rows(0.8 + 0.1 * torch.rand(48, 64), K)
+    src = rows[:3] + 0.002 * torch.randn(3, rows.shape[1])
+    pose = torch.eye(4)
+    pose[0, 3] = 0.003
+    answers = []
+    for threads in (1, 2):
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        answers.append(ck.normal_equations(pose, src, rows[3:], rows, ok, K, 48, 64, 0.02 ** 2, 0.9))
+    assert torch.equal(answers[0][0], answers[1][0]) and int(answers[0][1]) > 1000
+
+
+def test_a_sparse_cpu_fuse_imports_no_compiler(tiny_data, tmp_path):
+    """Tracking, raycast, allocation, integration and labels on the CPU: numba kernels only, so the warm-up
+    of a short video does not pay for importing torch's compiler (torch._dynamo, torch._inductor)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom benchmark.cli import main\nsys.argv = ['darnn-bench'] + sys.argv[1:]\n"
+            "try:\n    main()\nfinally:\n    print('compiler', sorted(m for m in ('torch._dynamo', 'torch._inductor') "
+            "if m in sys.modules))")
+    env = {**os.environ, "DARNN_FUSED": "1", "DARNN_CPU_KERNELS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code, "fuse", "--data", str(tiny_data), "--scene", "scene_0001",
+                           "--labels", "gt", "--poses", "icp", "--volume", "sparse", "--out", str(tmp_path / "f"),
+                           "--no-progress"], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "compiler []" in proc.stdout, proc.stdout[-500:]
+    assert (tmp_path / "f" / "stats.json").is_file()
 
 
 def test_one_precompiled_kernel_serves_every_float_value(tmp_path, monkeypatch):
@@ -189,8 +251,9 @@ def test_one_precompiled_kernel_serves_every_float_value(tmp_path, monkeypatch):
 
 
 def test_a_compiled_kinectfusion_tracks_and_labels_as_the_eager_one(tmp_path, monkeypatch):
-    """End to end on a rendered video, tracked by ICP, labels fused: the compiled kernels and the eager ones
-    give the same trajectory and the same map labels, for either volume."""
+    """End to end on a rendered video, tracked by ICP, labels fused: the compiled kernels (with and without
+    the CPU kernels, as users run them) and the eager ones give the same trajectory and the same map labels,
+    for either volume."""
     from conftest import run_cli
     from darnn.kinfu.trajectory import read_tum
     from darnn.system import fuse_scene
@@ -201,15 +264,17 @@ def test_a_compiled_kinectfusion_tracks_and_labels_as_the_eager_one(tmp_path, mo
     assert proc.returncode == 0, proc.stderr
     for kind in ("dense", "sparse"):
         cfg = lambda: KinFuConfig(volume=VolumeConfig(kind=kind, voxel_size=0.01, dims=(128, 128, 128)))  # noqa: E731
-        stats = {}
-        for mode in ("1", "0"):
-            monkeypatch.setenv("DARNN_FUSED", mode)
+        stats, modes = {}, {"cpu kernels": ("1", "1"), "compiled": ("1", "0"), "eager": ("0", "0")}
+        for mode, (fused, cpu) in modes.items():
+            monkeypatch.setenv("DARNN_FUSED", fused)
+            monkeypatch.setenv("DARNN_CPU_KERNELS", cpu)
             stats[mode] = fuse_scene(video, None, tmp_path / kind / mode, cfg(), "gt", progress=False)
-        (_, compiled), (_, eager) = (read_tum(tmp_path / kind / m / "trajectory.txt") for m in ("1", "0"))
-        assert stats["0"]["lost_frames"] == [] and stats["0"]["ate"]["rmse"] < 0.01  # it tracks
-        assert len(compiled) == len(eager) == 6 and abs(compiled - eager).max() < 1e-4, kind
-        acc = [stats[m]["map_labels_2d"]["pixel_accuracy"] for m in ("1", "0")]
-        assert acc[1] > 0.9 and abs(acc[0] - acc[1]) < 0.005, (kind, acc)
+        poses = {m: read_tum(tmp_path / kind / m / "trajectory.txt")[1] for m in modes}
+        assert stats["eager"]["lost_frames"] == [] and stats["eager"]["ate"]["rmse"] < 0.01  # it tracks
+        for m in ("cpu kernels", "compiled"):
+            assert len(poses[m]) == len(poses["eager"]) == 6 and abs(poses[m] - poses["eager"]).max() < 1e-4, (kind, m)
+            acc = [stats[k]["map_labels_2d"]["pixel_accuracy"] for k in (m, "eager")]
+            assert acc[1] > 0.9 and abs(acc[0] - acc[1]) < 0.005, (kind, m, acc)
 
 
 def test_a_kernel_that_cannot_compile_warns_once_and_runs_eagerly(monkeypatch):

@@ -55,7 +55,7 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:frame_rows")
 def _frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """A pyramid level's vertex and normal maps as rows (6, H W), and which pixels have a normal (H W,)."""
     p = vertex_planes(depth, K)
@@ -66,7 +66,7 @@ def _frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, tor
 _UPPER = np.triu_indices(7)  # the 28 distinct entries of the symmetric 7 x 7 system
 
 
-@Fused.dynamic("h", "w")
+@Fused.dynamic("h", "w", cpu="darnn.kinfu.cpu_kernels:normal_equations")
 def _normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: float, cos_max: float):
     """One ICP iteration's projective association and linear system. C (4, 4): frame to model camera;
     src, src_n: the frame's points and normals (3, P); table (6, h*w): the model's points and normals in

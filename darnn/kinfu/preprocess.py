@@ -20,7 +20,7 @@ def bilateral_filter(depth: torch.Tensor, radius: int = 2, sigma_space: float = 
     return _bilateral(F.pad(depth[None, None], (radius,) * 4)[0, 0], radius, sigma_space, sigma_depth)
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:bilateral")
 def _bilateral(padded: torch.Tensor, radius: int, sigma_space: float, sigma_depth: float) -> torch.Tensor:
     """The filter on depth zero-padded by ``radius``: compiled, the (2r+1)^2 shifted views are one loop."""
     h, w = padded.shape[0] - 2 * radius, padded.shape[1] - 2 * radius
@@ -55,7 +55,7 @@ def downsample(depth: torch.Tensor, K: torch.Tensor, max_diff: float = 0.09) -> 
     return _block_mean(depth, max_diff), scale_intrinsics(K, 2)
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:block_mean")
 def _block_mean(depth: torch.Tensor, max_diff: float) -> torch.Tensor:
     """``downsample``'s depth (compiled: one loop, where the eager block views and masks took 2 ms a level)."""
     h, w = depth.shape[0] // 2 * 2, depth.shape[1] // 2 * 2

@@ -139,17 +139,17 @@ def _gradient_normals_sorted(keys, slots, flat, vs: float, p):
     return _normals(lambda q: sparse_trilinear(sorted_lookup(keys, slots), flat, vs, q, 1.0), vs, p)
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:bracketed_crossing")
 def _bracketed_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, hint):
     return _bracket(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, hint)
 
 
-@Fused.dynamic("n")
+@Fused.dynamic("n", cpu="darnn.kinfu.cpu_kernels:first_crossing")
 def _first_crossing_table(table, bmin, dims, flat, vs: float, o, dirs, s0, s1, n: int):
     return _first(lambda p: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, p, 1.0), vs, o, dirs, s0, s1, n)
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:gradient_normals")
 def _gradient_normals_table(table, bmin, dims, flat, vs: float, p):
     return _normals(lambda q: sparse_trilinear(table_lookup(table, bmin, dims), flat, vs, q, 1.0), vs, p)
 

@@ -24,6 +24,7 @@ import torch
 from scenegen.errors import UserError
 
 from ..compiled import Fused
+from ..device import match_numba_threads
 from .preprocess import scale_intrinsics, vertex_map
 from .volume import (BLOCK, VolumeConfig, _project_voxels, fuse_labels, observation_rows, occupied_cells,
                      tsdf_update)
@@ -265,12 +266,12 @@ def _corners_sorted(keys, slots, vs: float, x, y, z):
     return _corners(sorted_lookup(keys, slots), vs, [x, y, z])
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:corners")
 def _corners_table(table, bmin, dims, vs: float, x, y, z):
     return _corners(table_lookup(table, bmin, dims), vs, [x, y, z])
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:corner_labels")
 def _corner_labels(probs: torch.Tensor, idx: torch.Tensor, wgt: torch.Tensor) -> torch.Tensor:
     """Class (S,) of probs (N, C) interpolated with corners idx, wgt (8, S) (``_corners``); -1 where none."""
     p = probs[idx[0]] * wgt[0][:, None]
@@ -291,14 +292,14 @@ def _band_blocks(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: f
     return [torch.div(torch.round(ci / vs), BLOCK, rounding_mode="floor").long() for ci in c]
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:band_block_keys")
 def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float) -> torch.Tensor:
     """Block keys (5 H W,) of ``_band_blocks``; -1 for pixels without depth."""
     keys = pack(torch.stack(_band_blocks(depth, K, pose, vs, trunc), -1))
     return torch.where((depth[None] > 0).expand_as(keys), keys, torch.full_like(keys, -1)).reshape(-1)
 
 
-@Fused
+@Fused.on_cpu("darnn.kinfu.cpu_kernels:band_box_cells")
 def _band_box_cells(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float,
                     bmin: torch.Tensor, dims: torch.Tensor):
     """The blocks of ``_band_blocks`` as cells of a box of blocks (first block bmin (3,), dims (3,) blocks
@@ -443,11 +444,9 @@ class SparseTSDFVolume:
     def _integrate_cpu(self, slots, corner, offsets, depth, K, probs, band: float) -> int:
         """``integrate``'s update by ``sparse_kernels.integrate_blocks`` (the average label rule), on torch's
         number of threads: the compiled torch path's map bit for bit, in one pass over the blocks' voxels."""
-        import numba
-
         from . import sparse_kernels as sk
 
-        numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+        match_numba_threads()
         f = np.float32
         obs_p, obs_i, mode = np.zeros((1, 1), f), np.zeros(1, np.int64), sk.NO_LABELS
         if probs is not None:
