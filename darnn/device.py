@@ -1,6 +1,7 @@
 """The one place that picks the torch device; everything else follows its inputs' device."""
 from __future__ import annotations
 
+import contextlib
 import os
 
 import torch
@@ -76,3 +77,18 @@ def inference_precision(asked: str | None, trained: str, device: torch.device) -
 def autocast(device: torch.device, precision: str):
     """The context the network's forward runs in: bf16 autocast, or a disabled one for fp32."""
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+@contextlib.contextmanager
+def cached_casts():
+    """Within the block, autocast's bf16 copies of the weights are made once and reused by every forward's
+    ``autocast`` (torch drops them whenever the outermost autocast context exits: at the end of every frame,
+    where casting VGG16's weights again cost about 18 ms a stream on two cores, 40% of its bf16 forward).
+    Inference loops only: the weights must not change inside the block (a copy made before a change would
+    serve after it). The same numbers as without it; autocast's on/off state is not touched."""
+    torch.autocast_increment_nesting()
+    try:
+        yield
+    finally:
+        if torch.autocast_decrement_nesting() == 0:
+            torch.clear_autocast_cache()

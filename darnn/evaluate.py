@@ -15,7 +15,7 @@ from scenegen.errors import UserError
 from scenegen.layouts import open_dataset
 
 from .association import association_quality
-from .device import inference_precision
+from .device import cached_casts, inference_precision
 from .inference import Variant, label_videos_variants, pad_to_grid
 from .metrics import ConfusionMatrix
 from .train import RECURRENT, check_classes, load_checkpoint
@@ -77,20 +77,21 @@ def evaluate_variants(checkpoint: Path | str, data, variants: dict[str, Variant]
     frames, t0 = 0, time.perf_counter()
     bar = tqdm(total=sum(len(ds.scene(n)) for n in scenes), desc=f"evaluate {cfg.model}-{cfg.input}",
                disable=not progress)
-    for row in label_videos_variants(model, recurrent, cfg.input, ds, scenes, dev, prec, [variants[k] for k in names]):
-        for k, f in zip(names, row):
-            own[k] += f.seconds
-            if f.association is not None and instances:
-                quality[k].append(association_quality(f.association, *(pad_to_grid(model, t).to(dev) for t in
-                                                                       (f.sample.depth, f.sample.instance,
-                                                                        f.prev.instance))))
-            pred = f.logits.argmax(1)[0].cpu().numpy().astype(np.uint8)
-            per_scene[k][f.scene].update(f.sample.label.numpy(), pred)
-            if k in pred_roots:
-                (pred_roots[k] / f.scene).mkdir(parents=True, exist_ok=True)
-                fmt.write_png(pred_roots[k] / f.scene / f"{f.index:06d}.png", pred)
-        frames += 1
-        bar.update()
+    with cached_casts():  # the weights' bf16 copies made once for the whole evaluation
+        for row in label_videos_variants(model, recurrent, cfg.input, ds, scenes, dev, prec, [variants[k] for k in names]):
+            for k, f in zip(names, row):
+                own[k] += f.seconds
+                if f.association is not None and instances:
+                    quality[k].append(association_quality(f.association, *(pad_to_grid(model, t).to(dev) for t in
+                                                                           (f.sample.depth, f.sample.instance,
+                                                                            f.prev.instance))))
+                pred = f.logits.argmax(1)[0].cpu().numpy().astype(np.uint8)
+                per_scene[k][f.scene].update(f.sample.label.numpy(), pred)
+                if k in pred_roots:
+                    (pred_roots[k] / f.scene).mkdir(parents=True, exist_ok=True)
+                    fmt.write_png(pred_roots[k] / f.scene / f"{f.index:06d}.png", pred)
+            frames += 1
+            bar.update()
     bar.close()
     shared = time.perf_counter() - t0 - sum(own.values())
     results = {}

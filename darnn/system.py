@@ -26,7 +26,7 @@ from scenegen.layouts.views import FrameStep
 
 from .association import carry
 from .data import load_sample
-from .device import autocast, inference_precision, pick_device
+from .device import autocast, cached_casts, inference_precision, pick_device
 from .metrics import ConfusionMatrix
 from .models.backbone import file_sha256
 from .inference import carry_states, frame_logits
@@ -190,28 +190,29 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
     warmup = WARMUP_FRAMES if len(scene) > WARMUP_FRAMES else 0
     t_start = t_steady = time.perf_counter()
     depths, tracked = [], []  # the mapped frames' depths; the video's frame number of each pose in kf.poses
-    for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
-        if i == warmup:
-            t_steady = time.perf_counter()
-            stage = dict.fromkeys(stage, 0.0)
-            labeller.association_seconds = 0.0
-        if cfg.poses == "icp" and i:  # the frames since the last mapped one, tracked only
-            for f in range((i - 1) * frame_step + 1, i * frame_step):
-                pose = full.poses[f]
-                kf.track(torch.from_numpy(full.depth(f)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
-                for k, v in kf.fuse(integrate=False).seconds.items():
-                    stage[k] += v
-                tracked.append(f)
-        depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
-        depths.append(depth)
-        res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
-        t0, a0, c0 = time.perf_counter(), labeller.association_seconds, kf.cast_seconds
-        probs = labeller(scene, i, res.pose, kf)
-        stage["network"] += time.perf_counter() - t0 - (labeller.association_seconds - a0) - (kf.cast_seconds - c0)
-        kf.fuse(probs)
-        for k, v in res.seconds.items():
-            stage[k] += v
-        tracked.append(i * frame_step)
+    with cached_casts():  # the network's bf16 weight copies made once for the video, not every frame
+        for i in tqdm(range(len(scene)), desc=f"fuse {scene_name} ({cfg.poses} poses)", disable=not progress):
+            if i == warmup:
+                t_steady = time.perf_counter()
+                stage = dict.fromkeys(stage, 0.0)
+                labeller.association_seconds = 0.0
+            if cfg.poses == "icp" and i:  # the frames since the last mapped one, tracked only
+                for f in range((i - 1) * frame_step + 1, i * frame_step):
+                    pose = full.poses[f]
+                    kf.track(torch.from_numpy(full.depth(f)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
+                    for k, v in kf.fuse(integrate=False).seconds.items():
+                        stage[k] += v
+                    tracked.append(f)
+            depth = scene.depth(i)  # the depth pass alone: the labeller reads what it needs
+            depths.append(depth)
+            res = kf.track(torch.from_numpy(depth), torch.from_numpy(scene.poses[i]) if known[i] else None)
+            t0, a0, c0 = time.perf_counter(), labeller.association_seconds, kf.cast_seconds
+            probs = labeller(scene, i, res.pose, kf)
+            stage["network"] += time.perf_counter() - t0 - (labeller.association_seconds - a0) - (kf.cast_seconds - c0)
+            kf.fuse(probs)
+            for k, v in res.seconds.items():
+                stage[k] += v
+            tracked.append(i * frame_step)
     end = time.perf_counter()
     stage["association"] = labeller.association_seconds
     total, steady = end - t_start, end - t_steady

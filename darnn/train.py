@@ -26,7 +26,7 @@ from scenegen.layouts import open_dataset
 
 from . import distributed
 from .data import TrainSampler, class_weights, stack_samples
-from .device import autocast, pick_device, pick_precision
+from .device import autocast, cached_casts, pick_device, pick_precision
 from .inference import batched, label_videos, recurrent_step
 from .inputs import MODALITIES, streams
 from .metrics import ConfusionMatrix
@@ -291,8 +291,9 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
         """Three frames of the first test video to TensorBoard (``frames``: that video, already labelled)."""
         if frames is None:
             model.eval()
-            frames = [(f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy())
-                      for f in label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision)]
+            with cached_casts():  # (the weights do not change while it labels)
+                frames = [(f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy())
+                          for f in label_videos(model, recurrent, cfg.input, ds, picture_scene, device, cfg.precision)]
             model.train()
         picked = [frames[i] for i in sorted({0, len(frames) // 2, len(frames) - 1})]
         log.labels(iteration, [p for p, _ in picked], [t for _, t in picked], ds.classes)
@@ -301,11 +302,12 @@ def train(cfg: TrainConfig, data, out: Path | str, resume: bool = False, progres
         model.eval()
         cm = ConfusionMatrix(len(ds.classes))
         first = []  # the first validation video is the pictures' video: its labels are logged from here
-        for f in label_videos(model, recurrent, cfg.input, ds, val_names, device, cfg.precision):
-            pred, truth = f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy()
-            cm.update(truth, pred)
-            if [f.scene] == picture_scene:
-                first.append((pred, truth))
+        with cached_casts():  # the weights' bf16 copies made once for the validation, dropped before training goes on
+            for f in label_videos(model, recurrent, cfg.input, ds, val_names, device, cfg.precision):
+                pred, truth = f.logits.argmax(1)[0].cpu().numpy(), f.sample.label.numpy()
+                cm.update(truth, pred)
+                if [f.scene] == picture_scene:
+                    first.append((pred, truth))
         validation.append({"iteration": iteration, "mean_iou": cm.mean_iou()})
         model.train()
         if log.enabled and first:

@@ -40,6 +40,38 @@ def test_bf16_and_fp32_agree_on_a_tiny_network():
     assert (a.argmax(1) == b.argmax(1)).float().mean() > 0.9
 
 
+def test_cached_casts_give_the_same_bf16_numbers_and_are_made_once_per_block():
+    """dev.cached_casts keeps autocast's bf16 weight copies across frames (each frame's autocast context
+    would drop them): the same logits as without it, a copy made once per block (a weight changed inside
+    the block is not seen there, which is why only inference loops use it), dropped when the block ends."""
+    torch.manual_seed(0)
+    net = RecurrentFCN(8, 1, 0.125, 16).eval()
+    K = torch.tensor([[70.0, 0, 32], [0, 70.0, 24], [0, 0, 1]])
+    cpu = torch.device("cpu")
+
+    def video():
+        h = w = prev = None
+        out = []
+        for i in range(3):
+            s = _sample(i)
+            logits, h, w, _ = recurrent_step(net, s, prev, h, w, K, cpu, "bf16")
+            out.append(logits)
+            prev = s
+        return out
+
+    with torch.no_grad():
+        plain = video()
+        with dev.cached_casts():
+            cached = video()
+            assert not torch.is_autocast_enabled("cpu")  # the block itself switches nothing on
+            before = frame_logits(net.fcn, _sample(0), cpu, "bf16")
+            net.fcn.classifier.weight.mul_(2.0)  # inside the block the frame still sees the bf16 copy made before
+            stale = frame_logits(net.fcn, _sample(0), cpu, "bf16")
+        after = frame_logits(net.fcn, _sample(0), cpu, "bf16")  # the block ended: copies made anew
+    assert all(torch.equal(a, b) for a, b in zip(plain, cached))
+    assert torch.equal(before, stale) and not torch.equal(after, before)
+
+
 def test_under_bf16_the_recurrence_and_association_stay_fp32():
     torch.manual_seed(0)
     net = RecurrentFCN(8, 1, 0.125, 16).eval()
