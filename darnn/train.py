@@ -128,6 +128,13 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
             (model.fcn if cfg.model in RECURRENT else model).encoder.streams)
         for stack in stacks:
             backbone_lib.load_backbone(stack, layers, cfg.backbone_weights)
+    # channels-last convolution weights (so every convolution's output is, whatever its input): oneDNN's
+    # convolutions and the max pools run faster on NHWC than on NCHW on the CPU (bf16 max pooling 20x, a
+    # DA-RNN RGB-D bf16 training step 680 -> 540 ms, its inference step 84 -> 69 ms at 160x120).
+    # FCN-8s stays as it was: its training step ran 6-10% slower channels-last (fc6, a MatmulConv2d that
+    # reads its weight as a matrix, unfolds pool5).
+    if cfg.model != "fcn8s":
+        model.to(memory_format=torch.channels_last)
     return model
 
 

@@ -250,3 +250,25 @@ def test_fcn8s_fc6_loads_a_conv2d_state_dict():
     with torch.no_grad():
         f = m.features(x)["pool5"]
         torch.testing.assert_close(m.fc[0](f), ref(f), rtol=1e-5, atol=1e-5)
+
+
+def test_networks_are_built_channels_last_but_fcn8s_and_compute_the_same():
+    """build_model makes the conv weights NHWC (faster on the CPU) except FCN-8s's; the logits equal those of
+    the same weights in NCHW to float rounding."""
+    import copy
+
+    from darnn.train import TrainConfig, build_model
+
+    torch.manual_seed(0)
+    x = torch.randn(1, 3, 48, 64)
+    for kind in ("fcn", "darnn", "fcn8s"):
+        model = build_model(TrainConfig(model=kind, input="rgb", width=0.125, dim=16), 5).eval()
+        convs = [m for m in model.modules() if type(m) is torch.nn.Conv2d]
+        nhwc = [m.weight.is_contiguous(memory_format=torch.channels_last) and not m.weight.is_contiguous()
+                for m in convs if m.weight.shape[-1] > 1]  # (1x1 kernels are both)
+        assert all(nhwc) if kind != "fcn8s" else not any(nhwc), kind
+        nchw = copy.deepcopy(model).to(memory_format=torch.contiguous_format)
+        with torch.no_grad():
+            a = model(x) if kind != "darnn" else model.step(x)[0]
+            b = nchw(x) if kind != "darnn" else nchw.step(x)[0]
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
