@@ -101,5 +101,5 @@ def weight_digest(model: torch.nn.Module) -> str:
     h = hashlib.sha256()
     with torch.no_grad():
         for p in model.parameters():
-            h.update(p.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
+            h.update(p.detach().cpu().flatten().view(torch.uint8).numpy().tobytes())  # logical order, any layout
     return h.hexdigest()

@@ -132,9 +132,10 @@ def build_model(cfg: TrainConfig, num_classes: int) -> torch.nn.Module:
     # convolutions and the max pools run faster on NHWC than on NCHW on the CPU (bf16 max pooling 20x, a
     # DA-RNN RGB-D bf16 training step 680 -> 540 ms, its inference step 84 -> 69 ms at 160x120).
     # FCN-8s stays as it was: its training step ran 6-10% slower channels-last (fc6, a MatmulConv2d that
-    # reads its weight as a matrix, unfolds pool5).
+    # reads its weight as a matrix, unfolds pool5). The recurrent cell's 1x1 gate too: its gradient comes
+    # back NCHW, and a weight whose strides differ from its gradient's makes DDP's buckets copy (and warn).
     if cfg.model != "fcn8s":
-        model.to(memory_format=torch.channels_last)
+        (model.fcn if cfg.model in RECURRENT else model).to(memory_format=torch.channels_last)
     return model
 
 
