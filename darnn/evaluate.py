@@ -78,7 +78,8 @@ def evaluate_variants(checkpoint: Path | str, data, variants: dict[str, Variant]
     bar = tqdm(total=sum(len(ds.scene(n)) for n in scenes), desc=f"evaluate {cfg.model}-{cfg.input}",
                disable=not progress)
     with cached_casts():  # the weights' bf16 copies made once for the whole evaluation
-        for row in label_videos_variants(model, recurrent, cfg.input, ds, scenes, dev, prec, [variants[k] for k in names]):
+        for row in label_videos_variants(model, recurrent, cfg.input, ds, scenes, dev, prec,
+                                         [variants[k] for k in names]):
             for k, f in zip(names, row):
                 own[k] += f.seconds
                 if f.association is not None and instances:

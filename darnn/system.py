@@ -199,7 +199,8 @@ def fuse_scene(data, scene_name: str | None, out: Path | str, cfg: KinFuConfig |
             if cfg.poses == "icp" and i:  # the frames since the last mapped one, tracked only
                 for f in range((i - 1) * frame_step + 1, i * frame_step):
                     pose = full.poses[f]
-                    kf.track(torch.from_numpy(full.depth(f)), torch.from_numpy(pose) if np.isfinite(pose).all() else None)
+                    known_f = torch.from_numpy(pose) if np.isfinite(pose).all() else None
+                    kf.track(torch.from_numpy(full.depth(f)), known_f)
                     for k, v in kf.fuse(integrate=False).seconds.items():
                         stage[k] += v
                     tracked.append(f)

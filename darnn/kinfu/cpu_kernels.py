@@ -156,7 +156,7 @@ def frame_rows(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torc
 @njit(inline="always")
 def _pair(C, src, src_n, table, mvalid, k, fx, fy, cx, cy, h, w, dmax2, cos_max):
     """Point k's projective association (the torch function's arithmetic, op for op): whether the pair is
-    accepted, and its Jacobian row [q x n, n, r] (zero when rejected)."""
+    accepted, and its Jacobian row [q x n, n, r]."""
     s0, s1, s2 = src[0, k], src[1, k], src[2, k]
     q0 = C[0, 0] * s0 + C[0, 1] * s1 + C[0, 2] * s2 + C[0, 3]
     q1 = C[1, 0] * s0 + C[1, 1] * s1 + C[1, 2] * s2 + C[1, 3]
@@ -173,7 +173,6 @@ def _pair(C, src, src_n, table, mvalid, k, fx, fy, cx, cy, h, w, dmax2, cos_max)
     dot = ((C[0, 0] * t0 + C[0, 1] * t1 + C[0, 2] * t2) * n0 + (C[1, 0] * t0 + C[1, 1] * t1 + C[1, 2] * t2) * n1
            + (C[2, 0] * t0 + C[2, 1] * t1 + C[2, 2] * t2) * n2)
     good = inside & mvalid[pix] & (e0 * e0 + e1 * e1 + e2 * e2 < dmax2) & (dot > cos_max)
-    n0, n1, n2 = (n0 if good else ZERO), (n1 if good else ZERO), (n2 if good else ZERO)  # selects, no branches
     return good, q1 * n2 - q2 * n1, q2 * n0 - q0 * n2, q0 * n1 - q1 * n0, n0, n1, n2, e0 * n0 + e1 * n1 + e2 * n2
 
 
@@ -183,8 +182,9 @@ def _normal_equations_nb(C, src, src_n, table, mvalid, fx, fy, cx, cy, h, w, dma
     part = np.zeros((CHUNKS, 29))  # per chunk: the 28 sums, then the pair count
     step = (n + CHUNKS - 1) // CHUNKS
     for ch in prange(CHUNKS):
-        s00, s01, s02, s03, s04, s05, s06, s11, s12, s13, s14, s15, s16, s22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        s23, s24, s25, s26, s33, s34, s35, s36, s44, s45, s46, s55, s56, s66 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        # the upper triangle of [J r]^T [J r], one float64 accumulator an entry (registers, not memory)
+        s00 = s01 = s02 = s03 = s04 = s05 = s06 = s11 = s12 = s13 = s14 = s15 = s16 = s22 = 0.0
+        s23 = s24 = s25 = s26 = s33 = s34 = s35 = s36 = s44 = s45 = s46 = s55 = s56 = s66 = 0.0
         count = 0.0
         for k in range(ch * step, min(n, (ch + 1) * step)):
             good, j0, j1, j2, j3, j4, j5, j6 = _pair(C, src, src_n, table, mvalid, k, fx, fy, cx, cy, h, w, dmax2,
@@ -193,7 +193,8 @@ def _normal_equations_nb(C, src, src_n, table, mvalid, fx, fy, cx, cy, h, w, dma
                 continue
             j0, j1, j2, j3 = np.float64(j0), np.float64(j1), np.float64(j2), np.float64(j3)
             j4, j5, j6 = np.float64(j4), np.float64(j5), np.float64(j6)
-            s00 += j0 * j0; s01 += j0 * j1; s02 += j0 * j2; s03 += j0 * j3; s04 += j0 * j4; s05 += j0 * j5; s06 += j0 * j6
+            s00 += j0 * j0; s01 += j0 * j1; s02 += j0 * j2; s03 += j0 * j3; s04 += j0 * j4; s05 += j0 * j5
+            s06 += j0 * j6
             s11 += j1 * j1; s12 += j1 * j2; s13 += j1 * j3; s14 += j1 * j4; s15 += j1 * j5; s16 += j1 * j6
             s22 += j2 * j2; s23 += j2 * j3; s24 += j2 * j4; s25 += j2 * j5; s26 += j2 * j6
             s33 += j3 * j3; s34 += j3 * j4; s35 += j3 * j5; s36 += j3 * j6
