@@ -38,8 +38,11 @@ def carry_mean(valid, u0, v0, width, dy, dx, h, w, w_max, out_h, out_w):
     offsets; h, w, out_h, out_w (N, C) float32, pixel-major; width the image's, w_max float32."""
     n, k = valid.shape
     c = h.shape[1]
-    zero = np.float32(0)
     src = np.empty(k, np.int64)
+    # the sums in arrays of the kernel's own, written out once a pixel: accumulated in out_h and out_w, which
+    # LLVM cannot tell apart from h and w, every neighbour's row went back to memory (a 160x128 frame of
+    # 64-channel states with 85% of the 7x7 windows accepted: 9.8 -> 8.2 ms; in fuse within the noise)
+    ah, aw = np.empty(c, np.float32), np.empty(c, np.float32)
     for i in range(n):
         m = 0
         for j in range(k):  # accepted neighbours lie inside the image, so flat offsets add up
@@ -47,14 +50,17 @@ def carry_mean(valid, u0, v0, width, dy, dx, h, w, w_max, out_h, out_w):
                 src[m] = (v0[i] + dy[j]) * width + u0[i] + dx[j]
                 m += 1
         inv = np.float32(1) / np.float32(max(m, 1))
-        for q in range(c):
-            out_h[i, q] = zero
-            out_w[i, q] = zero
+        ah[:] = 0
+        aw[:] = 0
         for j in range(m):
-            s = src[j]
+            hs, ws = h[src[j]], w[src[j]]
             for q in range(c):
-                out_h[i, q] += inv * h[s, q]
-                out_w[i, q] += inv * min(w[s, q], w_max)
+                ah[q] += inv * hs[q]
+                aw[q] += inv * min(ws[q], w_max)
+        oh, ow = out_h[i], out_w[i]
+        for q in range(c):
+            oh[q] = ah[q]
+            ow[q] = aw[q]
 
 
 
