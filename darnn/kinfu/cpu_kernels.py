@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from .sparse import BITS, OFFSET
+from .sparse import BITS, OFFSET  # passed to the kernels, not read as globals: numba would freeze them into
+#                                    its cache, which follows this file only
 
 F = np.float32
 ZERO, ONE, HALF = F(0), F(1), F(0.5)
@@ -31,6 +32,11 @@ _OPTS = dict(cache=True, nogil=True, boundscheck=False)
 
 def _f32(t: torch.Tensor) -> np.ndarray:
     return t.detach().to(torch.float32).contiguous().numpy()
+
+
+def _arrays(*tensors: torch.Tensor) -> tuple:
+    """The tensors as contiguous numpy arrays of their own dtypes (views where they already are)."""
+    return tuple(t.detach().contiguous().numpy() for t in tensors)
 
 
 # ---- the depth pyramid (preprocess._bilateral, _block_mean)
@@ -213,8 +219,8 @@ def _normal_equations_nb(C, src, src_n, table, mvalid, fx, fy, cx, cy, h, w, dma
 
 def normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: float, cos_max: float):
     k = _f32(Km)
-    total = _normal_equations_nb(_f32(C), _f32(src), _f32(src_n), _f32(table), mvalid.contiguous().numpy(), k[0, 0],
-                                 k[1, 1], k[0, 2], k[1, 2], int(h), int(w), F(dmax2), F(cos_max))
+    total = _normal_equations_nb(_f32(C), _f32(src), _f32(src_n), _f32(table), *_arrays(mvalid), k[0, 0], k[1, 1],
+                                 k[0, 2], k[1, 2], int(h), int(w), F(dmax2), F(cos_max))
     return torch.from_numpy(total[:28].astype(F)), torch.tensor(int(total[28]))  # the torch function's dtypes
 
 
@@ -233,7 +239,7 @@ def _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs):
 
 
 @njit(parallel=True, **_OPTS)
-def _band_block_keys_nb(depth, fx, fy, cx, cy, pose, lin, vs, keys):
+def _band_block_keys_nb(depth, fx, fy, cx, cy, pose, lin, vs, bits, offset, keys):
     h, w = depth.shape
     for i in prange(h):
         for k in range(5):
@@ -241,7 +247,7 @@ def _band_block_keys_nb(depth, fx, fy, cx, cy, pose, lin, vs, keys):
                 out = (k * h + i) * w + j
                 if depth[i, j] > ZERO:
                     b0, b1, b2 = _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs)
-                    keys[out] = ((b0 + OFFSET) << (2 * BITS)) | ((b1 + OFFSET) << BITS) | (b2 + OFFSET)
+                    keys[out] = ((b0 + offset) << (2 * bits)) | ((b1 + offset) << bits) | (b2 + offset)  # sparse.pack
                 else:
                     keys[out] = -1
 
@@ -274,14 +280,13 @@ def _band_args(depth, K, pose, vs, trunc):
 
 def band_block_keys(depth, K, pose, vs: float, trunc: float) -> torch.Tensor:
     keys = np.empty(5 * depth.numel(), np.int64)
-    _band_block_keys_nb(*_band_args(depth, K, pose, vs, trunc), keys)
+    _band_block_keys_nb(*_band_args(depth, K, pose, vs, trunc), BITS, OFFSET, keys)
     return torch.from_numpy(keys)
 
 
 def band_box_cells(depth, K, pose, vs: float, trunc: float, bmin, dims):
     cells = np.empty(5 * depth.numel(), np.int64)
-    outside = _band_box_cells_nb(*_band_args(depth, K, pose, vs, trunc), bmin.contiguous().numpy(),
-                                 dims.contiguous().numpy(), cells)
+    outside = _band_box_cells_nb(*_band_args(depth, K, pose, vs, trunc), *_arrays(bmin, dims), cells)
     return torch.from_numpy(cells), torch.tensor(int(outside))
 
 
@@ -346,8 +351,7 @@ def _bracketed_crossing_nb(table, bmin, dims, flat, vs, o, dirs, hint, s_out, ok
 def bracketed_crossing(table, bmin, dims, flat, vs: float, o, dirs, hint):
     n = dirs.shape[0]
     s, ok = np.empty(n, F), np.empty(n, np.bool_)
-    _bracketed_crossing_nb(table.contiguous().numpy(), bmin.contiguous().numpy(), dims.contiguous().numpy(),
-                           flat.contiguous().numpy(), F(vs), _f32(o), _f32(dirs), _f32(hint), s, ok)
+    _bracketed_crossing_nb(*_arrays(table, bmin, dims, flat), F(vs), _f32(o), _f32(dirs), _f32(hint), s, ok)
     return torch.from_numpy(s), torch.from_numpy(ok)
 
 
@@ -373,8 +377,8 @@ def _first_crossing_nb(table, bmin, dims, flat, vs, o, dirs, s0, s1, n, s_out, f
 def first_crossing(table, bmin, dims, flat, vs: float, o, dirs, s0, s1, n: int):
     r = dirs.shape[0]
     s, found = np.empty(r, F), np.empty(r, np.bool_)
-    _first_crossing_nb(table.contiguous().numpy(), bmin.contiguous().numpy(), dims.contiguous().numpy(),
-                       flat.contiguous().numpy(), F(vs), _f32(o), _f32(dirs), _f32(s0), _f32(s1), int(n), s, found)
+    _first_crossing_nb(*_arrays(table, bmin, dims, flat), F(vs), _f32(o), _f32(dirs), _f32(s0), _f32(s1), int(n), s,
+                       found)
     return torch.from_numpy(s), torch.from_numpy(found)
 
 
@@ -392,8 +396,7 @@ def _gradient_normals_nb(table, bmin, dims, flat, vs, p, out):
 
 def gradient_normals(table, bmin, dims, flat, vs: float, p):
     out = np.empty((3, p.shape[1]), F)
-    _gradient_normals_nb(table.contiguous().numpy(), bmin.contiguous().numpy(), dims.contiguous().numpy(),
-                         flat.contiguous().numpy(), F(vs), _f32(p), out)
+    _gradient_normals_nb(*_arrays(table, bmin, dims, flat), F(vs), _f32(p), out)
     return torch.from_numpy(out)
 
 
@@ -411,8 +414,7 @@ def _corners_nb(table, bmin, dims, vs, x, y, z, idx, wgt):
 def corners(table, bmin, dims, vs: float, x, y, z):
     n = x.shape[0]
     idx, wgt = np.empty((8, n), np.int64), np.empty((8, n), F)
-    _corners_nb(table.contiguous().numpy(), bmin.contiguous().numpy(), dims.contiguous().numpy(), F(vs), _f32(x),
-                _f32(y), _f32(z), idx, wgt)
+    _corners_nb(*_arrays(table, bmin, dims), F(vs), _f32(x), _f32(y), _f32(z), idx, wgt)
     return torch.from_numpy(idx), torch.from_numpy(wgt)
 
 
@@ -433,5 +435,5 @@ def _corner_labels_nb(probs, idx, wgt, out):
 
 def corner_labels(probs, idx, wgt) -> torch.Tensor:
     out = np.empty(idx.shape[1], np.int64)
-    _corner_labels_nb(_f32(probs), idx.contiguous().numpy(), _f32(wgt), out)
+    _corner_labels_nb(_f32(probs), *_arrays(idx), _f32(wgt), out)
     return torch.from_numpy(out)
