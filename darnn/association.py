@@ -18,6 +18,8 @@ import torch
 
 from .device import match_numba_threads
 
+CPU_KERNELS = True  # float32 on the CPU: association_kernels (False: the device-neutral torch path, as CUDA runs)
+
 
 @dataclass
 class Association:
@@ -62,13 +64,18 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     dev, dt = depth_cur.device, depth_cur.dtype
     K = K.to(dev, dt).expand(b, 3, 3)
     T = prev_from_cur.to(dev, dt).expand(b, 4, 4)
+    offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+    if CPU_KERNELS and dev.type == "cpu" and dt == depth_prev.dtype == torch.float32:
+        return _associate_kernel(depth_cur, depth_prev, K, T, radius, max_depth_diff, offsets)
     v, u = torch.meshgrid(torch.arange(h, device=dev, dtype=dt), torch.arange(w, device=dev, dtype=dt),
                           indexing="ij")
     z = depth_cur.reshape(b, -1)
     fx, fy, cx, cy = K[:, 0, 0, None], K[:, 1, 1, None], K[:, 0, 2, None], K[:, 1, 2, None]
-    pts = torch.stack([(u.reshape(1, -1) - cx) / fx * z, (v.reshape(1, -1) - cy) / fy * z, z], dim=-1)  # (B, N, 3)
-    moved = pts @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
-    zm = moved[..., 2]
+    px, py = (u.reshape(1, -1) - cx) / fx * z, (v.reshape(1, -1) - cy) / fy * z
+    # R p + t spelled out, each row's terms summed left to right (a matmul's order and fused multiply-adds
+    # are the library's): what the CPU kernel computes, op for op
+    mx, my, zm = (T[:, i, 0, None] * px + T[:, i, 1, None] * py + T[:, i, 2, None] * z + T[:, i, 3, None]
+                  for i in range(3))
     # A moved point within max_depth_diff of the camera could only match a hole; requiring zm >=
     # max_depth_diff lets the depth test alone reject holes (d = 0) below.
     ok = (z > 0) & (zm >= max_depth_diff)
@@ -77,18 +84,15 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     # Projections more than r pixels outside the image have no neighbour in it (and are clamped to
     # r outside); the rest look up their window in frame t's depth padded by 2r zeros, so no window
     # needs clamping, and the zero padding fails the depth test.
-    u0 = torch.round(fx * moved[..., 0] / safe + cx).clamp(-r - 1, w + r).long()
-    v0 = torch.round(fy * moved[..., 1] / safe + cy).clamp(-r - 1, h + r).long()
+    u0 = torch.round(fx * mx / safe + cx).clamp(-r - 1, w + r).long()
+    v0 = torch.round(fy * my / safe + cy).clamp(-r - 1, h + r).long()
     ok &= (u0 >= -r) & (u0 < w + r) & (v0 >= -r) & (v0 < h + r)
     u0.clamp_(-r, w + r - 1)
     v0.clamp_(-r, h + r - 1)
-    offsets = [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
     wp, side = w + 4 * r, 2 * r + 1
     padded = torch.nn.functional.pad(depth_prev, (2 * r, 2 * r, 2 * r, 2 * r)).reshape(b, -1)
     top_left = (v0 + r) * wp + u0 + r  # (B, N)
-    on_cpu = dev.type == "cpu" and dt == depth_prev.dtype == torch.float32
-    window = _window_test_kernel if on_cpu else _window_test
-    valid = window(padded, top_left, zm, ok, wp, side, max_depth_diff)
+    valid = _window_test(padded, top_left, zm, ok, wp, side, max_depth_diff)
     return Association(u0, v0, valid, offsets, h, w)
 
 
@@ -103,14 +107,22 @@ def _window_test(padded, top_left, zm, ok, wp: int, side: int, max_diff: float) 
     return ((d - zm[..., None]).abs_() < max_diff) & ok[..., None]
 
 
-def _window_test_kernel(padded, top_left, zm, ok, wp: int, side: int, max_diff: float) -> torch.Tensor:
-    """``_window_test`` on the CPU in float32 by ``association_kernels.window_test``: the same booleans,
-    without the (B, N, side^2) float windows."""
-    from .association_kernels import window_test
+def _associate_kernel(depth_cur, depth_prev, K, T, radius: int, max_diff: float, offsets) -> Association:
+    """``associate`` on the CPU in float32 by ``association_kernels.associate_frame``: the same u0, v0 and
+    accepted neighbours, one pass a frame pair (a 160x128 pair: 2.2 ms of torch ops -> 0.5 ms)."""
+    from .association_kernels import associate_frame
 
-    return torch.stack([torch.from_numpy(window_test(padded[i].numpy(), top_left[i].numpy(), zm[i].contiguous().numpy(),
-                                                     ok[i].numpy(), wp, side, np.float32(max_diff)))
-                        for i in range(padded.shape[0])])
+    match_numba_threads()
+    b, h, w = depth_cur.shape
+    u0, v0 = (torch.empty(b, h * w, dtype=torch.int64) for _ in range(2))
+    valid = torch.zeros(b, h * w, (2 * radius + 1) ** 2, dtype=torch.bool)
+    f = np.float32
+    for i in range(b):
+        k = K[i]
+        associate_frame(depth_cur[i].contiguous().numpy(), depth_prev[i].contiguous().numpy(), f(k[0, 0]), f(k[1, 1]),
+                        f(k[0, 2]), f(k[1, 2]), T[i].contiguous().numpy(), radius, f(max_diff), u0[i].numpy(),
+                        v0[i].numpy(), valid[i].numpy())
+    return Association(u0, v0, valid, offsets, h, w)
 
 
 def _csr(crow: torch.Tensor, col: torch.Tensor, val: torch.Tensor, n: int) -> torch.Tensor:

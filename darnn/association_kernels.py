@@ -2,9 +2,10 @@
 path), compiled by numba and cached on disk like ``scenegen.noise_kernels``. They give the torch path's
 results bit for bit (tested): the same float32 comparisons, and each carried state summed over the
 accepted neighbours in window order, inv * s added to zero without fused multiply-adds, as the CSR
-product does. What they save is memory traffic: the torch path builds a (N, 49) float window of depths,
-then a CSR matrix per state product; here each pixel's window is read where it lies. The carry runs
-over numba's threads (``carry_mean_parallel``; the caller sets their number to torch's).
+product does. What they save is memory traffic and torch's per-op passes: the torch path builds (N, 3)
+points, a padded copy of the depth and a (N, 49) float window of depths, then a CSR matrix per state
+product; here each pixel is projected and its window read where it lies, in one pass, and the carry walks
+its accepted neighbours. Both run over numba's threads (the caller sets their number to torch's).
 Imported on first use on the CPU, so CUDA runs and imports of the package do not load numba.
 """
 from __future__ import annotations
@@ -13,22 +14,41 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True, nogil=True, boundscheck=False)
-def window_test(padded, top_left, zm, ok, wp, side, max_diff):
-    """(N, side^2) bool: offset k of pixel n accepted, |d - zm[n]| < max_diff and ok[n], d the depth at
-    offset k of the window whose top-left flat index is top_left[n] in padded (flat, rows of wp).
-    padded (P,) float32, top_left (N,) int64, zm (N,) float32, ok (N,) bool; max_diff float32."""
-    n = top_left.shape[0]
-    valid = np.zeros((n, side * side), np.bool_)
-    for i in range(n):
-        if not ok[i]:
-            continue
-        z, base = zm[i], top_left[i]
-        for dy in range(side):
-            row = base + dy * wp
-            for dx in range(side):
-                valid[i, dy * side + dx] = abs(padded[row + dx] - z) < max_diff
-    return valid
+@njit(cache=True, nogil=True, boundscheck=False, parallel=True)
+def associate_frame(cur, prev, fx, fy, cx, cy, T, r, max_diff, u0, v0, valid):
+    """``association.associate`` of one frame pair in one pass: each pixel of cur (H, W) float32 metres
+    back-projected, moved by T (4, 4) float32 (frame t from t+1), projected, and its (2r+1)^2 window of
+    prev (H, W) tested, as the torch path does op for op in float32. Writes u0, v0 (H W,) int64 (clamped
+    as there) and valid (H W, (2r+1)^2) bool (zeros on entry). fx .. cy, max_diff float32. Rows on numba's
+    threads (the caller sets their number to torch's): no (N, 3) points, no padded copy of prev."""
+    h, w = cur.shape
+    side = 2 * r + 1
+    zero, one = np.float32(0), np.float32(1)
+    ulo, uhi, vlo, vhi = np.float32(-r - 1), np.float32(w + r), np.float32(-r - 1), np.float32(h + r)
+    for i in prange(h):
+        for j in range(w):
+            n = i * w + j
+            z = cur[i, j]
+            px = (np.float32(j) - cx) / fx * z
+            py = (np.float32(i) - cy) / fy * z
+            mx = T[0, 0] * px + T[0, 1] * py + T[0, 2] * z + T[0, 3]
+            my = T[1, 0] * px + T[1, 1] * py + T[1, 2] * z + T[1, 3]
+            zm = T[2, 0] * px + T[2, 1] * py + T[2, 2] * z + T[2, 3]
+            ok = (z > zero) and (zm >= max_diff)
+            safe = zm if ok else one
+            uc = np.int64(min(max(np.rint(fx * mx / safe + cx), ulo), uhi))
+            vc = np.int64(min(max(np.rint(fy * my / safe + cy), vlo), vhi))
+            ok = ok and (-r <= uc < w + r) and (-r <= vc < h + r)
+            uc, vc = min(max(uc, -r), w + r - 1), min(max(vc, -r), h + r - 1)
+            u0[n], v0[n] = uc, vc
+            if not ok:
+                continue
+            for dy in range(side):
+                y = vc + dy - r
+                for dx in range(side):
+                    x = uc + dx - r
+                    d = prev[y, x] if (0 <= y < h and 0 <= x < w) else zero  # outside: no depth, rejected
+                    valid[n, dy * side + dx] = abs(d - zm) < max_diff
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -41,22 +61,34 @@ def carry_mean(valid, u0, v0, width, dy, dx, h, w, w_max, out_h, out_w):
     src = np.empty(k, np.int64)
     # the sums in arrays of the kernel's own, written out once a pixel: accumulated in out_h and out_w, which
     # LLVM cannot tell apart from h and w, every neighbour's row went back to memory (a 160x128 frame of
-    # 64-channel states with 85% of the 7x7 windows accepted: 9.8 -> 8.2 ms; in fuse within the noise)
+    # 64-channel states with 85% of the 7x7 windows accepted: 9.8 -> 8.2 ms; in fuse within the noise).
+    # Four neighbours a pass over the channels: each pass opens with LLVM's run-time alias checks of the
+    # four arrays, a quarter as many of them (a fuse frame's carry, paired: 0.88x)
     ah, aw = np.empty(c, np.float32), np.empty(c, np.float32)
     for i in range(n):
         m = 0
-        for j in range(k):  # accepted neighbours lie inside the image, so flat offsets add up
-            if valid[i, j]:
-                src[m] = (v0[i] + dy[j]) * width + u0[i] + dx[j]
-                m += 1
+        base = v0[i] * width + u0[i]
+        for j in range(k):  # branchless: every offset written, the accepted ones kept; accepted neighbours
+            # lie inside the image, so flat offsets add up
+            src[m] = base + dy[j] * width + dx[j]
+            m += 1 if valid[i, j] else 0
         inv = np.float32(1) / np.float32(max(m, 1))
         ah[:] = 0
         aw[:] = 0
-        for j in range(m):
-            hs, ws = h[src[j]], w[src[j]]
+        j = 0
+        while j + 3 < m:  # four neighbours a pass over the channels, each sum still in window order
+            s0, s1, s2, s3 = src[j], src[j + 1], src[j + 2], src[j + 3]
             for q in range(c):
-                ah[q] += inv * hs[q]
-                aw[q] += inv * min(ws[q], w_max)
+                ah[q] = (((ah[q] + inv * h[s0, q]) + inv * h[s1, q]) + inv * h[s2, q]) + inv * h[s3, q]
+                aw[q] = (((aw[q] + inv * min(w[s0, q], w_max)) + inv * min(w[s1, q], w_max))
+                         + inv * min(w[s2, q], w_max)) + inv * min(w[s3, q], w_max)
+            j += 4
+        while j < m:
+            s0 = src[j]
+            j += 1
+            for q in range(c):
+                ah[q] += inv * h[s0, q]
+                aw[q] += inv * min(w[s0, q], w_max)
         oh, ow = out_h[i], out_w[i]
         for q in range(c):
             oh[q] = ah[q]

@@ -174,7 +174,7 @@ def test_the_depth_difference_guard_accepts_below_and_rejects_above():
 
 
 def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
-    # float32 on the CPU runs association_kernels (the window test; carry without autograd); the device-
+    # float32 on the CPU runs association_kernels (projection and window test; carry without autograd); the device-
     # neutral torch path (window views, CSR products) is what CUDA runs and what training differentiates.
     import darnn.association as da
 
@@ -187,14 +187,24 @@ def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
     cur, prv = torch.stack([step, prev]), torch.stack([prev, prev])
     Ts = torch.stack([T, torch.eye(4)])
     a = associate(cur, prv, K.float(), Ts)
-    kernel = da._window_test_kernel
     try:
-        da._window_test_kernel = da._window_test
+        da.CPU_KERNELS = False
         ref = associate(cur, prv, K.float(), Ts)
     finally:
-        da._window_test_kernel = kernel
-    assert torch.equal(a.valid, ref.valid) and torch.equal(a.u0, ref.u0)
+        da.CPU_KERNELS = True
+    assert torch.equal(a.valid, ref.valid) and torch.equal(a.u0, ref.u0) and torch.equal(a.v0, ref.v0)
     assert 0 < a.valid.float().mean() < 1 and (a.count[0] == 0).any() and (a.count[1] == 49).any()
+    # a larger turn moves some projections more than the window's radius off the image (clamped, rejected)
+    T10 = relative_pose(pose(rot_y(10.0)), pose(torch.eye(3, dtype=torch.float64))).float()
+    far = associate(step[None], plane_depth(rot_y(10.0)).float()[None], K.float(), T10)
+    try:
+        da.CPU_KERNELS = False
+        far_ref = associate(step[None], plane_depth(rot_y(10.0)).float()[None], K.float(), T10)
+    finally:
+        da.CPU_KERNELS = True
+    assert torch.equal(far.valid, far_ref.valid) and torch.equal(far.u0, far_ref.u0) and torch.equal(far.v0, far_ref.v0)
+    edge = (far.u0 == -3) | (far.u0 == W + 2)  # the clamp's bounds: more pixels than one column reaching them
+    assert int(edge.sum()) > 2 * H and (far.count[edge] == 0).any() and (far.count > 0).any()
     g = torch.Generator().manual_seed(2)
     h = torch.randn(2, 16, H, W, generator=g).contiguous(memory_format=torch.channels_last)
     w = (60 * torch.rand(2, 16, H, W, generator=g)).contiguous(memory_format=torch.channels_last)
@@ -202,6 +212,8 @@ def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
         hk, wk = carry(a, h, w)
         hp, wp = da._carry_products(a, h, w, 50.0)
     assert torch.equal(hk, hp) and torch.equal(wk, wp) and hk.stride() == hp.stride()
+    # the kernel sums four neighbours a pass, then the rest one by one: every remainder is exercised
+    assert set((a.count[a.count > 0] % 4).tolist()) == {0, 1, 2, 3}
     assert float(wk.max()) <= 50 and torch.equal(hk[0][:, a.count[0].view(H, W) == 0], torch.zeros(16, int((a.count[0] == 0).sum())))
     # with a state that needs gradients, carry keeps the differentiable products
     hg = h.clone().requires_grad_()
@@ -216,8 +228,8 @@ def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
     for d_prev, expected in ((at, 0), (inside, 49)):
         got = associate(near, d_prev, K.float(), torch.eye(4))
         try:
-            da._window_test_kernel = da._window_test
+            da.CPU_KERNELS = False
             ref = associate(near, d_prev, K.float(), torch.eye(4))
         finally:
-            da._window_test_kernel = kernel
+            da.CPU_KERNELS = True
         assert torch.equal(got.valid, ref.valid) and int(got.count[0, (H // 2) * W + W // 2]) == expected

@@ -190,6 +190,39 @@ def test_every_cpu_kernel_equals_its_torch_function(volume, sphere, monkeypatch)
     _check_against_eager(cases)
 
 
+def test_the_band_keys_and_table_writes_of_the_cpu_kernels_equal_the_torch_paths(sphere, monkeypatch):
+    """The sparse map's allocation on the CPU (``cpu_kernels.band_box_keys``, ``table_insert``, outside
+    ``Fused``): the keys of the band's blocks and the neighbour table's rows as the torch path makes them,
+    inside the table's box and with samples outside it (then the sorted path)."""
+    import copy
+
+    vol, _, _, _, depth, K, pose = sphere
+    _, bmin, dims = vol.index.table()
+    answers = {}
+    for kernels in ("1", "0"):
+        monkeypatch.setenv("DARNN_CPU_KERNELS", kernels)
+        v = copy.deepcopy(vol)
+        inside = v._band_keys(depth, K, pose)
+        v.index._table = (v.index._table[0], bmin + 1, dims - 2)  # a box the band leaves: the sorted keys
+        v.index.table()
+        beyond = v._band_keys(depth, K, pose)
+        # blocks entered one frame later into a table built before them: its in-place writes
+        w = copy.deepcopy(vol)
+        w.index._table = None
+        fresh = w.index.keys[-40:]
+        keep = w.index.keys[:-40]
+        w.index.keys = keep
+        w.index.slots = w.index.slots[:-40]
+        w.index.table()
+        w.index.insert(fresh)
+        assert w.index._table, "the new blocks left the table's box: it was dropped, not written"
+        answers[kernels] = (inside, beyond, w.index.table()[0].clone(), w.index.slots.clone())
+    (a_in, a_out, a_table, a_slots), (b_in, b_out, b_table, b_slots) = answers["1"], answers["0"]
+    assert torch.equal(a_in, b_in) and torch.equal(a_out, b_out) and torch.equal(a_in, a_out) and len(a_in) > 20
+    assert torch.equal(a_table, b_table) and torch.equal(a_slots, b_slots) and (a_table >= 0).sum() > 8 * len(vol.index) // 2
+    assert torch.equal(a_in, torch.sort(a_in).values)
+
+
 def test_the_normal_equations_do_not_depend_on_the_thread_count():
     import numba
 

@@ -224,7 +224,7 @@ def normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: fl
     return torch.from_numpy(total[:28].astype(F)), torch.tensor(int(total[28]))  # the torch function's dtypes
 
 
-# ---- the band's blocks (sparse._band_block_keys, _band_box_cells)
+# ---- the band's blocks (sparse._band_block_keys, _band_box_cells, _band_keys) and the neighbour table's writes
 
 @njit(inline="always")
 def _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs):
@@ -288,6 +288,64 @@ def band_box_cells(depth, K, pose, vs: float, trunc: float, bmin, dims):
     cells = np.empty(5 * depth.numel(), np.int64)
     outside = _band_box_cells_nb(*_band_args(depth, K, pose, vs, trunc), *_arrays(bmin, dims), cells)
     return torch.from_numpy(cells), torch.tensor(int(outside))
+
+
+@njit(parallel=True, **_OPTS)
+def _band_box_marks_nb(depth, fx, fy, cx, cy, pose, lin, vs, bmin, dims, marks):
+    """Marks (X Y Z,) bool of the box cells the band's samples fall in (rows on numba's threads: two
+    threads may mark one cell, both with True); returns the samples with depth outside the box."""
+    h, w = depth.shape
+    outside = np.zeros(h, np.int64)
+    for i in prange(h):
+        for k in range(5):
+            for j in range(w):
+                if depth[i, j] > ZERO:
+                    b0, b1, b2 = _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs)
+                    r0, r1, r2 = b0 - bmin[0], b1 - bmin[1], b2 - bmin[2]
+                    if 0 <= r0 < dims[0] and 0 <= r1 < dims[1] and 0 <= r2 < dims[2]:
+                        marks[(r0 * dims[1] + r1) * dims[2] + r2] = True
+                    else:
+                        outside[i] += 1
+    return outside.sum()
+
+
+@njit(**_OPTS)
+def _marked_keys_nb(marks, bmin, dims, bits, offset):
+    """The keys (sparse.pack) of the marked cells, ascending (cells run x slowest, z fastest: as keys)."""
+    keys = np.empty(marks.sum(), np.int64)
+    yz = dims[1] * dims[2]
+    m = 0
+    for c in range(marks.shape[0]):
+        if marks[c]:
+            b0, b1, b2 = c // yz + bmin[0], (c % yz) // dims[2] + bmin[1], c % dims[2] + bmin[2]
+            keys[m] = ((b0 + offset) << (2 * bits)) | ((b1 + offset) << bits) | (b2 + offset)
+            m += 1
+    return keys
+
+
+def band_box_keys(depth, K, pose, vs: float, trunc: float, bmin, dims) -> torch.Tensor | None:
+    """``sparse._band_keys`` within the neighbour table's box in two kernels: the keys (M,) int64 of the
+    band's blocks, ascending, as the torch path's cells, marks and packing give them; None when a sample
+    falls outside the box (the caller sorts the keys instead). No (5 H W,) cells in between."""
+    bmin, dims = _arrays(bmin, dims)
+    marks = np.zeros(int(dims.prod()), np.bool_)
+    if _band_box_marks_nb(*_band_args(depth, K, pose, vs, trunc), bmin, dims, marks):
+        return None
+    return torch.from_numpy(_marked_keys_nb(marks, bmin, dims, BITS, OFFSET))
+
+
+@njit(**_OPTS)
+def _table_insert_nb(table, r, slots, dims):
+    for n in range(r.shape[0]):
+        for k in range(8):  # the base blocks whose neighbour k this block is
+            b0, b1, b2 = r[n, 0] - (k & 1), r[n, 1] - ((k >> 1) & 1), r[n, 2] - (k >> 2)
+            table[((b2 * dims[1] + b1) * dims[0] + b0) * 8 + k] = slots[n]
+
+
+def table_insert(table, r, slots, dims) -> None:
+    """In place, ``sparse.BlockIndex._update_table``'s writes: new blocks at r (M, 3) int64 from the box's
+    first block (each inside it and 1 past its low end), their slots (M,), into table (X Y Z 8,) int32."""
+    _table_insert_nb(table.numpy(), *_arrays(r, slots.to(torch.int32), dims))
 
 
 # ---- trilinear lookups on the neighbour table (sparse._TableLookup, sparse_trilinear)

@@ -23,7 +23,7 @@ import torch
 
 from scenegen.errors import UserError
 
-from ..compiled import Fused
+from ..compiled import Fused, cpu_kernels_enabled, enabled
 from ..device import match_numba_threads
 from .preprocess import scale_intrinsics, vertex_map
 from .volume import (BLOCK, VolumeConfig, _project_voxels, fuse_labels, observation_rows, occupied_cells,
@@ -33,6 +33,11 @@ BITS = 21
 OFFSET = 1 << (BITS - 1)
 VOXELS = BLOCK ** 3
 CPU_KERNEL = True  # integrate on the CPU by sparse_kernels (False: the torch path everywhere, as on CUDA)
+
+
+def _cpu_kernels(t: torch.Tensor) -> bool:
+    """Whether a step on t's device runs a numba kernel (``cpu_kernels``): on the CPU unless turned off."""
+    return t.device.type == "cpu" and enabled() and cpu_kernels_enabled()
 
 
 class MapFullError(UserError, RuntimeError):
@@ -69,9 +74,10 @@ class BlockIndex:
         """Slots (N,) of keys q (N,), -1 where unallocated."""
         return _lookup(self.keys, self.slots, q)
 
-    def insert(self, q: torch.Tensor) -> torch.Tensor:
-        """Slots (N,) of unique keys q (N,), allocating the missing ones (the next free slots, in q's order)."""
-        s = self.lookup(q)
+    def insert(self, q: torch.Tensor, found: torch.Tensor | None = None) -> torch.Tensor:
+        """Slots (N,) of unique keys q (N,), allocating the missing ones (the next free slots, in q's order);
+        ``found``: ``lookup(q)`` where the caller has made it already."""
+        s = self.lookup(q) if found is None else found
         new = s < 0
         if new.any():
             n = len(self)
@@ -94,6 +100,11 @@ class BlockIndex:
         r = coords - bmin  # as a base block (offset 0) each new block must lie inside, and 1 past the low end
         if not (((r >= 1) & (r < dims)).all()):
             self._table = None
+            return
+        if _cpu_kernels(table):  # the same writes in one kernel (8 indexed writes cost 0.4 ms a 160x120 frame)
+            from .cpu_kernels import table_insert
+
+            table_insert(table, r, slots, dims)
             return
         for k in range(8):
             off = torch.tensor([k & 1, (k >> 1) & 1, k >> 2], device=coords.device)
@@ -422,8 +433,9 @@ class SparseTSDFVolume:
             return 0
         vs, trunc = self.cfg.voxel_size, self.cfg.truncation
         keys = self._band_keys(depth[::2, ::2], scale_intrinsics(K, 2), pose)
-        self._grow(len(self.index) + int((self.index.lookup(keys) < 0).sum()))  # before the index changes
-        slots = self.index.insert(keys)
+        found = self.index.lookup(keys)
+        self._grow(len(self.index) + int((found < 0).sum()))  # before the index changes
+        slots = self.index.insert(keys, found)
         first = BLOCK * unpack(keys)  # (M, 3) each block's first voxel
         R, t = pose[:3, :3], pose[:3, 3]
         corner = R.T @ (vs * first.float() - t).T  # (3, M) camera coordinates of the first voxels
@@ -471,7 +483,14 @@ class SparseTSDFVolume:
         ``torch.unique`` sorted them (4 of a 640x480 frame's 24 ms of integration); else by the sort."""
         vs, trunc = self.cfg.voxel_size, self.cfg.truncation
         box = self.index.table()
-        if box is not None:
+        if box is not None and _cpu_kernels(depth):  # the cells marked and read back in two kernels
+            from .cpu_kernels import band_box_keys
+
+            match_numba_threads()
+            keys = band_box_keys(depth, K, pose, vs, trunc, box[1], box[2])
+            if keys is not None:
+                return keys
+        elif box is not None:
             _, bmin, dims = box
             cells, outside = _band_box_cells(depth, K, pose, vs, trunc, bmin, dims)
             if not int(outside):
