@@ -396,8 +396,11 @@ class SparseTSDFVolume:
             cap = min(cap, self.max_blocks)
         extra = (cap - self.capacity) * VOXELS
 
-        def grown(t: torch.Tensor, fill: float) -> torch.Tensor:
-            return torch.cat([t, torch.full((extra, *t.shape[1:]), fill, device=self.device)])
+        def grown(t: torch.Tensor, fill: float) -> torch.Tensor:  # one pass over the old rows, one over the new
+            out = torch.empty((t.shape[0] + extra, *t.shape[1:]), device=self.device)
+            out[:t.shape[0]].copy_(t)
+            out[t.shape[0]:].fill_(fill)
+            return out
 
         self.tsdf, self.weight = grown(self.tsdf, 1.0), grown(self.weight, 0.0)
         if self.num_classes:
@@ -461,7 +464,10 @@ class SparseTSDFVolume:
         match_numba_threads()
         f = np.float32
         obs_p, obs_i, mode = np.zeros((1, 1), f), np.zeros(1, np.int64), sk.NO_LABELS
-        if probs is not None:
+        if probs is not None and probs.dtype == torch.float32 and probs.dim() == 3 and probs.is_contiguous():
+            obs_p, mode = np.empty((probs.shape[1] * probs.shape[2], probs.shape[0]), f), sk.PROBABILITIES
+            sk.pixel_rows(probs.reshape(probs.shape[0], -1).numpy(), obs_p)  # observation_rows' rows
+        elif probs is not None:
             obs = observation_rows(probs, self.device)
             if obs.dtype.is_floating_point:
                 obs_p, mode = obs.numpy(), sk.PROBABILITIES

@@ -97,6 +97,16 @@ def _block(b, tsdf, weight, probs, lweight, slots, corner, offsets, flat, h, w, 
     return kept
 
 
+@njit(cache=True, nogil=True, boundscheck=False)
+def pixel_rows(planes, out):
+    """out (N, C) = planes (C, N).T, float32: a frame's class probabilities pixel-major, as the label loop
+    reads them (torch's permute-and-copy of a (8, 19200) frame took 0.3 ms, this about a fifth)."""
+    c, n = planes.shape
+    for i in range(n):
+        for q in range(c):
+            out[i, q] = planes[q, i]
+
+
 @njit(cache=True, nogil=True, boundscheck=False, parallel=True)
 def integrate_blocks(tsdf, weight, probs, lweight, slots, corner, offsets, depth, fx, fy, cx, cy, trunc, max_w,
                      band, obs_p, obs_i, cap, mode, bilinear):
