@@ -132,12 +132,14 @@ def test_a_killed_two_rank_run_resumes_to_the_same_weights(tmp_path, tiny_data):
     full = json.loads((tmp_path / "full" / "losses.json").read_text())
     resumed = json.loads((part / "losses.json").read_text())
     assert all(s["digests"][0] == s["digests"][1] for s in resumed["rank_weight_digests"])  # ranks agree, bitwise
-    # The resumed run follows the uninterrupted one to float rounding, not to the bit (max 3e-8 after 9 steps,
-    # the losses equal to the last digit but for the last step's 1e-7). Not the data-parallel part: one
-    # process resumes DA-RNN the same way (GRU-RNN bit for bit, test_train); two uninterrupted runs agree
-    # bit for bit; the gap opens at the first step after the resume (momentum buffers 1e-10 apart), kill or
-    # stop_at alike; MKL_CBWR does not close it. Why is not known. A wrong sampler state would give other
-    # clips, and other losses.
+    # The resumed run follows the uninterrupted one to float rounding, not to the bit (max 1.5e-8-3e-8 after
+    # 9 steps, the losses equal to the last digit but for the last step's 1e-7). It is the data-parallel
+    # run's: one process resumes DA-RNN and GRU-RNN bit for bit (test_train; also with this test's
+    # settings, rgb at the default width of the states, stopped at iteration 3); two uninterrupted runs
+    # agree bit for bit; the gap opens at the first step after the resume (momentum buffers 1e-10 apart),
+    # kill or stop_at alike; MKL_CBWR does not close it, nor one DDP bucket for all the gradients (a
+    # resumed process builds its buckets afresh: not that). Why is not known. A wrong sampler state
+    # would give other clips, and other losses.
     a, b = weights(tmp_path / "full" / "checkpoint.pt"), weights(part / "checkpoint.pt")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-7)

@@ -27,17 +27,18 @@ def test_training_lowers_the_loss(tmp_path, tiny_data, model, inp):
     assert last < 0.8 * first, (first, last)
 
 
-def test_resume_continues_to_the_same_weights(tmp_path, tiny_data):
-    full = train(tiny("gru", iterations=20), tiny_data, tmp_path / "full", progress=False)
-    part = train(tiny("gru", iterations=20), tiny_data, tmp_path / "part", progress=False, stop_at=10)
+@pytest.mark.parametrize("model", ["gru", "darnn"])
+def test_resume_continues_to_the_same_weights(tmp_path, tiny_data, model):
+    full = train(tiny(model, iterations=20), tiny_data, tmp_path / "full", progress=False)
+    part = train(tiny(model, iterations=20), tiny_data, tmp_path / "part", progress=False, stop_at=10)
     assert torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["iteration"] == 10
-    resumed = train(tiny("gru", iterations=20), tiny_data, tmp_path / "part", resume=True, progress=False)
+    resumed = train(tiny(model, iterations=20), tiny_data, tmp_path / "part", resume=True, progress=False)
     assert part["losses"] == full["losses"][:10] and resumed["losses"] == full["losses"]
     a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "part" / "checkpoint.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(UserError, match="other settings"):
-        train(tiny("gru", iterations=30), tiny_data, tmp_path / "part", resume=True, progress=False)
+        train(tiny(model, iterations=30), tiny_data, tmp_path / "part", resume=True, progress=False)
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, tiny_data):
