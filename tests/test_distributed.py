@@ -138,9 +138,10 @@ def test_a_killed_two_rank_run_resumes_to_the_same_weights(tmp_path, tiny_data):
     # settings, rgb at the default width of the states, stopped at iteration 3); two uninterrupted runs
     # agree bit for bit; the gap opens at the first step after the resume (momentum buffers 1e-10 apart),
     # kill or stop_at alike; MKL_CBWR does not close it, nor one DDP bucket for all the gradients (a
-    # resumed process builds its buckets afresh: not that), nor the DA-RU's eager ops (DARNN_FUSED=0); a
-    # two-rank GRU-RNN resumes with a gap too (4e-9). Why is not known. A wrong sampler state would give
-    # other clips, and other losses.
+    # resumed process builds its buckets afresh: not that), nor the DA-RU's eager ops (DARNN_FUSED=0), nor
+    # leaving out rank 1's reseeding and rank 0's TensorBoard pictures at checkpoints; a two-rank GRU-RNN
+    # resumes with a gap too (4e-9). Why is not known. A wrong sampler state would give other clips, and
+    # other losses.
     a, b = weights(tmp_path / "full" / "checkpoint.pt"), weights(part / "checkpoint.pt")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-7)
