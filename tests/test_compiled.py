@@ -186,7 +186,7 @@ def test_every_cpu_kernel_equals_its_torch_function(volume, sphere, monkeypatch)
     cases = [(f, args) for f, args in _kernel_cases(volume, sphere) if f.cpu is not None]
     # tracking, the pyramid, and the sparse map's allocation, raycast (neighbour table) and labels
     assert {f.fn.__module__.rsplit(".", 1)[1] for f, _ in cases} == {"preprocess", "icp", "raycast", "sparse"}
-    assert len(cases) == 11
+    assert len(cases) == 10  # the band's box cells: band_box_keys outside Fused (the test below)
     _check_against_eager(cases)
 
 

@@ -3,7 +3,8 @@
 Each kernel computes what its torch function (``darnn.compiled.Fused``) computes, which it replaces on the
 CPU (``Fused(..., cpu=...)``): the depth pyramid's bilateral filter and block means, ICP's vertex and normal
 rows and its normal equations, the band's block keys, the ray crossings and normals on the neighbour
-table, and the classes at points. Compiled torch serves them too, but loading its saved kernels imports
+table, and the classes at points; two more serve the map's allocation outside ``Fused`` (``band_box_keys``,
+``table_insert``). Compiled torch serves them too, but loading its saved kernels imports
 torch's compiler (``torch._dynamo`` and ``torch._inductor``: 1.0-1.5 s of a 60-frame ``fuse`` on two
 cores, more than the rest of its warm-up); numba loads these from its disk cache in milliseconds, so a
 CPU ``fuse`` on the sparse map (with the integration kernel, ``sparse_kernels``) imports no compiler.
@@ -224,7 +225,7 @@ def normal_equations(C, src, src_n, table, mvalid, Km, h: int, w: int, dmax2: fl
     return torch.from_numpy(total[:28].astype(F)), torch.tensor(int(total[28]))  # the torch function's dtypes
 
 
-# ---- the band's blocks (sparse._band_block_keys, _band_box_cells, _band_keys) and the neighbour table's writes
+# ---- the band's blocks (sparse._band_block_keys, _band_keys) and the neighbour table's writes
 
 @njit(inline="always")
 def _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs):
@@ -238,6 +239,12 @@ def _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs):
     return b0, b1, b2
 
 
+@njit(inline="always")
+def _pack(b0, b1, b2, bits, offset):
+    """sparse.pack of one block's indices."""
+    return ((b0 + offset) << (2 * bits)) | ((b1 + offset) << bits) | (b2 + offset)
+
+
 @njit(parallel=True, **_OPTS)
 def _band_block_keys_nb(depth, fx, fy, cx, cy, pose, lin, vs, bits, offset, keys):
     h, w = depth.shape
@@ -247,29 +254,9 @@ def _band_block_keys_nb(depth, fx, fy, cx, cy, pose, lin, vs, bits, offset, keys
                 out = (k * h + i) * w + j
                 if depth[i, j] > ZERO:
                     b0, b1, b2 = _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs)
-                    keys[out] = ((b0 + offset) << (2 * bits)) | ((b1 + offset) << bits) | (b2 + offset)  # sparse.pack
+                    keys[out] = _pack(b0, b1, b2, bits, offset)
                 else:
                     keys[out] = -1
-
-
-@njit(parallel=True, **_OPTS)
-def _band_box_cells_nb(depth, fx, fy, cx, cy, pose, lin, vs, bmin, dims, cells):
-    h, w = depth.shape
-    outside = np.zeros(h, np.int64)
-    none = dims[0] * dims[1] * dims[2]
-    for i in prange(h):
-        for k in range(5):
-            for j in range(w):
-                out = (k * h + i) * w + j
-                cells[out] = none
-                if depth[i, j] > ZERO:
-                    b0, b1, b2 = _band_block(depth, i, j, k, fx, fy, cx, cy, pose, lin, vs)
-                    r0, r1, r2 = b0 - bmin[0], b1 - bmin[1], b2 - bmin[2]
-                    if 0 <= r0 < dims[0] and 0 <= r1 < dims[1] and 0 <= r2 < dims[2]:
-                        cells[out] = (r0 * dims[1] + r1) * dims[2] + r2
-                    else:
-                        outside[i] += 1
-    return outside.sum()
 
 
 def _band_args(depth, K, pose, vs, trunc):
@@ -282,12 +269,6 @@ def band_block_keys(depth, K, pose, vs: float, trunc: float) -> torch.Tensor:
     keys = np.empty(5 * depth.numel(), np.int64)
     _band_block_keys_nb(*_band_args(depth, K, pose, vs, trunc), BITS, OFFSET, keys)
     return torch.from_numpy(keys)
-
-
-def band_box_cells(depth, K, pose, vs: float, trunc: float, bmin, dims):
-    cells = np.empty(5 * depth.numel(), np.int64)
-    outside = _band_box_cells_nb(*_band_args(depth, K, pose, vs, trunc), *_arrays(bmin, dims), cells)
-    return torch.from_numpy(cells), torch.tensor(int(outside))
 
 
 @njit(parallel=True, **_OPTS)
@@ -318,7 +299,7 @@ def _marked_keys_nb(marks, bmin, dims, bits, offset):
     for c in range(marks.shape[0]):
         if marks[c]:
             b0, b1, b2 = c // yz + bmin[0], (c % yz) // dims[2] + bmin[1], c % dims[2] + bmin[2]
-            keys[m] = ((b0 + offset) << (2 * bits)) | ((b1 + offset) << bits) | (b2 + offset)
+            keys[m] = _pack(b0, b1, b2, bits, offset)
             m += 1
     return keys
 

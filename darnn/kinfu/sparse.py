@@ -310,7 +310,7 @@ def _band_block_keys(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, v
     return torch.where((depth[None] > 0).expand_as(keys), keys, torch.full_like(keys, -1)).reshape(-1)
 
 
-@Fused.on_cpu("darnn.kinfu.cpu_kernels:band_box_cells")
+@Fused  # on the CPU, cpu_kernels.band_box_keys marks the cells itself (SparseTSDFVolume._band_keys)
 def _band_box_cells(depth: torch.Tensor, K: torch.Tensor, pose: torch.Tensor, vs: float, trunc: float,
                     bmin: torch.Tensor, dims: torch.Tensor):
     """The blocks of ``_band_blocks`` as cells of a box of blocks (first block bmin (3,), dims (3,) blocks
@@ -464,10 +464,7 @@ class SparseTSDFVolume:
         match_numba_threads()
         f = np.float32
         obs_p, obs_i, mode = np.zeros((1, 1), f), np.zeros(1, np.int64), sk.NO_LABELS
-        if probs is not None and probs.dtype == torch.float32 and probs.dim() == 3 and probs.is_contiguous():
-            obs_p, mode = np.empty((probs.shape[1] * probs.shape[2], probs.shape[0]), f), sk.PROBABILITIES
-            sk.pixel_rows(probs.reshape(probs.shape[0], -1).numpy(), obs_p)  # observation_rows' rows
-        elif probs is not None:
+        if probs is not None:
             obs = observation_rows(probs, self.device)
             if obs.dtype.is_floating_point:
                 obs_p, mode = obs.numpy(), sk.PROBABILITIES

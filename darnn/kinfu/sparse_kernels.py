@@ -99,8 +99,8 @@ def _block(b, tsdf, weight, probs, lweight, slots, corner, offsets, flat, h, w, 
 
 @njit(cache=True, nogil=True, boundscheck=False)
 def pixel_rows(planes, out):
-    """out (N, C) = planes (C, N).T, float32: a frame's class probabilities pixel-major, as the label loop
-    reads them (torch's permute-and-copy of a (8, 19200) frame took 0.3 ms, this about a fifth)."""
+    """out (N, C) = planes (C, N).T, float32: a frame's class probabilities pixel-major, as label fusion
+    reads them (``volume.pixel_major``)."""
     c, n = planes.shape
     for i in range(n):
         for q in range(c):

@@ -23,8 +23,17 @@ _MIN_LIKELIHOOD = 1e-4  # a class the network gives ~0 is not ruled out for good
 
 def pixel_major(probs: torch.Tensor, device: torch.device) -> torch.Tensor:
     """Class probabilities (C, H, W) as (H W, C) float32 rows on ``device``: a view where their memory is
-    already pixel-major (channels-last, as ``torch.permute`` of an (H, W, C) tensor gives), else a copy."""
-    return probs.to(device, torch.float32).permute(1, 2, 0).reshape(-1, probs.shape[0]).contiguous()
+    already pixel-major (channels-last, as ``torch.permute`` of an (H, W, C) tensor gives), else a copy
+    (on the CPU by ``sparse_kernels.pixel_rows``: torch's permute-and-copy of an (8, 19200) frame took
+    0.3 ms, the kernel about a fifth)."""
+    probs = probs.to(device, torch.float32)
+    if probs.device.type == "cpu" and probs.dim() == 3 and probs.is_contiguous():
+        from .sparse_kernels import pixel_rows
+
+        out = torch.empty(probs.shape[1] * probs.shape[2], probs.shape[0])
+        pixel_rows(probs.detach().reshape(probs.shape[0], -1).numpy(), out.numpy())
+        return out
+    return probs.permute(1, 2, 0).reshape(-1, probs.shape[0]).contiguous()
 
 
 def observation_rows(labels: torch.Tensor, device: torch.device) -> torch.Tensor:
