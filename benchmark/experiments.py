@@ -502,9 +502,9 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     # Under torchrun the ranks train together (darnn.train); everything else is rank 0's, the others wait.
     world = distributed.init(pick_device(cfg.device))
     main = world.main
-    # an earlier call that ended without results.json (killed) still counts; this call keeps its own record
-    interrupted = CallRecord.interrupted(cfg.out) if main else None
-    call = CallRecord(cfg.out, revision, started) if main else None
+    # earlier calls that ended without results.json (killed) still count; this call's record keeps them
+    interrupted = CallRecord.interrupted(cfg.out) if main else []
+    call = CallRecord(cfg.out, revision, started, earlier=interrupted) if main else None
     cell_seconds: dict[str, float] = {}
 
     def spent(name: str, t: float) -> None:

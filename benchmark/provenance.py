@@ -52,14 +52,16 @@ CALL_FILE = "call.json"  # the record of the call in progress (removed when the 
 class CallRecord:
     """The record of one ``darnn-bench run`` call while it runs, rewritten atomically (every ``every`` seconds
     from a daemon thread, and at each finished cell) as ``out/call.json``: revision, command, start, the
-    seconds so far and each finished cell's. ``interrupted(out)`` reads a call that ended without writing
-    results.json (killed, out of memory, a session that ended) so that the next call adds it to the run's
-    provenance. ``close()`` stops the thread and removes the file."""
+    seconds so far and each finished cell's. ``interrupted(out)`` reads the calls that ended without writing
+    results.json (killed, out of memory, a session that ended) so that the next call adds them to the run's
+    provenance; that call keeps them in its own file (``earlier``) until it writes results.json, so a call
+    killed in turn loses none of them. ``close()`` stops the thread and removes the file."""
 
-    def __init__(self, out: Path, revision: str | None, started: str, every: float = 30.0):
+    def __init__(self, out: Path, revision: str | None, started: str, every: float = 30.0,
+                 earlier: list[dict] | None = None):
         self.path, self.t0 = Path(out) / CALL_FILE, time.perf_counter()
         self.record = {"revision": revision, "command": " ".join(["darnn-bench", *sys.argv[1:]]), "started": started,
-                       "seconds": 0.0, "cell_seconds": {}, "peak_rss_bytes": 0}
+                       "seconds": 0.0, "cell_seconds": {}, "peak_rss_bytes": 0, "earlier": list(earlier or [])}
         self._lock, self._stop = threading.Lock(), threading.Event()
         self.write()
         self._thread = threading.Thread(target=self._beat, args=(every,), daemon=True)
@@ -87,24 +89,33 @@ class CallRecord:
         self.path.unlink(missing_ok=True)
 
     @staticmethod
-    def interrupted(out: Path) -> dict | None:
-        """The record of an earlier call into ``out`` that did not finish, or None."""
+    def interrupted(out: Path) -> list[dict]:
+        """The records of the earlier calls into ``out`` that did not finish, oldest first ([] when none):
+        the last one's and those it had kept from before it."""
         from scenegen import format as fmt
 
         path = Path(out) / CALL_FILE
         try:
-            return fmt.read_json(path) if path.is_file() else None
+            last = fmt.read_json(path) if path.is_file() else None
         except ValueError:  # written atomically, so only a hand-made file is unreadable
-            return None
+            return []
+        if not isinstance(last, dict):
+            return []
+        earlier = last.pop("earlier", [])
+        return [*earlier, last]
 
 
-def with_interrupted(previous: dict | None, call: dict | None) -> dict | None:
-    """``previous`` (results.json's provenance, None before any call finished) with an interrupted call's
-    record added: its start (when it was the first), its command, seconds (up to its last record, at most
-    ``CallRecord``'s interval short), finished cells' seconds and peak memory; counted in ``calls`` and
-    ``interrupted_calls``."""
-    if not call:
-        return previous
+def with_interrupted(previous: dict | None, calls: list[dict]) -> dict | None:
+    """``previous`` (results.json's provenance, None before any call finished) with interrupted calls' records
+    added, oldest first: the first one's start (when no call finished before), each one's command, seconds
+    (up to its last record, at most ``CallRecord``'s interval short), finished cells' seconds and peak
+    memory; counted in ``calls`` and ``interrupted_calls``."""
+    for call in calls:
+        previous = _with_call(previous, call)
+    return previous
+
+
+def _with_call(previous: dict | None, call: dict) -> dict:
     prev = dict(previous or {})
     cells = dict(prev.get("cell_seconds", {}))
     for name, s in call.get("cell_seconds", {}).items():

@@ -116,8 +116,8 @@ def publish(run: Path, dest: Path) -> list[Path]:
     if dest.resolve() == run.resolve():
         raise UserError(f"--publish {dest} is the run's own folder")
     if (run / CALL_FILE).exists():
-        call = CallRecord.interrupted(run)  # None when the file is unreadable (hand-made)
-        when = f" (started {call.get('started')}, last record {call.get('last')})" if call else ""
+        calls = CallRecord.interrupted(run)  # [] when the file is unreadable (hand-made)
+        when = f" (started {calls[0].get('started')}, last record {calls[-1].get('last')})" if calls else ""
         raise UserError(f"{run / CALL_FILE}: a darnn-bench run call{when} is in flight or was killed, and "
                         f"results.json does not count it; resume it (the same command) before publishing")
     if dest.exists() and not (dest / "results.json").is_file() and any(dest.iterdir()):

@@ -714,7 +714,8 @@ def provenance_text(results: dict) -> str:
     hours = pv["seconds"] / 3600
     dirty = " (with uncommitted changes)" if pv.get("dirty") else ""
     killed = pv.get("interrupted_calls", 0)
-    calls = (f" in {pv['calls']} calls" + (f" ({killed} interrupted, counted to its last record)" if killed else "")
+    counted = ("each " if killed > 1 else "") + "counted to its last record"
+    calls = (f" in {pv['calls']} calls" + (f" ({killed} interrupted, {counted})" if killed else "")
              if pv.get("calls", 1) > 1 else "")
     return (f"`{pv['command']}` at {str(pv.get('revision'))[:7]}{dirty}, {pv['started']} to {pv['finished']}: "
             f"{hours:.2f} h{calls} on {pv['cores']} cores of {pv['cpu']}, peak memory "

@@ -46,9 +46,10 @@ def test_the_run_records_what_ran_where_and_how_long(smoke):
     assert prov["python"] == platform.python_version() and prov["cpu"] and prov["peak_rss_bytes"] > 50 * 2**20
 
 
-def test_a_killed_call_still_counts_when_the_run_is_resumed(smoke, tmp_path):
+def test_killed_calls_still_count_when_the_run_is_resumed(smoke, tmp_path):
     """A call killed before it writes results.json (a session that ends, out of memory) left its record in
-    call.json; the resumed call adds its start, command, seconds and finished cells to the provenance."""
+    call.json; the call that resumes keeps it in its own record, so when that one is killed too and a third
+    finishes, the provenance has both killed calls' starts, commands, seconds and finished cells."""
     import signal
     import subprocess
     import time
@@ -59,33 +60,44 @@ def test_a_killed_call_still_counts_when_the_run_is_resumed(smoke, tmp_path):
     data, _ = smoke
     out = tmp_path / "results"
     args = ["run", "--input", "depth", "--preset", "smoke", "--data", str(data), "--out", str(out), "--no-progress"]
-    proc = subprocess.Popen([*BENCH, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    record, deadline = None, time.monotonic() + 600
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                record = json.loads((out / "call.json").read_text())
-            except (OSError, ValueError):
-                record = None
-            if record and "fcn-depth" in record["cell_seconds"]:
-                break
-            time.sleep(0.1)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    assert record and "fcn-depth" in record["cell_seconds"], "the first call finished or never recorded its cell"
-    assert not (out / "results.json").exists()
-    first = json.loads((out / "call.json").read_text())
+
+    def killed_once(ready) -> dict:
+        """Start the call, kill it once call.json satisfies ``ready``; the record it left."""
+        proc = subprocess.Popen([*BENCH, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        record, deadline = None, time.monotonic() + 600
+        try:
+            while time.monotonic() < deadline and proc.poll() is None:
+                try:
+                    record = json.loads((out / "call.json").read_text())
+                except (OSError, ValueError):
+                    record = None
+                if record and ready(record):
+                    break
+                time.sleep(0.1)
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+        assert record and ready(record), "the call finished or never recorded what was waited for"
+        assert not (out / "results.json").exists()
+        return json.loads((out / "call.json").read_text())
+
+    first = killed_once(lambda r: "fcn-depth" in r["cell_seconds"])
+    assert first["earlier"] == []
+    # the second call, killed once it has reused the first's finished cell: its record holds the first's
+    second = killed_once(lambda r: r["started"] != first["started"] and "fcn-depth" in r["cell_seconds"])
+    assert [c["started"] for c in second["earlier"]] == [first["started"]]
+    assert second["earlier"][0]["cell_seconds"] == first["cell_seconds"]
     resumed = bench(*args)
     assert resumed.returncode == 0, resumed.stderr
     results = json.loads((out / "results.json").read_text())
     prov = results["provenance"]
-    assert prov["calls"] == 2 and prov["interrupted_calls"] == 1 and prov["started"] == first["started"]
-    assert prov["commands"] == [first["command"], prov["command"]]
-    assert prov["seconds"] == pytest.approx(first["seconds"] + results["seconds_this_call"], abs=0.5)
-    assert prov["cell_seconds"]["fcn-depth"] >= first["cell_seconds"]["fcn-depth"]  # plus the resumed call's reuse
+    assert prov["calls"] == 3 and prov["interrupted_calls"] == 2 and prov["started"] == first["started"]
+    assert prov["commands"] == [first["command"], second["command"], prov["command"]]
+    assert prov["seconds"] == pytest.approx(first["seconds"] + second["seconds"] + results["seconds_this_call"], abs=0.5)
+    # the first call's cell plus the later calls' reuse of it
+    assert prov["cell_seconds"]["fcn-depth"] >= first["cell_seconds"]["fcn-depth"] + second["cell_seconds"]["fcn-depth"]
     assert set(prov["cell_seconds"]) == {"fcn-depth", "darnn-depth"} and not (out / "call.json").exists()
-    assert "in 2 calls (1 interrupted" in sections(results)["provenance"]
+    assert "in 3 calls (2 interrupted" in sections(results)["provenance"]
 
 
 def test_smoke_run_writes_every_output(smoke):

@@ -343,7 +343,8 @@ def test_se3_exp_is_rodrigues_then_the_translation():
 def test_icp_on_a_lone_plane_is_ill_conditioned_and_too_far_is_lost():
     """A plane constrains 3 of the 6 degrees of freedom: ICP says so instead of sliding along it. A frame
     displaced beyond the correspondence distance finds no correspondences."""
-    cfg = KinFuConfig(poses="icp", volume=VolumeConfig(voxel_size=0.02, dims=(64, 64, 64)), box_centre=(0, 0, 1.0))
+    cfg = KinFuConfig(poses="icp", volume=VolumeConfig(voxel_size=0.02, dims=(64, 64, 64), kind="dense"),
+                      box_centre=(0, 0, 1.0))
     kf = KinectFusion(cfg, K, H, W)
     pose = torch.eye(4)
     kf.process(torch.full((H, W), 1.0), pose)

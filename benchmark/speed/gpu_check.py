@@ -145,7 +145,7 @@ def _networks(cfg: GpuCheckConfig, ds: Dataset, device: torch.device) -> list[di
 
 def _fuse(cfg: GpuCheckConfig, data: Path, scene: str, out: Path, n: int, labels: str, device: torch.device,
           poses: str = "icp") -> dict:
-    kc = KinFuConfig(volume=VolumeConfig(BOX_METRES / n, (n, n, n)), poses=poses)
+    kc = KinFuConfig(volume=VolumeConfig(BOX_METRES / n, (n, n, n), kind="dense"), poses=poses)
     with _Memory(device) as m:
         stats = fuse_scene(data, scene, out, kc, labels, "frames", cfg.device, progress=False)
     return {"volume": n, "voxel_size": BOX_METRES / n, "fps": stats["fps"], "stage_fps": stats["stage_fps"],

@@ -99,14 +99,14 @@ def _label_update(probs: torch.Tensor, weight: torch.Tensor, idx: torch.Tensor, 
 @dataclass
 class VolumeConfig:
     voxel_size: float = 0.005  # metres
-    dims: tuple[int, int, int] = (256, 256, 256)  # nx, ny, nz
+    dims: tuple[int, int, int] = (256, 256, 256)  # nx, ny, nz: the dense box (sparse has none)
     truncation: float = 0.04  # metres (PROTOCOL.md)
     max_weight: float = 50.0  # TSDF weight cap (PROTOCOL.md)
     label_max_weight: float = 100.0  # class-probability weight cap (PROTOCOL.md)
     bilinear_depth: bool = True  # depth at a voxel's projection: bilinear (see _depth_at) or nearest pixel
     label_band: float | None = None  # |sdf| below which labels are fused; None: the truncation (PROTOCOL.md)
     label_fusion: str = "average"  # average: the paper's running mean; bayes: a Bayesian update in log space (fuse_labels)
-    kind: str = "dense"  # dense: one box of dims voxels; sparse: 8^3-voxel blocks where the surface is (darnn.kinfu.sparse)
+    kind: str = "sparse"  # sparse: 8^3-voxel blocks where the surface is (darnn.kinfu.sparse); dense: one box of dims voxels
     max_blocks: int | None = None  # sparse: at most this many blocks (None: as many as memory holds)
 
     def validate(self) -> None:
