@@ -16,9 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .compiled import cpu_kernels_enabled
 from .device import match_numba_threads
-
-CPU_KERNELS = True  # float32 on the CPU: association_kernels (False: the device-neutral torch path, as CUDA runs)
 
 
 @dataclass
@@ -65,7 +64,8 @@ def associate(depth_cur: torch.Tensor, depth_prev: torch.Tensor, K: torch.Tensor
     K = K.to(dev, dt).expand(b, 3, 3)
     T = prev_from_cur.to(dev, dt).expand(b, 4, 4)
     offsets = [(dy, dx) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
-    if CPU_KERNELS and dev.type == "cpu" and dt == depth_prev.dtype == torch.float32:
+    # float32 on the CPU: association_kernels (DARNN_CPU_KERNELS=0: the device-neutral torch path, as CUDA runs)
+    if cpu_kernels_enabled() and dev.type == "cpu" and dt == depth_prev.dtype == torch.float32:
         return _associate_kernel(depth_cur, depth_prev, K, T, radius, max_depth_diff, offsets)
     v, u = torch.meshgrid(torch.arange(h, device=dev, dtype=dt), torch.arange(w, device=dev, dtype=dt),
                           indexing="ij")
@@ -202,9 +202,9 @@ def carry(assoc: Association, h: torch.Tensor, w: torch.Tensor, max_weight: floa
     entries a row: several times faster than 49 gathers on the CPU, forward and backward. The views
     are free for channels-last states, and the results are channels-last. Without autograd on the CPU
     (evaluation, ``fuse``) a kernel walks each pixel's accepted neighbours instead, building no matrix:
-    the same numbers, about half the time (``association_kernels``).
+    the same numbers, about half the time (``association_kernels``; ``DARNN_CPU_KERNELS=0``: the products).
     """
-    if h.device.type == "cpu" and h.dtype == w.dtype == torch.float32 and not (
+    if cpu_kernels_enabled() and h.device.type == "cpu" and h.dtype == w.dtype == torch.float32 and not (
             torch.is_grad_enabled() and (h.requires_grad or w.requires_grad)):
         return _carry_kernel(assoc, h, w, max_weight)
     return _carry_products(assoc, h, w, max_weight)

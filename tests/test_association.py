@@ -173,7 +173,7 @@ def test_the_depth_difference_guard_accepts_below_and_rejects_above():
     assert (associate(cur, cur + 0.021, K, eye, max_depth_diff=0.05).count[0].reshape(H, W)[inner] == 49).all()
 
 
-def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
+def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit(monkeypatch):
     # float32 on the CPU runs association_kernels (projection and window test; carry without autograd); the device-
     # neutral torch path (window views, CSR products) is what CUDA runs and what training differentiates.
     import darnn.association as da
@@ -187,21 +187,17 @@ def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
     cur, prv = torch.stack([step, prev]), torch.stack([prev, prev])
     Ts = torch.stack([T, torch.eye(4)])
     a = associate(cur, prv, K.float(), Ts)
-    try:
-        da.CPU_KERNELS = False
+    with monkeypatch.context() as torch_path:
+        torch_path.setenv("DARNN_CPU_KERNELS", "0")
         ref = associate(cur, prv, K.float(), Ts)
-    finally:
-        da.CPU_KERNELS = True
     assert torch.equal(a.valid, ref.valid) and torch.equal(a.u0, ref.u0) and torch.equal(a.v0, ref.v0)
     assert 0 < a.valid.float().mean() < 1 and (a.count[0] == 0).any() and (a.count[1] == 49).any()
     # a larger turn moves some projections more than the window's radius off the image (clamped, rejected)
     T10 = relative_pose(pose(rot_y(10.0)), pose(torch.eye(3, dtype=torch.float64))).float()
     far = associate(step[None], plane_depth(rot_y(10.0)).float()[None], K.float(), T10)
-    try:
-        da.CPU_KERNELS = False
+    with monkeypatch.context() as torch_path:
+        torch_path.setenv("DARNN_CPU_KERNELS", "0")
         far_ref = associate(step[None], plane_depth(rot_y(10.0)).float()[None], K.float(), T10)
-    finally:
-        da.CPU_KERNELS = True
     assert torch.equal(far.valid, far_ref.valid) and torch.equal(far.u0, far_ref.u0) and torch.equal(far.v0, far_ref.v0)
     edge = (far.u0 == -3) | (far.u0 == W + 2)  # the clamp's bounds: more pixels than one column reaching them
     assert int(edge.sum()) > 2 * H and (far.count[edge] == 0).any() and (far.count > 0).any()
@@ -227,9 +223,7 @@ def test_the_cpu_kernels_give_the_torch_paths_results_bit_for_bit():
     inside = torch.nextafter(at, near)
     for d_prev, expected in ((at, 0), (inside, 49)):
         got = associate(near, d_prev, K.float(), torch.eye(4))
-        try:
-            da.CPU_KERNELS = False
+        with monkeypatch.context() as torch_path:
+            torch_path.setenv("DARNN_CPU_KERNELS", "0")
             ref = associate(near, d_prev, K.float(), torch.eye(4))
-        finally:
-            da.CPU_KERNELS = True
         assert torch.equal(got.valid, ref.valid) and int(got.count[0, (H // 2) * W + W // 2]) == expected

@@ -323,11 +323,9 @@ def test_the_room_video_lands_on_its_walls_and_furniture(tmp_path):
 
 def _fuse_both_ways(monkeypatch, cfg, frames, classes):
     """The same frames into two volumes, by the CPU kernel (sparse_kernels) and by the torch path."""
-    import darnn.kinfu.sparse as sp
-
     vols = []
-    for kernel in (True, False):
-        monkeypatch.setattr(sp, "CPU_KERNEL", kernel)
+    for kernel in ("1", "0"):
+        monkeypatch.setenv("DARNN_CPU_KERNELS", kernel)
         vol = SparseTSDFVolume(cfg, num_classes=classes)
         counts = [vol.integrate(depth, torch.tensor(K), pose, labels) for depth, pose, labels in frames]
         vols.append((vol, counts))

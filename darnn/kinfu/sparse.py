@@ -32,7 +32,6 @@ from .volume import (BLOCK, VolumeConfig, _project_voxels, fuse_labels, observat
 BITS = 21
 OFFSET = 1 << (BITS - 1)
 VOXELS = BLOCK ** 3
-CPU_KERNEL = True  # integrate on the CPU by sparse_kernels (False: the torch path everywhere, as on CUDA)
 
 
 def _cpu_kernels(t: torch.Tensor) -> bool:
@@ -445,7 +444,8 @@ class SparseTSDFVolume:
         offsets = vs * R.T @ self._block_xyz.T  # (3, 512) the block's voxels relative to its first
         labels = probs is not None and self.probs is not None
         band = trunc if self.cfg.label_band is None else self.cfg.label_band
-        if CPU_KERNEL and self.device.type == "cpu" and self.cfg.label_fusion == "average":  # one kernel, the same map
+        # on the CPU one kernel (sparse_kernels), the same map; DARNN_CPU_KERNELS=0: the torch path, as on CUDA
+        if cpu_kernels_enabled() and self.device.type == "cpu" and self.cfg.label_fusion == "average":
             return self._integrate_cpu(slots, corner, offsets, depth, K, probs if labels else None, band)
         sdf, pix, keep = _project_voxels(corner, offsets, depth, K, self.cfg.bilinear_depth, trunc)
         _block_running_average_(self.tsdf, self.weight, slots, sdf, keep, trunc, self.cfg.max_weight)
